@@ -1,0 +1,202 @@
+"""Demonstration files: load and save `.npz`, `.csv` and JSON, refusing bad data with an error that
+names the file, the demonstration and the field.
+
+Formats (all hold N demonstrations of T waypoints of D joints, radians):
+- `.npz`: `positions` (N, T, D) float, `joint_names` (D,) str, optional `labels` (N,) str, `robot` str.
+  Ragged sets may instead store `positions_0`, `positions_1`, ... each (T_i, D).
+- `.json`: {"robot": str, "joint_names": [D], "demonstrations": [{"label": str, "positions": [[D] x T]}]}
+- `.csv`: header `demo,waypoint,<joint names...>`, one row per waypoint; optional `#robot=<name>` first line.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from atp.constants import DEMO_LIMIT_SLACK_RAD
+from atp.errors import DemonstrationFileError
+from atp.kinematics import Robot
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """positions (N, T, D) radians; joint_names (D,); labels (N,) (for people, never for training)."""
+
+    robot: str
+    joint_names: tuple[str, ...]
+    positions: np.ndarray
+    labels: tuple[str, ...]
+
+    @property
+    def count(self) -> int:
+        return self.positions.shape[0]
+
+
+def _raw_from_npz(path: Path) -> tuple[str | None, list, list[np.ndarray], list]:
+    with np.load(path, allow_pickle=False) as f:
+        keys = set(f.files)
+        robot = str(f["robot"]) if "robot" in keys else None
+        names = [str(n) for n in f["joint_names"]] if "joint_names" in keys else None
+        if "positions" in keys:
+            arr = f["positions"]
+            if arr.ndim != 3:
+                raise DemonstrationFileError(str(path), f"expected shape (N, T, D), got {arr.shape}", field="positions")
+            demos = [np.asarray(a, dtype=np.float64) for a in arr]
+        else:
+            idx = sorted(int(k.split("_")[1]) for k in keys if k.startswith("positions_"))
+            if not idx:
+                raise DemonstrationFileError(str(path), "no 'positions' array", field="positions")
+            demos = [np.asarray(f[f"positions_{i}"], dtype=np.float64) for i in idx]
+        labels = [str(x) for x in f["labels"]] if "labels" in keys else None
+    return robot, names, demos, labels
+
+
+def _raw_from_json(path: Path):
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DemonstrationFileError(str(path), f"not valid JSON: {e}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("demonstrations"), list):
+        raise DemonstrationFileError(str(path), "expected an object with a 'demonstrations' list", field="demonstrations")
+    demos, labels = [], []
+    for i, d in enumerate(doc["demonstrations"]):
+        if not isinstance(d, dict) or "positions" not in d:
+            raise DemonstrationFileError(str(path), "expected an object with 'positions'", demo=i, field="positions")
+        rows = d["positions"]
+        if not isinstance(rows, list) or any(not isinstance(r, list) for r in rows):
+            raise DemonstrationFileError(str(path), "positions must be a list of lists", demo=i, field="positions")
+        lengths = {len(r) for r in rows}
+        if len(lengths) > 1:
+            raise DemonstrationFileError(str(path), f"waypoints of different lengths {sorted(lengths)}",
+                                         demo=i, field="positions")
+        try:
+            demos.append(np.array(rows, dtype=np.float64).reshape(len(rows), -1))
+        except (TypeError, ValueError):
+            raise DemonstrationFileError(str(path), "positions must be numbers", demo=i, field="positions") from None
+        labels.append(str(d.get("label", f"demo_{i}")))
+    return doc.get("robot"), doc.get("joint_names"), demos, labels
+
+
+def _raw_from_csv(path: Path):
+    text = path.read_text()
+    robot = None
+    lines = text.splitlines()
+    if lines and lines[0].startswith("#"):
+        meta = lines.pop(0)[1:].strip()
+        if meta.startswith("robot="):
+            robot = meta.split("=", 1)[1].strip()
+    reader = csv.reader(io.StringIO("\n".join(lines)))
+    header = next(reader, None)
+    if not header or header[:2] != ["demo", "waypoint"]:
+        raise DemonstrationFileError(str(path), "header must start with 'demo,waypoint'", field="header")
+    names = header[2:]
+    rows: dict[int, list[tuple[int, list[float]]]] = {}
+    for line_no, row in enumerate(reader, start=2):
+        if not row:
+            continue
+        try:
+            demo, wp = int(row[0]), int(row[1])
+            values = [float(v) for v in row[2:]]
+        except ValueError:
+            raise DemonstrationFileError(str(path), f"line {line_no}: not a number", field="positions") from None
+        if len(values) != len(names):
+            raise DemonstrationFileError(str(path), f"line {line_no}: {len(values)} joint values, header names "
+                                         f"{len(names)}", demo=int(row[0]), field="positions")
+        rows.setdefault(demo, []).append((wp, values))
+    demos = [np.array([v for _, v in sorted(rows[k])]) for k in sorted(rows)]
+    return robot, names, demos, [f"demo_{k}" for k in sorted(rows)]
+
+
+def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None) -> Demonstrations:
+    """Load and validate one demonstrations file for `robot`. Raises DemonstrationFileError."""
+    path = Path(path)
+    if not path.is_file():
+        raise DemonstrationFileError(str(path), "no such file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npz":
+            robot_name, names, demos, labels = _raw_from_npz(path)
+        elif suffix == ".json":
+            robot_name, names, demos, labels = _raw_from_json(path)
+        elif suffix == ".csv":
+            robot_name, names, demos, labels = _raw_from_csv(path)
+        else:
+            raise DemonstrationFileError(str(path), f"unknown format '{suffix}', expected .npz, .csv or .json")
+    except (OSError, ValueError, KeyError) as e:
+        if isinstance(e, DemonstrationFileError):
+            raise
+        raise DemonstrationFileError(str(path), f"cannot read: {e}") from None
+    if robot_name is not None and robot_name != robot.name:
+        raise DemonstrationFileError(str(path), f"recorded on robot '{robot_name}', not '{robot.name}'", field="robot")
+    if names is not None and tuple(names) != robot.joint_names:
+        raise DemonstrationFileError(str(path), f"joint names {list(names)} do not match {list(robot.joint_names)}",
+                                     field="joint_names")
+    if not demos:
+        raise DemonstrationFileError(str(path), "no demonstrations", field="positions")
+    labels = list(labels) if labels is not None else [f"demo_{i}" for i in range(len(demos))]
+    for i, d in enumerate(demos):
+        if d.ndim != 2 or d.shape[1] != robot.dof:
+            raise DemonstrationFileError(str(path), f"expected {robot.dof} joints per waypoint, got shape {d.shape}",
+                                         demo=i, field="positions")
+        bad = ~np.isfinite(d)
+        if bad.any():
+            t, j = np.argwhere(bad)[0]
+            raise DemonstrationFileError(str(path), f"non-finite value {d[t, j]} at waypoint {t}, joint "
+                                         f"{robot.joint_names[j]}", demo=i, field="positions")
+        out = (d < robot.lower - DEMO_LIMIT_SLACK_RAD) | (d > robot.upper + DEMO_LIMIT_SLACK_RAD)
+        if out.any():
+            t, j = np.argwhere(out)[0]
+            raise DemonstrationFileError(
+                str(path), f"waypoint {t}, joint {robot.joint_names[j]} = {d[t, j]:.4f} rad is outside its limits "
+                f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]", demo=i, field="positions")
+    lengths = sorted({d.shape[0] for d in demos})
+    if len(lengths) > 1:
+        raise DemonstrationFileError(str(path), f"demonstrations have different lengths {lengths}", field="positions")
+    if num_waypoints is not None and lengths[0] != num_waypoints:
+        raise DemonstrationFileError(str(path), f"expected {num_waypoints} waypoints, got {lengths[0]}",
+                                     field="positions")
+    return Demonstrations(robot=robot.name, joint_names=robot.joint_names, positions=np.stack(demos),
+                          labels=tuple(labels))
+
+
+def load_many(paths, robot: Robot, num_waypoints: int | None = None) -> Demonstrations:
+    """Concatenate several files, in order."""
+    sets = [load_demonstrations(p, robot, num_waypoints) for p in paths]
+    lengths = {s.positions.shape[1] for s in sets}
+    if len(lengths) > 1:
+        raise DemonstrationFileError(", ".join(map(str, paths)), f"files have different lengths {sorted(lengths)}",
+                                     field="positions")
+    return Demonstrations(robot=robot.name, joint_names=robot.joint_names,
+                          positions=np.concatenate([s.positions for s in sets]),
+                          labels=tuple(l for s in sets for l in s.labels))
+
+
+def save_demonstrations(path, demos: Demonstrations) -> None:
+    """Write demos in the format named by the suffix, atomically (temp file, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        with open(tmp, "wb") as f:
+            np.savez(f, positions=demos.positions, joint_names=np.array(demos.joint_names),
+                     labels=np.array(demos.labels), robot=np.array(demos.robot))
+    elif suffix == ".json":
+        doc = {"robot": demos.robot, "joint_names": list(demos.joint_names),
+               "demonstrations": [{"label": l, "positions": p.tolist()} for l, p in zip(demos.labels, demos.positions)]}
+        tmp.write_text(json.dumps(doc))
+    elif suffix == ".csv":
+        with open(tmp, "w", newline="") as f:
+            f.write(f"#robot={demos.robot}\n")
+            w = csv.writer(f)
+            w.writerow(["demo", "waypoint", *demos.joint_names])
+            for i, traj in enumerate(demos.positions):
+                for t, q in enumerate(traj):
+                    w.writerow([i, t, *[repr(float(v)) for v in q]])
+    else:
+        raise DemonstrationFileError(str(path), f"unknown format '{suffix}', expected .npz, .csv or .json")
+    tmp.replace(path)

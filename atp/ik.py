@@ -1,0 +1,60 @@
+"""Damped least-squares inverse kinematics (pure function of the robot's FK and Jacobian)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from atp.kinematics import Robot
+
+IK_POSITION_TOL_M = 1e-7
+IK_ORIENTATION_TOL_RAD = 1e-6
+IK_DAMPING = 1e-3
+IK_NULLSPACE_GAIN = 0.1
+
+
+def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Rotation vector taking `current` to `target`, both (..., 3, 3), in the base frame -> (..., 3)."""
+    r = target @ np.swapaxes(current, -1, -2)
+    angle = np.arccos(np.clip((np.trace(r, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0))
+    axis = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    s = np.sin(angle)
+    scale = np.where(s > 1e-9, angle / (2 * np.where(s > 1e-9, s, 1.0)), 0.5)
+    return axis * scale[..., None]
+
+
+def solve_ik(
+    robot: Robot,
+    target_position: np.ndarray,
+    target_rotation: np.ndarray | None,
+    q_seed: np.ndarray,
+    q_rest: np.ndarray | None = None,
+    max_iterations: int = 300,
+) -> tuple[np.ndarray, float]:
+    """One IK solve from a seed. target_position (3,) m, target_rotation (3, 3) or None, q_seed (D,).
+
+    The redundancy is spent pulling towards q_rest (D,) (default: the seed) in the Jacobian's null
+    space, so that consecutive solves along a path stay on one arm configuration.
+    Returns (q (D,), position error m). Joints are kept inside the limits.
+    """
+    q_rest = np.array(q_seed if q_rest is None else q_rest, dtype=np.float64)
+    q = np.array(q_seed, dtype=np.float64)
+    err_p = np.inf
+    for _ in range(max_iterations):
+        pose, jac = robot.fk_and_jacobian(q[None])
+        pose, jac = pose[0], jac[0]
+        dp = target_position - pose[:3, 3]
+        err_p = float(np.linalg.norm(dp))
+        if target_rotation is None:
+            e, j = dp, jac[:3]
+            done = err_p < IK_POSITION_TOL_M
+        else:
+            dr = orientation_error(pose[:3, :3], target_rotation)
+            e, j = np.concatenate([dp, dr]), jac
+            done = err_p < IK_POSITION_TOL_M and np.linalg.norm(dr) < IK_ORIENTATION_TOL_RAD
+        if done:
+            break
+        j_pinv = j.T @ np.linalg.inv(j @ j.T + IK_DAMPING**2 * np.eye(len(e)))
+        null = np.eye(robot.dof) - j_pinv @ j
+        dq = j_pinv @ e + IK_NULLSPACE_GAIN * null @ (q_rest - q)
+        q = np.clip(q + dq, robot.lower, robot.upper)
+    return q, err_p

@@ -1,0 +1,1 @@
+"""atp_sim: the PyBullet simulated arm (teaching demonstrations; later a Zenoh controller)."""

@@ -1,0 +1,115 @@
+"""PyBullet world: the robot on a table with stand-ins for the paper's objects. All PyBullet calls of
+the harness go through here; PyBullet's quaternions (x, y, z, w) never leave this module."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from atp.kinematics import Robot
+
+SIM_TIMESTEP_S = 1.0 / 240.0
+TABLE_TOP_Z_M = 0.0
+
+
+class World:
+    """A headless (or GUI) PyBullet client with one robot loaded at the base-frame origin."""
+
+    def __init__(self, robot: Robot, gui: bool = False, with_objects: bool = True):
+        self.robot = robot
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        p.setTimeStep(SIM_TIMESTEP_S, physicsClientId=self.client)
+        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE,
+                               physicsClientId=self.client)
+        names = {}
+        for j in range(p.getNumJoints(self.body, physicsClientId=self.client)):
+            info = p.getJointInfo(self.body, j, physicsClientId=self.client)
+            names[info[1].decode()] = j
+            if info[12].decode() == robot.ee_link:
+                self.ee_index = j
+        self.joint_indices = [names[n] for n in robot.joint_names]
+        if with_objects:
+            self._add_objects()
+        self.reset(robot.home)
+
+    def _add_objects(self) -> None:
+        c = self.client
+        table = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.4, 0.25, 0.02], physicsClientId=c)
+        table_v = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.4, 0.25, 0.02], rgbaColor=[0.6, 0.45, 0.3, 1],
+                                      physicsClientId=c)
+        p.createMultiBody(0, table, table_v, basePosition=[0, -0.7, -0.02], physicsClientId=c)
+        bottle_v = p.createVisualShape(p.GEOM_CYLINDER, radius=0.035, length=0.25, rgbaColor=[0.2, 0.6, 0.9, 0.6],
+                                       physicsClientId=c)
+        p.createMultiBody(0, -1, bottle_v, basePosition=[0.25, -0.7, 0.125], physicsClientId=c)
+        bag_v = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.1, 0.05, 0.08], rgbaColor=[0.8, 0.3, 0.3, 0.6],
+                                    physicsClientId=c)
+        p.createMultiBody(0, -1, bag_v, basePosition=[-0.25, -0.7, 0.08], physicsClientId=c)
+
+    def close(self) -> None:
+        if self.client is not None:
+            p.disconnect(physicsClientId=self.client)
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- state ----------------------------------------------------------------------------------
+    def reset(self, q) -> None:
+        for j, v in zip(self.joint_indices, q):
+            p.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
+        p.setJointMotorControlArray(self.body, self.joint_indices, p.POSITION_CONTROL,
+                                    targetPositions=list(map(float, q)), physicsClientId=self.client)
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (D,) rad, velocities (D,) rad/s)."""
+        states = p.getJointStates(self.body, self.joint_indices, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """End-effector link frame (not its COM): (position (3,) m, rotation (3, 3))."""
+        st = p.getLinkState(self.body, self.ee_index, computeForwardKinematics=True, physicsClientId=self.client)
+        rot = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
+        return np.array(st[4]), rot
+
+    def jacobian(self, q) -> np.ndarray:
+        """PyBullet's Jacobian of the end-effector link frame origin, (6, D) (linear; angular)."""
+        self.reset(q)
+        st = p.getLinkState(self.body, self.ee_index, physicsClientId=self.client)
+        # calculateJacobian takes the point in the link's inertial (COM) frame; the link frame's
+        # origin there is -R_inertial^T @ p_inertial.
+        r_in = np.array(p.getMatrixFromQuaternion(st[3])).reshape(3, 3)
+        local = (-(r_in.T @ np.array(st[2]))).tolist()
+        zeros = [0.0] * len(self.joint_indices)
+        lin, ang = p.calculateJacobian(self.body, self.ee_index, local, list(map(float, q)), zeros, zeros,
+                                       physicsClientId=self.client)
+        return np.vstack([np.array(lin), np.array(ang)])
+
+    def command(self, q, qd=None) -> None:
+        """Position control towards q (D,) with optional velocity feed-forward qd (D,)."""
+        kwargs = {}
+        if qd is not None:
+            kwargs["targetVelocities"] = list(map(float, qd))
+        p.setJointMotorControlArray(self.body, self.joint_indices, p.POSITION_CONTROL,
+                                    targetPositions=list(map(float, q)), physicsClientId=self.client,
+                                    positionGains=[0.3] * len(q), **kwargs)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.client)
+
+
+@contextmanager
+def world(robot: Robot, gui: bool = False, with_objects: bool = True):
+    w = World(robot, gui=gui, with_objects=with_objects)
+    try:
+        yield w
+    finally:
+        w.close()
