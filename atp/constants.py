@@ -17,7 +17,9 @@ DEMO_LIMIT_SLACK_RAD = 1e-6            # a demo value this far past a limit is s
 
 # --- augmentation defaults ---------------------------------------------------------------------
 DEFAULT_NUM_SAMPLES = 4000
-DEFAULT_GOAL_STD_RAD = 0.12            # sqrt of the diagonal of Sigma_g, per joint
+# sqrt of the diagonal of Sigma_g, per joint (rad): wider on the reaching joints 1, 2 and 4 so the goals of
+# the samples cover the workspace box around the demonstrations' goal (5-95% of y: -0.77..-0.55 m on lwr4).
+DEFAULT_GOAL_STD_RAD = (0.15, 0.15, 0.1, 0.25, 0.1, 0.1, 0.1)
 DEFAULT_STOMP_VARIANCE_RAD2 = 0.01     # `a`: variance of the smooth noise, covariance scaled to max 1
 
 # --- joint VAE (paper / joint-vae settings) ----------------------------------------------------

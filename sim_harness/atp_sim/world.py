@@ -82,11 +82,9 @@ class World:
     def jacobian(self, q) -> np.ndarray:
         """PyBullet's Jacobian of the end-effector link frame origin, (6, D) (linear; angular)."""
         self.reset(q)
-        st = p.getLinkState(self.body, self.ee_index, physicsClientId=self.client)
-        # calculateJacobian takes the point in the link's inertial (COM) frame; the link frame's
-        # origin there is -R_inertial^T @ p_inertial.
-        r_in = np.array(p.getMatrixFromQuaternion(st[3])).reshape(3, 3)
-        local = (-(r_in.T @ np.array(st[2]))).tolist()
+        # calculateJacobian's point is in the link's URDF frame (pybullet 3.2.7, checked against
+        # finite differences on the iiwa whose last link has its COM 2 cm off the frame).
+        local = [0.0, 0.0, 0.0]
         zeros = [0.0] * len(self.joint_indices)
         lin, ang = p.calculateJacobian(self.body, self.ee_index, local, list(map(float, q)), zeros, zeros,
                                        physicsClientId=self.client)

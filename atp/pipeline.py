@@ -1,0 +1,102 @@
+"""The training pipeline: demonstrations -> augmentation -> joint VAE -> evaluation -> model store."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from atp.augmentation import AugmentationConfig, augment
+from atp.demos import Demonstrations
+from atp.evaluation import (demo_latents, informative_channels, paired_grouping, raw_goal_errors,
+                            workspace_grid)
+from atp.kinematics import Robot
+from atp.model import JointVAE, ModelConfig, Normalizer
+from atp.store import write_model
+from atp.training import TrainConfig, TrainHistory, train
+
+
+@dataclass
+class FitResult:
+    model: JointVAE
+    history: TrainHistory
+    augmentation: AugmentationConfig
+    training: TrainConfig
+
+
+def build_model(robot: Robot, num_waypoints: int, goals: np.ndarray, seed: int) -> JointVAE:
+    torch.manual_seed(seed)
+    norm = Normalizer((robot.lower + robot.upper) / 2, (robot.upper - robot.lower) / 2, goals.mean(0), goals.std(0))
+    return JointVAE(ModelConfig(num_waypoints=num_waypoints, dof=robot.dof), norm)
+
+
+def fit(robot: Robot, demos: Demonstrations, augmentation: AugmentationConfig, training: TrainConfig,
+        progress=None) -> FitResult:
+    samples, goals, _ = augment(robot, demos.positions, augmentation)
+    model = build_model(robot, demos.positions.shape[1], goals, training.seed)
+    history = train(model, samples, goals, training, progress=progress)
+    return FitResult(model=model, history=history, augmentation=augmentation, training=training)
+
+
+def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
+    """The report's numbers (report.json)."""
+    lat = demo_latents(result.model, demos.positions)
+    kl = result.history.kl_continuous[-1]
+    errs = raw_goal_errors(result.model, robot, workspace_grid(), range(result.model.config.latent_discrete))
+    used = sorted(set(int(c) for c in lat["codes"]))
+    used_errs = errs[used]
+    return {
+        "demo_labels": list(demos.labels),
+        "demo_codes": [int(c) for c in lat["codes"]],
+        "demo_c_probs": np.round(lat["c_probs"], 4).tolist(),
+        "demo_z": np.round(lat["z"], 4).tolist(),
+        "paired_grouping": paired_grouping(lat["codes"]) if demos.count == 4 else None,
+        "kl_per_channel": [round(float(v), 4) for v in kl],
+        "kl_discrete": round(float(result.history.kl_discrete[-1]), 4),
+        "informative_channels": informative_channels(kl),
+        "raw_goal_error_m": {
+            "over": f"{len(workspace_grid())} goals on a grid over the workspace box, z = 0, the codes the "
+                    f"demonstrations use ({used})",
+            "median": float(np.median(used_errs)),
+            "max": float(used_errs.max()),
+            "all_codes_median": float(np.median(errs)),
+            "per_code_median": [float(v) for v in np.median(errs, axis=1)],
+        },
+        "training_seconds": round(result.history.seconds, 2),
+    }
+
+
+def _sha(paths) -> list[str]:
+    return [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths]
+
+
+def store_result(store: Path, name: str, result: FitResult, robot: Robot, demos: Demonstrations,
+                 demo_paths, report: dict, report_dir: Path | None = None) -> tuple[int, Path]:
+    """Write the model, its manifest (with metrics) and the report into a new version of `name`."""
+    extra = {
+        "training": result.training.to_dict(),
+        "augmentation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(result.augmentation).items()},
+        "demonstrations": {"files": [str(p) for p in demo_paths], "sha256": _sha(demo_paths),
+                           "labels": list(demos.labels), "count": demos.count},
+        "metrics": {k: report[k] for k in ("demo_codes", "kl_per_channel", "informative_channels",
+                                           "raw_goal_error_m", "training_seconds")},
+        "demo_codes": report["demo_codes"],
+        "demo_z": report["demo_z"],
+    }
+    files = {"report.json": json.dumps(report, indent=2).encode(),
+             "history.json": json.dumps(result.history.to_dict()).encode()}
+    dirs = {"report": report_dir} if report_dir is not None else None
+    return write_model(store, name, result.model, robot, extra, extra_files=files, extra_dirs=dirs)
+
+
+def report_to_tempdir(result: FitResult, robot: Robot, demos: Demonstrations, report: dict) -> Path:
+    from atp.report import write_pictures
+
+    out = Path(tempfile.mkdtemp(prefix="atp-report-"))
+    write_pictures(out, result, robot, demos, report)
+    return out

@@ -1,0 +1,162 @@
+"""Planning: (goal, c, z, constraints) -> decode with the VAE -> project -> time-parametrize.
+
+Batched: the service hands over all the requests that arrived together; they decode in one forward
+pass and project in one call. Pure apart from the clock used for timings.
+Shapes: goals (B, 3) m; codes (B,) int; z (B, Z).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from atp.constants import WORKSPACE_BOX_M
+from atp.errors import AtpError, InvalidArgumentError, UnreachableGoalError
+from atp.projection import Constraints, ProjectionConfig, project
+from atp.store import LoadedModel
+from atp.timing import parametrize
+
+# Goals farther than this from the workspace box are refused before planning (metres): the model
+# generalises around the demonstrations' goals, not across the room.
+WORKSPACE_MARGIN_M = 0.25
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    goal: tuple[float, float, float]
+    c: int
+    z: tuple[float, ...] | None = None
+    constraints: Constraints = field(default_factory=Constraints)
+    project: bool = True
+    duration_s: float | None = None
+    goal_tolerance_m: float | None = None
+
+
+@dataclass
+class PlanResult:
+    positions: np.ndarray            # (T, D) rad
+    velocities: np.ndarray           # (T, D) rad/s
+    time_from_start: np.ndarray      # (T,) s
+    goal_error_m: float
+    raw_goal_error_m: float
+    via_errors: list[float]
+    c: int
+    z: list[float]
+    iterations: int
+    converged: bool
+    duration_s: float
+    stretched: bool
+    timing_ms: dict
+
+
+def check_goal_in_workspace(goal: np.ndarray, margin_m: float = WORKSPACE_MARGIN_M) -> None:
+    box = np.array(WORKSPACE_BOX_M)
+    outside = np.maximum(box[:, 0] - goal, 0) + np.maximum(goal - box[:, 1], 0)
+    dist = float(np.linalg.norm(outside))
+    if dist > margin_m:
+        raise UnreachableGoalError(
+            f"goal {np.round(goal, 4).tolist()} is {dist:.3f} m outside the workspace box {list(WORKSPACE_BOX_M)} "
+            f"(allowed margin {margin_m} m)", best_distance_m=None, field="goal")
+
+
+class Planner:
+    """Plans with one loaded model."""
+
+    def __init__(self, loaded: LoadedModel):
+        self.loaded = loaded
+        self.model = loaded.model
+        self.robot = loaded.robot
+        self.k = self.model.config.latent_discrete
+        self.z_dim = self.model.config.latent_continuous
+
+    def validate(self, req: PlanRequest) -> None:
+        goal = np.asarray(req.goal, dtype=np.float64)
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise InvalidArgumentError("goal must be 3 finite numbers (m)", field="goal")
+        if not (isinstance(req.c, (int, np.integer)) and 0 <= req.c < self.k):
+            raise InvalidArgumentError(f"c must be an integer in 0..{self.k - 1}, got {req.c!r}", field="c")
+        if req.z is not None:
+            z = np.asarray(req.z, dtype=np.float64)
+            if z.shape != (self.z_dim,) or not np.all(np.isfinite(z)):
+                raise InvalidArgumentError(f"z must be {self.z_dim} finite numbers", field="z")
+        start = req.constraints.start
+        if start is not None:
+            s = np.asarray(start, dtype=np.float64)
+            if s.shape != (self.robot.dof,) or not np.all(np.isfinite(s)):
+                raise InvalidArgumentError(f"start must be {self.robot.dof} finite joint values (rad)",
+                                           field="constraints.start")
+            if not self.robot.within_limits(s):
+                raise InvalidArgumentError("start is outside the joint limits", field="constraints.start")
+        check_goal_in_workspace(goal)
+
+    def plan_batch(self, requests: list[PlanRequest]) -> list[PlanResult | AtpError]:
+        """Plan every request; an item that fails is returned as its error, the others are unaffected."""
+        out: list[PlanResult | AtpError | None] = [None] * len(requests)
+        ok = []
+        for i, r in enumerate(requests):
+            try:
+                self.validate(r)
+                ok.append(i)
+            except AtpError as e:
+                out[i] = e
+        if not ok:
+            return out  # type: ignore[return-value]
+        t0 = time.perf_counter()
+        goals = np.array([requests[i].goal for i in ok], dtype=np.float64)
+        codes = torch.tensor([int(requests[i].c) for i in ok])
+        z = np.array([requests[i].z if requests[i].z is not None else [0.0] * self.z_dim for i in ok],
+                     dtype=np.float64)
+        with torch.no_grad():
+            xi = self.model.decode(torch.as_tensor(goals, dtype=torch.float32),
+                                   torch.nn.functional.one_hot(codes, self.k).float(),
+                                   torch.as_tensor(z, dtype=torch.float32)).double().numpy()
+        t1 = time.perf_counter()
+        raw_err = np.linalg.norm(self.robot.fk(xi[:, -1]) - goals, axis=1)
+        proj_idx = [j for j, i in enumerate(ok) if requests[i].project]
+        projected = {}
+        if proj_idx:
+            # Requests with their own goal tolerance are grouped by tolerance.
+            by_tol: dict[float | None, list[int]] = {}
+            for j in proj_idx:
+                by_tol.setdefault(requests[ok[j]].goal_tolerance_m, []).append(j)
+            for tol, js in by_tol.items():
+                cfg = ProjectionConfig() if tol is None else ProjectionConfig(goal_tolerance_m=tol)
+                res = project(self.robot, xi[js], goals[js], [requests[ok[j]].constraints for j in js], cfg)
+                projected.update(zip(js, res))
+        t2 = time.perf_counter()
+        for j, i in enumerate(ok):
+            req = requests[i]
+            if j in projected:
+                pr = projected[j]
+                if pr.error is not None:
+                    out[i] = pr.error
+                    continue
+                positions, goal_err, iters, conv, via = pr.positions, pr.goal_error_m, pr.iterations, pr.converged, pr.via_errors
+            else:
+                positions, goal_err, iters, conv, via = xi[j], float(raw_err[j]), 0, False, []
+            try:
+                timing = parametrize(positions, self.robot.velocity_limits, req.duration_s)
+            except AtpError as e:
+                out[i] = e
+                continue
+            out[i] = PlanResult(
+                positions=positions, velocities=timing.velocities, time_from_start=timing.time_from_start,
+                goal_error_m=float(goal_err), raw_goal_error_m=float(raw_err[j]), via_errors=via,
+                c=int(req.c), z=z[j].tolist(), iterations=iters, converged=conv, duration_s=timing.duration_s,
+                stretched=timing.stretched,
+                timing_ms={"decode": (t1 - t0) * 1000 / len(ok), "project": (t2 - t1) * 1000 / len(ok)})
+        return out  # type: ignore[return-value]
+
+    def encode(self, positions: np.ndarray) -> dict:
+        """positions (T, D) rad -> c, c_probs, z, predicted goal."""
+        t = self.model.config.num_waypoints
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.shape != (t, self.robot.dof) or not np.all(np.isfinite(positions)):
+            raise InvalidArgumentError(f"trajectory must be {t} waypoints of {self.robot.dof} finite joint values",
+                                       field="positions")
+        probs, z, goal = self.model.encode(torch.as_tensor(positions[None], dtype=torch.float32))
+        return {"c": int(probs[0].argmax()), "c_probs": probs[0].tolist(), "z": z[0].tolist(),
+                "predicted_goal": goal[0].tolist()}

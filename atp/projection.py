@@ -1,0 +1,348 @@
+"""Projection of decoded trajectories onto the constraint set: CHOMP-style covariant updates.
+
+Every constraint here is a linear functional of one waypoint once linearised: "at waypoint t, w . dq_t
+= r" (the goal: three rows of the end-effector Jacobian at t = T-1; a held orientation: the angular
+rows; a joint-space via point: unit rows; an end-effector via point: the Jacobian at its waypoint; an
+active joint limit: a unit row pinning that joint at that waypoint to the bound). One update is the
+smallest change in the M-norm (the paper's metric, start held fixed) that satisfies all of them:
+
+    dxi = A^-1 C^T (C A^-1 C^T)^-1 r,      A = K (x) I_D,  K = M without its fixed start row/column
+
+so every correction is a combination of columns of K^-1, smooth "tents" over the whole trajectory,
+never a change of single waypoints. With the goal alone this is the paper's update
+xi <- xi + alpha M^-1 [0, ..., 0, J^+ dx] with the step alpha that moves q_T by exactly J^+ dx.
+Iterated (Gauss-Newton) until the goal is within tolerance.
+
+Shapes: xi (B, T, D) rad; goal (B, 3) m; start (B, D) rad.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from atp.constants import (GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD, VIA_JOINT_TOLERANCE_RAD,
+                           VIA_POINT_TOLERANCE_M)
+from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
+from atp.ik import orientation_error
+from atp.kinematics import Robot
+from atp.metric import chomp_metric
+
+PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (m or rad)
+ORIENTATION_TOLERANCE_RAD = 1e-3
+DEFAULT_MAX_ITERATIONS = 30
+MAX_STEP_RAD = 0.2                  # largest joint change of one general-path iteration
+
+
+@dataclass(frozen=True)
+class ViaPoint:
+    """A via point at waypoint `index` (or phase in [0, 1], rounded to the nearest waypoint).
+
+    Exactly one of joints (D,) rad or position (3,) m; tolerance in rad or m."""
+
+    index: int | None = None
+    phase: float | None = None
+    joints: tuple[float, ...] | None = None
+    position: tuple[float, float, float] | None = None
+    tolerance: float | None = None
+
+    def waypoint(self, num_waypoints: int) -> int:
+        if (self.index is None) == (self.phase is None):
+            raise InvalidArgumentError("a via point needs exactly one of index or phase", field="via_points")
+        if self.index is not None:
+            if not 0 < self.index < num_waypoints:
+                raise InvalidArgumentError(f"via point index {self.index} outside 1..{num_waypoints - 1}",
+                                           field="via_points.index")
+            return int(self.index)
+        if not 0.0 <= self.phase <= 1.0:
+            raise InvalidArgumentError(f"via point phase {self.phase} outside [0, 1]", field="via_points.phase")
+        return max(1, int(round(self.phase * (num_waypoints - 1))))
+
+    @property
+    def kind(self) -> str:
+        if (self.joints is None) == (self.position is None):
+            raise InvalidArgumentError("a via point needs exactly one of joints or position", field="via_points")
+        return "joints" if self.joints is not None else "position"
+
+    def tol(self) -> float:
+        if self.tolerance is not None:
+            return float(self.tolerance)
+        return VIA_JOINT_TOLERANCE_RAD if self.kind == "joints" else VIA_POINT_TOLERANCE_M
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """What one trajectory must satisfy besides its goal. start: (D,) rad or None (keep the decoded start)."""
+
+    start: tuple[float, ...] | None = None
+    via_points: tuple[ViaPoint, ...] = ()
+    joint_limits: bool = True
+    hold_orientation: bool = False
+
+
+@dataclass(frozen=True)
+class ProjectionConfig:
+    goal_tolerance_m: float = GOAL_TOLERANCE_M
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
+    joint_limit_margin_rad: float = JOINT_LIMIT_MARGIN_RAD
+
+    def __post_init__(self):
+        if not self.goal_tolerance_m > 0:
+            raise InvalidArgumentError("goal_tolerance_m must be > 0", field="goal_tolerance_m")
+        if self.max_iterations < 1:
+            raise InvalidArgumentError("max_iterations must be >= 1", field="max_iterations")
+
+
+@dataclass
+class ProjectionResult:
+    """One projected trajectory. positions (T, D) rad; errors in m (goal, position via points) or rad."""
+
+    positions: np.ndarray
+    goal_error_m: float
+    raw_goal_error_m: float
+    via_errors: list[float] = field(default_factory=list)
+    raw_via_errors: list[float] = field(default_factory=list)
+    iterations: int = 0
+    converged: bool = False
+    limits_ok: bool = True
+    seconds: float = 0.0
+    error: Exception | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.converged and self.error is None
+
+
+@lru_cache(maxsize=8)
+def _k_inverse(num_waypoints: int) -> np.ndarray:
+    """K^-1 (T, T), zero in the fixed start row/column: the covariant update's smoothing kernel."""
+    m = chomp_metric(num_waypoints)
+    kinv = np.zeros_like(m)
+    kinv[1:, 1:] = np.linalg.inv(m[1:, 1:])
+    kinv.setflags(write=False)
+    return kinv
+
+
+def start_shape(num_waypoints: int) -> np.ndarray:
+    """How a change of the start spreads: 1 at t = 0, falling linearly to 0 at the goal. (T,)."""
+    return np.linspace(1.0, 0.0, num_waypoints)
+
+
+def apply_start(xi: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Move the start of xi (B, T, D) to start (B, D), spreading the change smoothly; the goal stays."""
+    shape = start_shape(xi.shape[1])
+    return xi + shape[None, :, None] * (start - xi[:, 0])[:, None, :]
+
+
+def _solve_rows(kinv: np.ndarray, rows_t: np.ndarray, rows_w: np.ndarray, resid: np.ndarray) -> np.ndarray:
+    """Smallest-M-norm change meeting rows (t_a, w_a) . dxi = r_a. rows_t (R,), rows_w (R, D), resid (R,)
+    -> dxi (T, D)."""
+    gram = kinv[np.ix_(rows_t, rows_t)] * (rows_w @ rows_w.T)
+    gram[np.diag_indices_from(gram)] += PSEUDO_INVERSE_DAMPING**2
+    lam = np.linalg.solve(gram, resid)
+    return kinv[:, rows_t] @ (lam[:, None] * rows_w)
+
+
+def _limit_rows(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: float):
+    """Waypoints at or past a limit (less the margin): (t, d, residual to the bound), start excluded."""
+    lo, hi = lower + margin, upper - margin
+    below = xi[1:] < lo + 1e-12
+    above = xi[1:] > hi - 1e-12
+    t_lo, d_lo = np.nonzero(below)
+    t_hi, d_hi = np.nonzero(above)
+    t = np.concatenate([t_lo, t_hi]) + 1
+    d = np.concatenate([d_lo, d_hi])
+    r = np.concatenate([lo[d_lo] - xi[t_lo + 1, d_lo], hi[d_hi] - xi[t_hi + 1, d_hi]])
+    return t, d, r
+
+
+def _violation(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    return float(max(0.0, (lower - xi).max(), (xi - upper).max()))
+
+
+def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints, cfg: ProjectionConfig,
+                     vias: list[tuple[int, str, np.ndarray, float]]) -> tuple[np.ndarray, int, bool, list[float]]:
+    """Projection of one trajectory (T, D) with every kind of constraint. Returns (xi, iterations,
+    converged, via errors)."""
+    t_count, dof = xi.shape
+    kinv = _k_inverse(t_count)
+    target_rot = robot.fk_pose(xi[-1])[:3, :3] if cons.hold_orientation else None
+    eye = np.eye(dof)
+    best, best_err = xi.copy(), np.inf
+    via_err = []
+    for it in range(cfg.max_iterations + 1):
+        pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
+        poses, jacs = robot.fk_and_jacobian(xi[pts])
+        at = {t: (poses[i], jacs[i]) for i, t in enumerate(pts)}
+        pose_t, jac_t = at[t_count - 1]
+        dx = goal - pose_t[:3, 3]
+        goal_err = float(np.linalg.norm(dx))
+        rows_t, rows_w, resid = [np.full(3, t_count - 1)], [jac_t[:3]], [dx]
+        ok = goal_err < cfg.goal_tolerance_m
+        if target_rot is not None:
+            dr = orientation_error(pose_t[:3, :3], target_rot)
+            rows_t.append(np.full(3, t_count - 1))
+            rows_w.append(jac_t[3:])
+            resid.append(dr)
+            ok &= bool(np.linalg.norm(dr) < ORIENTATION_TOLERANCE_RAD)
+        via_err = []
+        for t, kind, target, tol in vias:
+            if kind == "joints":
+                e = target - xi[t]
+                rows_t.append(np.full(dof, t))
+                rows_w.append(eye)
+                via_err.append(float(np.abs(e).max()))
+            else:
+                e = target - at[t][0][:3, 3]
+                rows_t.append(np.full(3, t))
+                rows_w.append(at[t][1][:3])
+                via_err.append(float(np.linalg.norm(e)))
+            resid.append(e)
+            ok &= via_err[-1] < tol
+        if cons.joint_limits:
+            lt, ld, lr = _limit_rows(xi, robot.lower, robot.upper, cfg.joint_limit_margin_rad)
+            ok &= _violation(xi, robot.lower, robot.upper) == 0.0
+            rows_t.append(lt)
+            rows_w.append(eye[ld])
+            resid.append(lr)
+        score = goal_err + sum(via_err)
+        if score < best_err and (not cons.joint_limits or _violation(xi, robot.lower, robot.upper) == 0.0):
+            best, best_err = xi.copy(), score
+        if ok:
+            return xi, it, True, via_err
+        if it == cfg.max_iterations:
+            break
+        step = _solve_rows(kinv, np.concatenate(rows_t), np.concatenate(rows_w), np.concatenate(resid))
+        # A trust region: far from the constraints, a full Gauss-Newton step overshoots.
+        biggest = np.abs(step).max()
+        if biggest > MAX_STEP_RAD:
+            step *= MAX_STEP_RAD / biggest
+        xi = xi + step
+    return best, cfg.max_iterations, False, via_err
+
+
+def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: ProjectionConfig,
+                        active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Goal-only covariant projection of the whole batch at once (the common case).
+
+    xi (B, T, D), goal (B, 3). Items leave the loop once within tolerance. Returns (xi, iterations (B,),
+    needs_general (B,) bool: items that touched a joint limit and must be redone with limits active).
+    """
+    b, t_count, dof = xi.shape
+    ramp = _k_inverse(t_count)[:, -1]
+    ramp = ramp / ramp[-1]        # alpha such that q_T moves by exactly the J^+ step
+    iters = np.zeros(b, dtype=int)
+    todo = np.nonzero(active)[0]
+    lam2 = PSEUDO_INVERSE_DAMPING**2
+    for _ in range(cfg.max_iterations):
+        if len(todo) == 0:
+            break
+        poses, jacs = robot.fk_and_jacobian(xi[todo, -1])
+        dx = goal[todo] - poses[:, :3, 3]
+        err = np.linalg.norm(dx, axis=1)
+        moving = err >= cfg.goal_tolerance_m
+        todo, dx, jp = todo[moving], dx[moving], jacs[moving, :3]
+        if len(todo) == 0:
+            break
+        jjt = jp @ np.swapaxes(jp, 1, 2)
+        jjt[:, [0, 1, 2], [0, 1, 2]] += lam2
+        dq = np.einsum("bji,bj->bi", jp, np.linalg.solve(jjt, dx[..., None])[..., 0])
+        xi[todo] += ramp[None, :, None] * dq[:, None, :]
+        iters[todo] += 1
+    return xi, iters
+
+
+def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Constraints] | Constraints | None = None,
+            config: ProjectionConfig | None = None) -> list[ProjectionResult]:
+    """Project a batch of decoded trajectories xi (B, T, D) onto their goals (B, 3) and constraints.
+
+    Never raises for one item's failure: an item that cannot be met carries `error`
+    (UnreachableGoalError or InfeasibleConstraintsError with the best distance achieved).
+    """
+    t0 = time.perf_counter()
+    cfg = config or ProjectionConfig()
+    xi = np.array(xi, dtype=np.float64)
+    goal = np.asarray(goal, dtype=np.float64)
+    if xi.ndim != 3 or xi.shape[2] != robot.dof:
+        raise InvalidArgumentError(f"xi: expected (B, T, {robot.dof}), got {xi.shape}", field="xi")
+    b, t_count, _ = xi.shape
+    if goal.shape != (b, 3):
+        raise InvalidArgumentError(f"goal: expected ({b}, 3), got {goal.shape}", field="goal")
+    if constraints is None or isinstance(constraints, Constraints):
+        constraints = [constraints or Constraints()] * b
+    if len(constraints) != b:
+        raise InvalidArgumentError(f"constraints: expected {b}, got {len(constraints)}", field="constraints")
+
+    raw_goal_err = np.linalg.norm(robot.fk(xi[:, -1]) - goal, axis=1)
+    starts = [c.start for c in constraints]
+    has_start = np.array([s is not None for s in starts])
+    if has_start.any():
+        s = np.array([s if s is not None else xi[i, 0] for i, s in enumerate(starts)], dtype=np.float64)
+        xi = apply_start(xi, s)
+
+    vias = []
+    for c in constraints:
+        item = []
+        for v in c.via_points:
+            target = np.asarray(v.joints if v.kind == "joints" else v.position, dtype=np.float64)
+            item.append((v.waypoint(t_count), v.kind, target, v.tol()))
+        vias.append(item)
+    raw_via = [[_via_error(robot, xi[i], v) for v in vias[i]] for i in range(b)]
+
+    simple = np.array([not vias[i] and not constraints[i].hold_orientation for i in range(b)])
+    original = xi.copy()
+    xi, iters = _project_goal_batch(robot, xi, goal, cfg, simple)
+    converged = np.zeros(b, dtype=bool)
+    via_errs: list[list[float]] = [[] for _ in range(b)]
+    goal_err = np.linalg.norm(robot.fk(xi[:, -1]) - goal, axis=1)
+    for i in range(b):
+        limits_needed = constraints[i].joint_limits and _violation(xi[i], robot.lower, robot.upper) > 0
+        if simple[i] and not limits_needed:
+            converged[i] = goal_err[i] < cfg.goal_tolerance_m
+            continue
+        # The general path starts again from the decoded trajectory (with its start applied) so that
+        # the limits shape the whole correction, not a patch on top of the goal-only one.
+        out, it, conv, verr = _project_general(robot, original[i], goal[i], constraints[i], cfg, vias[i])
+        xi[i], iters[i], converged[i], via_errs[i] = out, it, conv, verr
+    goal_err = np.linalg.norm(robot.fk(xi[:, -1]) - goal, axis=1)
+    seconds = (time.perf_counter() - t0) / max(b, 1)
+
+    results = []
+    for i in range(b):
+        limits_ok = _violation(xi[i], robot.lower, robot.upper) == 0.0
+        err = None
+        if not converged[i]:
+            extra = bool(vias[i]) or has_start[i] or constraints[i].hold_orientation
+            if extra:
+                err = InfeasibleConstraintsError(
+                    f"constraints cannot all be met: goal error {goal_err[i] * 1000:.3f} mm, via point errors "
+                    f"{[round(e, 6) for e in via_errs[i]]} after {iters[i]} iterations",
+                    best_distance_m=float(goal_err[i]))
+            else:
+                err = UnreachableGoalError(
+                    f"goal not reached: best distance {goal_err[i] * 1000:.3f} mm after {iters[i]} iterations "
+                    f"(tolerance {cfg.goal_tolerance_m * 1000:.3f} mm)", best_distance_m=float(goal_err[i]))
+        results.append(ProjectionResult(
+            positions=xi[i], goal_error_m=float(goal_err[i]), raw_goal_error_m=float(raw_goal_err[i]),
+            via_errors=via_errs[i], raw_via_errors=raw_via[i], iterations=int(iters[i]),
+            converged=bool(converged[i]), limits_ok=limits_ok, seconds=seconds, error=err))
+    return results
+
+
+def _via_error(robot: Robot, xi: np.ndarray, via) -> float:
+    t, kind, target, _ = via
+    if kind == "joints":
+        return float(np.abs(target - xi[t]).max())
+    return float(np.linalg.norm(target - robot.fk(xi[t])))
+
+
+def project_one(robot: Robot, xi: np.ndarray, goal, constraints: Constraints | None = None,
+                config: ProjectionConfig | None = None) -> ProjectionResult:
+    """Project one trajectory (T, D); raises the item's error if it cannot be met."""
+    res = project(robot, np.asarray(xi)[None], np.asarray(goal, dtype=np.float64)[None], constraints, config)[0]
+    if res.error is not None:
+        raise res.error
+    return res

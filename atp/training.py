@@ -1,0 +1,161 @@
+"""Training the goal-conditioned joint VAE: the paper's objective (eq. 5-6) with Dupont's
+capacity-controlled KL terms.
+
+    loss = -log p(xi | z, c, x_g)                      Gaussian, std `recon_std` in normalised units
+         + gamma |KL(q(z|xi) || N(0, I)) - C_z(t)|
+         + gamma |KL(q(c|xi) || U(K))    - C_c(t)|
+         - log q(x_g | xi)                             Gaussian, unit std in normalised units
+
+C(t) rises linearly from 0 to its maximum (Dupont's schedule), each capacity on its own ramp.
+Shapes: samples (S, T, D) rad, goals (S, 3) m.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from atp.constants import CAPACITY_DISCRETE_MAX_NATS, PAPER_BATCH, PAPER_EPOCHS
+from atp.errors import InvalidArgumentError
+from atp.model import EPS, JointVAE
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = PAPER_EPOCHS
+    batch_size: int = PAPER_BATCH
+    learning_rate: float = 1e-3
+    gamma: float = 30.0
+    capacity_continuous_max_nats: float = 5.0
+    capacity_discrete_max_nats: float = CAPACITY_DISCRETE_MAX_NATS
+    capacity_ramp_fraction: float = 0.5           # C_z reaches its maximum after this fraction of steps
+    capacity_discrete_ramp_fraction: float | None = None   # C_c's; None: the same as C_z's
+    capacity_continuous_delay_fraction: float = 0.0      # C_z stays 0 for this fraction of steps first
+    recon_std: float = 0.01            # normalised joint units (1 = half the joint range)
+    goal_regression_weight: float = 1.0
+    seed: int = 0
+    threads: int = 1                   # measured: 1 thread is faster than 2 for these layer sizes
+
+    def __post_init__(self):
+        if self.epochs < 1 or self.batch_size < 1:
+            raise InvalidArgumentError("epochs and batch_size must be at least 1", field="train")
+        if not 0 < self.capacity_ramp_fraction <= 1:
+            raise InvalidArgumentError("capacity_ramp_fraction must be in (0, 1]", field="capacity_ramp_fraction")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainHistory:
+    """Per epoch: mean loss, KL of each continuous channel (nats), KL of c (nats), recon loss."""
+
+    loss: list[float] = field(default_factory=list)
+    recon: list[float] = field(default_factory=list)
+    kl_continuous: list[list[float]] = field(default_factory=list)
+    kl_discrete: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def kl_continuous_per_channel(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, exp(logvar)) || N(0, 1)) per channel, averaged over the batch. (B, Z) -> (Z,)."""
+    return 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).mean(dim=0)
+
+
+def kl_discrete(probs: torch.Tensor) -> torch.Tensor:
+    """KL(q(c|xi) || uniform) averaged over the batch. (B, K) -> ()."""
+    k = probs.shape[1]
+    return (probs * torch.log(probs * k + EPS)).sum(dim=1).mean()
+
+
+def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None) -> TrainHistory:
+    """Train `model` in place. progress(epoch, epochs, stats dict) is called once per epoch."""
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    # Denormal floats in small gradients slow the matrix products by ~10%; flushing them changes
+    # nothing measurable in the result.
+    torch.set_flush_denormal(True)
+    try:
+        return _train(model, samples, goals, config, progress, gen)
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(prev_threads)
+
+
+def _train(model, samples, goals, config, progress, gen) -> TrainHistory:
+    norm = model.normalizer
+    with torch.no_grad():
+        x_all = norm.joints(torch.as_tensor(samples, dtype=torch.float32)).reshape(len(samples), -1)
+        g_all = norm.goal(torch.as_tensor(goals, dtype=torch.float32))
+    n = x_all.shape[0]
+    steps_per_epoch = math.ceil(n / config.batch_size)
+    total_steps = steps_per_epoch * config.epochs
+    ramp_z = max(1, int(config.capacity_ramp_fraction * total_steps))
+    delay_z = int(config.capacity_continuous_delay_fraction * total_steps)
+    ramp_c_frac = config.capacity_discrete_ramp_fraction
+    ramp_c = max(1, int((config.capacity_ramp_fraction if ramp_c_frac is None else ramp_c_frac) * total_steps))
+    recon_scale = 0.5 / config.recon_std**2
+    opt = torch.optim.Adam(model.parameters(), lr=config.learning_rate, fused=True)
+    history = TrainHistory()
+    z_dim, k_dim = model.config.latent_continuous, model.config.latent_discrete
+    inv_temperature = 1.0 / model.config.temperature
+    log_k = math.log(k_dim)
+    bs = config.batch_size
+    step = 0
+    t0 = time.perf_counter()
+    model.train()
+    for epoch in range(config.epochs):
+        # One permutation and one draw of all the epoch's noise; batches are then contiguous slices
+        # (per-op overhead, not arithmetic, dominates a step of these small layers).
+        perm = torch.randperm(n, generator=gen)
+        x_ep, g_ep = x_all[perm], g_all[perm]
+        eps_ep = torch.randn((n, z_dim), generator=gen)
+        u = torch.rand((n, k_dim), generator=gen)
+        gumbel_ep = -torch.log(-torch.log(u + EPS) + EPS)
+        logs = []
+        for b in range(steps_per_epoch):
+            sl = slice(b * bs, (b + 1) * bs)
+            x, g = x_ep[sl], g_ep[sl]
+            cap_z = min(1.0, max(0, step - delay_z) / ramp_z) * config.capacity_continuous_max_nats
+            cap_c = min(1.0, step / ramp_c) * config.capacity_discrete_max_nats
+
+            mu, logvar, logits, goal_pred = model.encode_normalized(x)
+            std = torch.exp(0.5 * logvar)
+            z = mu + eps_ep[sl] * std
+            log_probs = F.log_softmax(logits, dim=1)
+            c = F.softmax((logits + gumbel_ep[sl]) * inv_temperature, dim=1)
+            x_hat = model.decode_normalized(z, c, g)
+
+            recon = recon_scale * (x_hat - x).pow(2).sum(dim=1).mean()
+            kl_z = 0.5 * (mu * mu + std * std - 1.0 - logvar).mean(dim=0)        # (Z,)
+            kl_c = (log_probs.exp() * log_probs).sum(dim=1).mean() + log_k       # KL(q(c|xi) || U(K))
+            goal_nll = 0.5 * (goal_pred - g).pow(2).sum(dim=1).mean()
+            loss = (recon + config.gamma * (kl_z.sum() - cap_z).abs() + config.gamma * (kl_c - cap_c).abs()
+                    + config.goal_regression_weight * goal_nll)
+
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            logs.append(torch.cat([torch.stack([loss, recon, kl_c]), kl_z]).detach())
+        mean = torch.stack(logs).mean(dim=0).tolist()
+        history.loss.append(mean[0])
+        history.recon.append(mean[1])
+        history.kl_discrete.append(mean[2])
+        history.kl_continuous.append(mean[3:])
+        if progress is not None:
+            progress(epoch + 1, config.epochs, {"loss": mean[0], "recon": mean[1], "kl_c": mean[2],
+                                                "kl_z": history.kl_continuous[-1]})
+    model.eval()
+    history.seconds = time.perf_counter() - t0
+    return history
