@@ -55,7 +55,7 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
         "demo_codes": [int(c) for c in lat["codes"]],
         "demo_c_probs": np.round(lat["c_probs"], 4).tolist(),
         "demo_z": np.round(lat["z"], 4).tolist(),
-        "paired_grouping": paired_grouping(lat["codes"]) if demos.count == 4 else None,
+        "paired_grouping": bool(paired_grouping(lat["codes"])) if demos.count == 4 else None,
         "kl_per_channel": [round(float(v), 4) for v in kl],
         "kl_discrete": round(float(result.history.kl_discrete[-1]), 4),
         "informative_channels": informative_channels(kl),

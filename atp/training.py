@@ -36,7 +36,7 @@ class TrainConfig:
     capacity_ramp_fraction: float = 0.5           # C_z reaches its maximum after this fraction of steps
     capacity_discrete_ramp_fraction: float | None = None   # C_c's; None: the same as C_z's
     capacity_continuous_delay_fraction: float = 0.0      # C_z stays 0 for this fraction of steps first
-    recon_std: float = 0.01            # normalised joint units (1 = half the joint range)
+    recon_std: float = 0.03            # normalised joint units (1 = half the joint range)
     goal_regression_weight: float = 1.0
     seed: int = 0
     threads: int = 1                   # measured: 1 thread is faster than 2 for these layer sizes

@@ -1,0 +1,1 @@
+"""atp_client: the thin client for the atp planning service. Imports no torch."""

@@ -1,0 +1,1 @@
+"""atp_service: the long-running Zenoh planning service (atp-service)."""
