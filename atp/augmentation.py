@@ -65,14 +65,16 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tupl
     rng = np.random.default_rng(config.seed)
     goal_std = np.broadcast_to(np.asarray(config.goal_std_rad, dtype=np.float64), (d,))
     out = np.empty((config.num_samples, t, d))
-    which = np.empty(config.num_samples, dtype=np.int64)
+    # The demonstration of each sample is drawn once (U(m)); a sample outside the limits redraws
+    # only its noise, so the mixture weights stay uniform.
+    which = rng.integers(0, n, size=config.num_samples)
     todo = np.arange(config.num_samples)
     for _ in range(MAX_REDRAW_ROUNDS):
         k = len(todo)
-        idx = rng.integers(0, n, size=k)
-        cand = demos[idx] + smooth_noise(rng, k, t, d, config.stomp_variance_rad2) + goal_perturbations(rng, k, t, goal_std)
+        cand = (demos[which[todo]] + smooth_noise(rng, k, t, d, config.stomp_variance_rad2)
+                + goal_perturbations(rng, k, t, goal_std))
         ok = np.all(robot.within_limits(cand), axis=1)
-        out[todo[ok]], which[todo[ok]] = cand[ok], idx[ok]
+        out[todo[ok]] = cand[ok]
         todo = todo[~ok]
         if len(todo) == 0:
             break

@@ -78,6 +78,22 @@ class CompiledChain:
         return t @ self.tail, origins, world_axes
 
 
+def _jacobian_from_frames(pose: np.ndarray, origins: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Geometric Jacobian (B, 6, D) of revolute joints: linear a_i x (p_ee - o_i), angular a_i.
+    pose (B, 4, 4), origins (B, D, 3), axes (B, D, 3). (np.cross costs ~15 us of overhead per call.)"""
+    r = pose[:, None, :3, 3] - origins
+    jac = np.empty((pose.shape[0], 6, origins.shape[1]))
+    ax, ay, az = axes[..., 0], axes[..., 1], axes[..., 2]
+    rx, ry, rz = r[..., 0], r[..., 1], r[..., 2]
+    jac[:, 0] = ay * rz - az * ry
+    jac[:, 1] = az * rx - ax * rz
+    jac[:, 2] = ax * ry - ay * rx
+    jac[:, 3] = ax
+    jac[:, 4] = ay
+    jac[:, 5] = az
+    return jac
+
+
 @dataclass(frozen=True)
 class Robot:
     """A robot arm: joints in order, limits, home posture, and its kinematics.
@@ -124,16 +140,14 @@ class Robot:
         """q (..., D) -> geometric Jacobian (..., 6, D) of the end-effector frame origin, base frame."""
         q2, _ = self._as_batch(q)
         pose, origins, axes = self.chain.frames(q2)
-        lin = np.cross(axes, pose[:, None, :3, 3] - origins)  # (B, D, 3)
-        jac = np.concatenate([lin, axes], axis=2).transpose(0, 2, 1)
+        jac = _jacobian_from_frames(pose, origins, axes)
         return jac.reshape(np.shape(q)[:-1] + (6, self.dof))
 
     def fk_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
         """q (B, D) -> (pose (B, 4, 4), jacobian (B, 6, D)) from one pass over the chain."""
         q2, _ = self._as_batch(q)
         pose, origins, axes = self.chain.frames(q2)
-        lin = np.cross(axes, pose[:, None, :3, 3] - origins)
-        return pose, np.concatenate([lin, axes], axis=2).transpose(0, 2, 1)
+        return pose, _jacobian_from_frames(pose, origins, axes)
 
     def within_limits(self, q, slack: float = 0.0) -> np.ndarray:
         """q (..., D) -> (...) bool, all joints within [lower - slack, upper + slack]."""

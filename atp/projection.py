@@ -34,6 +34,10 @@ from atp.metric import chomp_metric
 PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (m or rad)
 ORIENTATION_TOLERANCE_RAD = 1e-3
 DEFAULT_MAX_ITERATIONS = 30
+# Once below the tolerance, iterate on to this fraction of it: Gauss-Newton converges quadratically,
+# so the one or two extra iterations (~50 us each) take the error from ~1e-5 m to ~1e-14 m, as
+# precise as a general constrained optimizer gets.
+REFINE_FACTOR = 1e-8
 MAX_STEP_RAD = 0.2                  # largest joint change of one general-path iteration
 
 
@@ -147,16 +151,25 @@ def _solve_rows(kinv: np.ndarray, rows_t: np.ndarray, rows_w: np.ndarray, resid:
 
 
 def _limit_rows(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: float):
-    """Waypoints at or past a limit (less the margin): (t, d, residual to the bound), start excluded."""
+    """Rows that push each limit violation back inside: for every run of consecutive waypoints past a
+    limit (less the margin) of one joint, its worst waypoint is pinned at the bound. The covariant
+    update then lowers the whole hump as one smooth tent rather than flattening it into a plateau;
+    the next iteration catches any neighbour still outside. -> (t (R,), d (R,), residual (R,))."""
     lo, hi = lower + margin, upper - margin
-    below = xi[1:] < lo + 1e-12
-    above = xi[1:] > hi - 1e-12
-    t_lo, d_lo = np.nonzero(below)
-    t_hi, d_hi = np.nonzero(above)
-    t = np.concatenate([t_lo, t_hi]) + 1
-    d = np.concatenate([d_lo, d_hi])
-    r = np.concatenate([lo[d_lo] - xi[t_lo + 1, d_lo], hi[d_hi] - xi[t_hi + 1, d_hi]])
-    return t, d, r
+    rows_t, rows_d, rows_r = [], [], []
+    for bound, excess in ((hi, xi[1:] - hi), (lo, lo - xi[1:])):
+        outside = excess > 0
+        if not outside.any():
+            continue
+        for d in np.nonzero(outside.any(axis=0))[0]:
+            col = outside[:, d]
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], col.astype(np.int8), [0]])))
+            for start, stop in zip(edges[::2], edges[1::2]):
+                t = start + int(np.argmax(excess[start:stop, d]))
+                rows_t.append(t + 1)
+                rows_d.append(d)
+                rows_r.append(bound[d] - xi[t + 1, d])
+    return np.array(rows_t, dtype=int), np.array(rows_d, dtype=int), np.array(rows_r, dtype=np.float64)
 
 
 def _violation(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -225,34 +238,46 @@ def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Const
 
 
 def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: ProjectionConfig,
-                        active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Goal-only covariant projection of the whole batch at once (the common case).
+                        active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Goal-only covariant projection of the active items of the batch at once (the common case).
 
-    xi (B, T, D), goal (B, 3). Items leave the loop once within tolerance. Returns (xi, iterations (B,),
-    needs_general (B,) bool: items that touched a joint limit and must be redone with limits active).
+    xi (B, T, D) is updated in place; goal (B, 3). An item leaves the loop once its error is below
+    the refinement target. Returns (xi, iterations (B,), raw goal error (B,), final goal error (B,));
+    the errors of inactive items are NaN.
     """
     b, t_count, dof = xi.shape
     ramp = _k_inverse(t_count)[:, -1]
     ramp = ramp / ramp[-1]        # alpha such that q_T moves by exactly the J^+ step
     iters = np.zeros(b, dtype=int)
+    raw = np.full(b, np.nan)
+    final = np.full(b, np.nan)
     todo = np.nonzero(active)[0]
     lam2 = PSEUDO_INVERSE_DAMPING**2
-    for _ in range(cfg.max_iterations):
+    target = cfg.goal_tolerance_m * REFINE_FACTOR
+    for it in range(cfg.max_iterations + 1):
         if len(todo) == 0:
             break
         poses, jacs = robot.fk_and_jacobian(xi[todo, -1])
         dx = goal[todo] - poses[:, :3, 3]
-        err = np.linalg.norm(dx, axis=1)
-        moving = err >= cfg.goal_tolerance_m
-        todo, dx, jp = todo[moving], dx[moving], jacs[moving, :3]
-        if len(todo) == 0:
+        err = np.sqrt(np.einsum("bi,bi->b", dx, dx))
+        if it == 0:
+            raw[todo] = err
+        final[todo] = err
+        moving = err >= target
+        if it == cfg.max_iterations or not moving.any():
             break
+        todo, dx, jp = todo[moving], dx[moving], jacs[moving, :3]
         jjt = jp @ np.swapaxes(jp, 1, 2)
         jjt[:, [0, 1, 2], [0, 1, 2]] += lam2
         dq = np.einsum("bji,bj->bi", jp, np.linalg.solve(jjt, dx[..., None])[..., 0])
         xi[todo] += ramp[None, :, None] * dq[:, None, :]
         iters[todo] += 1
-    return xi, iters
+    return xi, iters, raw, final
+
+
+def _violations(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Largest limit violation of each trajectory, (B, T, D) -> (B,) rad (0 when inside)."""
+    return np.maximum(np.maximum((lower - xi).max(axis=(1, 2)), (xi - upper).max(axis=(1, 2))), 0.0)
 
 
 def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Constraints] | Constraints | None = None,
@@ -276,7 +301,6 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
     if len(constraints) != b:
         raise InvalidArgumentError(f"constraints: expected {b}, got {len(constraints)}", field="constraints")
 
-    raw_goal_err = np.linalg.norm(robot.fk(xi[:, -1]) - goal, axis=1)
     starts = [c.start for c in constraints]
     has_start = np.array([s is not None for s in starts])
     if has_start.any():
@@ -294,25 +318,24 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
 
     simple = np.array([not vias[i] and not constraints[i].hold_orientation for i in range(b)])
     original = xi.copy()
-    xi, iters = _project_goal_batch(robot, xi, goal, cfg, simple)
-    converged = np.zeros(b, dtype=bool)
+    xi, iters, raw_goal_err, goal_err = _project_goal_batch(robot, xi, goal, cfg, simple)
+    converged = goal_err < cfg.goal_tolerance_m
     via_errs: list[list[float]] = [[] for _ in range(b)]
-    goal_err = np.linalg.norm(robot.fk(xi[:, -1]) - goal, axis=1)
-    for i in range(b):
-        limits_needed = constraints[i].joint_limits and _violation(xi[i], robot.lower, robot.upper) > 0
-        if simple[i] and not limits_needed:
-            converged[i] = goal_err[i] < cfg.goal_tolerance_m
-            continue
+    limits_on = np.array([c.joint_limits for c in constraints])
+    viol = _violations(xi, robot.lower, robot.upper)
+    for i in np.nonzero(~simple | (limits_on & (viol > 0)))[0]:
         # The general path starts again from the decoded trajectory (with its start applied) so that
         # the limits shape the whole correction, not a patch on top of the goal-only one.
         out, it, conv, verr = _project_general(robot, original[i], goal[i], constraints[i], cfg, vias[i])
         xi[i], iters[i], converged[i], via_errs[i] = out, it, conv, verr
-    goal_err = np.linalg.norm(robot.fk(xi[:, -1]) - goal, axis=1)
+        goal_err[i] = np.linalg.norm(robot.fk(out[-1]) - goal[i])
+        if np.isnan(raw_goal_err[i]):
+            raw_goal_err[i] = np.linalg.norm(robot.fk(original[i, -1]) - goal[i])
+        viol[i] = _violations(out[None], robot.lower, robot.upper)[0]
     seconds = (time.perf_counter() - t0) / max(b, 1)
 
     results = []
     for i in range(b):
-        limits_ok = _violation(xi[i], robot.lower, robot.upper) == 0.0
         err = None
         if not converged[i]:
             extra = bool(vias[i]) or has_start[i] or constraints[i].hold_orientation
@@ -328,7 +351,7 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
         results.append(ProjectionResult(
             positions=xi[i], goal_error_m=float(goal_err[i]), raw_goal_error_m=float(raw_goal_err[i]),
             via_errors=via_errs[i], raw_via_errors=raw_via[i], iterations=int(iters[i]),
-            converged=bool(converged[i]), limits_ok=limits_ok, seconds=seconds, error=err))
+            converged=bool(converged[i]), limits_ok=bool(viol[i] == 0.0), seconds=seconds, error=err))
     return results
 
 

@@ -59,12 +59,12 @@ def bag_keys(goal: np.ndarray, home_rot: np.ndarray, yaw_deg: float) -> list[Key
     return [KeyPose(above, rot, TRANSFER_S), KeyPose(goal, rot, APPROACH_S)]
 
 
-def main(robot_name: str, out: Path) -> dict:
+def main(robot_name: str, out: Path, bag_yaw_deg=BAG_HAND_YAW_DEG, bottle_elevation_deg=BOTTLE_APPROACH_ELEVATION_DEG) -> dict:
     robot = get_robot(robot_name)
     goal = np.array(PAPER_GOAL_M)
     home_rot = robot.fk_pose(robot.home)[:3, :3]
-    plans = [(f"bottle_down_{a:.0f}deg", bottle_keys(goal, a)) for a in BOTTLE_APPROACH_ELEVATION_DEG]
-    plans += [(f"bag_yaw_{y:+.0f}deg", bag_keys(goal, home_rot, y)) for y in BAG_HAND_YAW_DEG]
+    plans = [(f"bottle_down_{a:.0f}deg", bottle_keys(goal, a)) for a in bottle_elevation_deg]
+    plans += [(f"bag_yaw_{y:+.0f}deg", bag_keys(goal, home_rot, y)) for y in bag_yaw_deg]
     trajs, report = [], {}
     with world(robot) as w:
         for label, keys in plans:
@@ -83,6 +83,8 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robot", default="lwr4")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--bag-yaw-deg", type=float, nargs=2, default=BAG_HAND_YAW_DEG)
+    ap.add_argument("--bottle-elevation-deg", type=float, nargs=2, default=BOTTLE_APPROACH_ELEVATION_DEG)
     args = ap.parse_args()
     out = args.out or Path(__file__).with_name(f"paper_grasps_{args.robot}.npz")
-    print(json.dumps(main(args.robot, out), indent=2))
+    print(json.dumps(main(args.robot, out, tuple(args.bag_yaw_deg), tuple(args.bottle_elevation_deg)), indent=2))

@@ -1,0 +1,68 @@
+"""Unsupervised grouping across seeds (issue 2, "Must show"): train the paper configuration with
+several seeds and count how many put the two bottle demonstrations on one discrete code and the two
+bag demonstrations on another; report informative continuous channels and the decoder goal error.
+
+    python -m bench.grouping_seeds [--seeds 0 1 2 3 4] [--demos FILE] [--epochs 250] [--out FILE.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from atp.augmentation import AugmentationConfig
+from atp.demos import load_demonstrations
+from atp.kinematics import get_robot
+from atp.pipeline import evaluate, fit
+from atp.training import TrainConfig
+
+DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
+
+
+def run(demos_path: Path, seeds, epochs: int, overrides: dict) -> dict:
+    robot = get_robot("lwr4")
+    demos = load_demonstrations(demos_path, robot)
+    rows = []
+    for seed in seeds:
+        result = fit(robot, demos, AugmentationConfig(seed=seed), TrainConfig(epochs=epochs, seed=seed, **overrides))
+        rep = evaluate(result, robot, demos)
+        row = {"seed": seed, "demo_codes": rep["demo_codes"], "paired_grouping": rep["paired_grouping"],
+               "informative_channels": rep["informative_channels"], "kl_per_channel": rep["kl_per_channel"],
+               "raw_goal_error_median_m": rep["raw_goal_error_m"]["median"],
+               "raw_goal_error_max_m": rep["raw_goal_error_m"]["max"], "seconds": rep["training_seconds"]}
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return {
+        "demos": str(demos_path), "epochs": epochs, "overrides": overrides, "runs": rows,
+        "paired_grouping": f"{sum(r['paired_grouping'] for r in rows)} of {len(rows)}",
+        "bottles_share_code": f"{sum(r['demo_codes'][0] == r['demo_codes'][1] for r in rows)} of {len(rows)}",
+        "bags_share_code": f"{sum(r['demo_codes'][2] == r['demo_codes'][3] for r in rows)} of {len(rows)}",
+        "informative_channels": [r["informative_channels"] for r in rows],
+        "raw_goal_error_median_m": float(np.median([r["raw_goal_error_median_m"] for r in rows])),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--demos", type=Path, default=DEFAULT_DEMOS)
+    ap.add_argument("--epochs", type=int, default=250)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                    help="override a TrainConfig field, e.g. --set recon_std=0.05")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args(argv)
+    overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
+    summary = run(args.demos, args.seeds, args.epochs, overrides)
+    text = json.dumps(summary, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
