@@ -1,0 +1,241 @@
+"""Wire contract v1: the pydantic models of every request and reply (docs/wire.md, docs/schemas/).
+
+Both sides share them: the service validates requests with them, the client builds requests and reads
+replies with them, and `python -m atp_client.schema` writes the JSON Schema files other languages use.
+Units: metres (goal, positions of via points, errors), radians (joints), seconds (times).
+Shapes: positions (T, D) rad; velocities (T, D) rad/s; time_from_start (T,) s.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+WIRE_VERSION = 1
+DEFAULT_PREFIX = "atp"
+ERROR_CODES = ("invalid_argument", "unknown_model", "unreachable_goal", "infeasible_constraints", "internal")
+ErrorCode = Literal["invalid_argument", "unknown_model", "unreachable_goal", "infeasible_constraints", "internal"]
+
+# Limits of one request, refused with invalid_argument beyond them.
+MAX_PAYLOAD_BYTES = 256 * 1024          # request payload
+MAX_PLANS_PER_QUERY = 256               # plans one stream request may expand to
+MAX_LIST_LENGTH = 4096                  # any list in a request
+
+MSGPACK_ENCODING = "application/msgpack"
+JSON_ENCODING = "application/json"
+
+# Finite floats only: NaN and infinity are refused wherever a number is expected.
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+FloatList = Annotated[list[Finite], Field(max_length=MAX_LIST_LENGTH)]
+
+
+class _Strict(BaseModel):
+    # strict: "1" is not an int and 1.5 is not an int; ints are accepted where floats are expected.
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+
+# --- keys ----------------------------------------------------------------------------------------------
+def key(prefix: str, name: str) -> str:
+    """`<prefix>/<name>`: the shared queryables (plan, encode, models, health)."""
+    return f"{prefix}/{name}"
+
+
+def instance_key(prefix: str, instance_id: str, name: str) -> str:
+    """`<prefix>/instance/<id>/<name>`: the same queryables of one instance, so a client can pick it."""
+    return f"{prefix}/instance/{instance_id}/{name}"
+
+
+def alive_key(prefix: str, instance_id: str = "*") -> str:
+    """`<prefix>/alive/<id>`: the liveliness token of one service instance."""
+    return f"{prefix}/alive/{instance_id}"
+
+
+# --- requests ------------------------------------------------------------------------------------------
+class ViaPointSpec(_Strict):
+    """A via point at waypoint `index` (1..T-1) or `phase` in [0, 1]; exactly one of `joints` (D,) rad or
+    `position` (3,) m. `tolerance` in rad (joints) or m (position); default from the service."""
+
+    index: Annotated[int, Field(ge=1)] | None = None
+    phase: Annotated[Finite, Field(ge=0.0, le=1.0)] | None = None
+    joints: FloatList | None = None
+    position: Vec3 | None = None
+    tolerance: Annotated[Finite, Field(gt=0.0)] | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        if (self.index is None) == (self.phase is None):
+            raise ValueError("a via point needs exactly one of index or phase")
+        if (self.joints is None) == (self.position is None):
+            raise ValueError("a via point needs exactly one of joints or position")
+        return self
+
+
+class ConstraintsSpec(_Strict):
+    """What the projection must meet besides the goal. start (D,) rad: the first waypoint;
+    goal_tolerance_m: how close the hand must end to the goal (m)."""
+
+    start: FloatList | None = None
+    via_points: Annotated[list[ViaPointSpec], Field(max_length=64)] = Field(default_factory=list)
+    joint_limits: bool = True
+    hold_orientation: bool = False
+    goal_tolerance_m: Annotated[Finite, Field(gt=0.0, le=0.1)] | None = None
+
+
+class ZSweep(_Strict):
+    """Vary one continuous channel: plan once per value (the other channels from `z`)."""
+
+    channel: Annotated[int, Field(ge=0)]
+    values: Annotated[list[Finite], Field(min_length=1, max_length=MAX_PLANS_PER_QUERY)]
+
+
+class StreamSpec(_Strict):
+    """Several plans from one query, one reply each. The plans are the product codes x z values x goals:
+    `codes` "all" (every discrete code) or a list of indices, instead of `c`; `z_sweep` instead of one
+    value of its channel; `goals` instead of `goal`."""
+
+    codes: Literal["all"] | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1, max_length=64)] | None = None
+    z_sweep: ZSweep | None = None
+    goals: Annotated[list[Vec3], Field(min_length=1, max_length=MAX_PLANS_PER_QUERY)] | None = None
+
+
+class PlanQuery(_Strict):
+    """`<prefix>/plan`. goal (3,) m in the robot's base frame; c: discrete code index 0..K-1 or a one-hot
+    list of K; z (Z,) continuous latent (default zeros); model name (default: the service's default model)
+    and version (default: the newest loaded); project: run the projection (default true); duration_s:
+    requested duration (stretched when the joints' velocity limits need longer)."""
+
+    goal: Vec3 | None = None
+    c: Annotated[int, Field(ge=0)] | Annotated[list[Finite], Field(min_length=1, max_length=64)] = 0
+    z: FloatList | None = None
+    model: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    version: Annotated[int, Field(ge=1)] | None = None
+    constraints: ConstraintsSpec = Field(default_factory=ConstraintsSpec)
+    project: bool = True
+    duration_s: Finite | None = None
+    format: Literal["json", "msgpack"] | None = None
+    stream: StreamSpec | None = None
+
+    @model_validator(mode="after")
+    def _goal_given(self):
+        if self.goal is None and (self.stream is None or self.stream.goals is None):
+            raise ValueError("goal is required (or stream.goals)")
+        return self
+
+    def code_index(self) -> int:
+        """c as an index; a one-hot list must have exactly one 1 and zeros elsewhere."""
+        if isinstance(self.c, int):
+            return self.c
+        ones = [i for i, v in enumerate(self.c) if v == 1.0]
+        if len(ones) != 1 or any(v != 0.0 for i, v in enumerate(self.c) if i != ones[0]):
+            raise ValueError("c as a list must be one-hot (one 1, zeros elsewhere)")
+        return ones[0]
+
+
+class EncodeQuery(_Strict):
+    """`<prefix>/encode`: a trajectory positions (T, D) rad in, its latent code out."""
+
+    positions: Annotated[list[Annotated[list[Finite], Field(max_length=64)]], Field(min_length=1, max_length=1024)]
+    model: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    version: Annotated[int, Field(ge=1)] | None = None
+    format: Literal["json", "msgpack"] | None = None
+
+
+# --- replies -------------------------------------------------------------------------------------------
+class ModelRef(BaseModel):
+    name: str
+    version: int
+
+
+class PlanReply(BaseModel):
+    """One plan. positions (T, D) rad; velocities (T, D) rad/s; time_from_start (T,) s; errors in m.
+    `index`/`count`: this plan's place in its stream (0 and 1 for a single plan)."""
+
+    wire_version: int = WIRE_VERSION
+    index: int = 0
+    count: int = 1
+    joint_names: list[str]
+    positions: list[list[float]]
+    velocities: list[list[float]]
+    time_from_start: list[float]
+    duration_s: float
+    stretched: bool
+    goal: list[float]
+    goal_error_m: float
+    raw_goal_error_m: float
+    via_errors: list[float]
+    converged: bool
+    iterations: int
+    c: int
+    z: list[float]
+    model: ModelRef
+    instance: str
+    timing_ms: dict[str, float]
+
+
+class EncodeReply(BaseModel):
+    """c: most likely code; c_probs (K,); z (Z,) posterior mean; predicted_goal (3,) m."""
+
+    wire_version: int = WIRE_VERSION
+    c: int
+    c_probs: list[float]
+    z: list[float]
+    predicted_goal: list[float]
+    model: ModelRef
+    instance: str
+
+
+class ModelInfo(BaseModel):
+    name: str
+    version: int
+    versions: list[int]           # every loaded version of this name
+    default: bool                 # the model used when a request names none
+    latent_discrete: int          # K
+    latent_continuous: int        # Z
+    num_waypoints: int            # T
+    joint_names: list[str]
+    manifest: dict
+
+
+class RefusedModel(BaseModel):
+    path: str
+    reason: str
+
+
+class ModelsReply(BaseModel):
+    wire_version: int = WIRE_VERSION
+    instance: str
+    models: list[ModelInfo]
+    refused: list[RefusedModel]
+
+
+class HealthReply(BaseModel):
+    wire_version: int = WIRE_VERSION
+    status: Literal["ok", "no_models", "stopping"]
+    instance: str
+    uptime_s: float
+    models: list[str]             # "name/vN"
+    queued_plans: int
+    plans_served: int
+    errors_replied: int
+
+
+class ErrorReply(BaseModel):
+    """The payload of every `reply_err`, JSON always. `index`: the failed plan's place in a stream."""
+
+    code: ErrorCode
+    message: str
+    field: str | None = None
+    index: int | None = None
+
+
+SCHEMA_MODELS = {
+    "plan_query": PlanQuery, "plan_reply": PlanReply, "encode_query": EncodeQuery, "encode_reply": EncodeReply,
+    "models_reply": ModelsReply, "health_reply": HealthReply, "error_reply": ErrorReply,
+}
+
+
+def is_finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

@@ -1,0 +1,59 @@
+"""Zenoh session settings, named as zenoh's own tools name them, layered as zenoh's examples do:
+a JSON5 config file first, then the command-line overrides (mode, listen, connect, scouting)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """mode: peer | client | router (None: the config file's or zenoh's default, peer);
+    listen / connect: endpoints such as 'tcp/127.0.0.1:7447'; multicast_scouting False turns
+    `scouting/multicast/enabled` off; config_file: a zenoh JSON5 config read first."""
+
+    mode: str | None = None
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool | None = None
+    config_file: str | None = None
+
+    def __post_init__(self):
+        if self.mode is not None and self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+
+    def to_config(self) -> zenoh.Config:
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        if self.mode is not None:
+            conf.insert_json5("mode", json.dumps(self.mode))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.multicast_scouting is not None:
+            conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        return conf
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", "-m", choices=MODES, help="zenoh session mode (default: peer)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
+    g.add_argument("--config", "-c", dest="config_file", metavar="FILE", help="a zenoh JSON5 config file")
+
+
+def settings_from_args(args: argparse.Namespace, default_listen: tuple[str, ...] = ()) -> ZenohSettings:
+    listen = tuple(args.listen) or (default_listen if not args.config_file and args.mode in (None, "peer") else ())
+    return ZenohSettings(mode=args.mode, listen=listen, connect=tuple(args.connect),
+                         multicast_scouting=False if args.no_multicast_scouting else None,
+                         config_file=args.config_file)
