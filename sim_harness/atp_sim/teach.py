@@ -3,6 +3,8 @@ minimum-jerk motions, solved through IK along the way, and driven on the simulat
 
 The demonstration stored is the commanded joint trajectory sampled at T waypoints; the simulated
 arm's tracking of it is reported alongside (it is what a position-controlled arm executes).
+`record` instead stores what the arm did: it drives the arm (along key poses, or replaying joint
+states) and samples the measured joints, as kinesthetic teaching records a real arm.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from atp.errors import InvalidArgumentError
 from atp.ik import solve_ik
 from atp.kinematics import Robot
 
@@ -93,3 +96,81 @@ def drive(world, trajectory: np.ndarray, times: np.ndarray) -> dict:
         "tracking_max_rad": float(np.abs(errs).max()),
         "final_ee_position_m": world.ee_pose()[0].tolist(),
     }
+
+
+# --- recording demonstrations on the simulated arm -----------------------------------------------
+RECORD_SETTLE_S = 0.25      # hold the last commanded posture this long before the final sample
+
+
+def record(world, positions: np.ndarray, times: np.ndarray, num_waypoints: int,
+           settle_s: float = RECORD_SETTLE_S) -> tuple[np.ndarray, dict]:
+    """Drive the arm through joint positions (N, D) at times (N,) s from positions[0] and record what it
+    does: the measured joints resampled to num_waypoints equally spaced instants (T, D) rad, the last
+    one taken after settling on the final posture. Returns (recording (T, D), tracking figures)."""
+    from atp_sim.world import SIM_TIMESTEP_S
+
+    positions = np.asarray(positions, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    if positions.ndim != 2 or times.shape != (positions.shape[0],) or positions.shape[0] < 2:
+        raise InvalidArgumentError(f"positions (N, D) and times (N,) expected, got {positions.shape} and "
+                                   f"{times.shape}", field="positions")
+    if np.any(np.diff(times) <= 0):
+        raise InvalidArgumentError("times must be strictly increasing", field="time_from_start")
+    times = times - times[0]
+    world.reset(positions[0])
+    sim_t = np.arange(0.0, times[-1] + 0.5 * SIM_TIMESTEP_S, SIM_TIMESTEP_S)
+    ref = np.stack([np.interp(sim_t, times, positions[:, d]) for d in range(positions.shape[1])], 1)
+    vel = np.gradient(ref, SIM_TIMESTEP_S, axis=0)
+    measured = [world.joint_state()[0]]
+    for q_ref, qd_ref in zip(ref[1:], vel[1:]):
+        world.track(q_ref, qd_ref)
+        world.step()
+        measured.append(world.joint_state()[0])
+    zeros = np.zeros(positions.shape[1])
+    for _ in range(int(round(settle_s / SIM_TIMESTEP_S))):
+        world.track(positions[-1], zeros)
+        world.step()
+    measured = np.array(measured)
+    sample_t = np.linspace(0.0, sim_t[-1], num_waypoints)
+    rec = np.stack([np.interp(sample_t, sim_t, measured[:, d]) for d in range(measured.shape[1])], 1)
+    rec[-1] = world.joint_state()[0]
+    err = measured - ref
+    return rec, {"tracking_rms_rad": float(np.sqrt(np.mean(err**2))), "tracking_max_rad": float(np.abs(err).max()),
+                 "final_ee_position_m": world.ee_pose()[0].tolist()}
+
+
+def record_key_poses(world, robot: Robot, keys: list[KeyPose], num_waypoints: int) -> tuple[np.ndarray, dict]:
+    """Teach by Cartesian key poses (IK along a minimum-jerk path from home) and record the arm driving
+    it -> (recording (T, D) rad, tracking figures)."""
+    traj, times = teach_by_key_poses(robot, keys, max(num_waypoints, _dense_waypoints(keys)))
+    return record(world, traj, times, num_waypoints)
+
+
+def _dense_waypoints(keys: list[KeyPose]) -> int:
+    """Waypoints of the commanded path: DENSE_STEPS_PER_SECOND over the keys' total duration."""
+    return int(sum(k.duration_s for k in keys) * DENSE_STEPS_PER_SECOND) + 1
+
+
+def key_poses_from_doc(doc: list, start_rotation: np.ndarray) -> list[KeyPose]:
+    """Key poses from JSON: [{"position": [3] m, "rotation": [[3] x 3] | "rpy_deg": [3] (extrinsic xyz),
+    "duration_s": s}, ...]; a key without an orientation keeps the previous one's."""
+    if not isinstance(doc, list) or not doc:
+        raise InvalidArgumentError("keys must be a non-empty list of key poses", field="keys")
+    rot = np.asarray(start_rotation, dtype=np.float64)
+    keys = []
+    for i, k in enumerate(doc):
+        try:
+            pos = np.asarray(k["position"], dtype=np.float64)
+            duration = float(k["duration_s"])
+            if "rotation" in k:
+                rot = np.asarray(k["rotation"], dtype=np.float64)
+            elif "rpy_deg" in k:
+                rot = Rotation.from_euler("xyz", k["rpy_deg"], degrees=True).as_matrix()
+        except (KeyError, TypeError, ValueError) as e:
+            raise InvalidArgumentError(f"key {i}: needs position [3] m and duration_s, optionally rotation "
+                                       f"[[3] x 3] or rpy_deg [3] ({e})", field=f"keys[{i}]") from None
+        if pos.shape != (3,) or rot.shape != (3, 3) or not duration > 0:
+            raise InvalidArgumentError(f"key {i}: position must be 3 numbers, rotation 3x3, duration_s > 0",
+                                       field=f"keys[{i}]")
+        keys.append(KeyPose(pos, rot, duration))
+    return keys

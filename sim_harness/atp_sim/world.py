@@ -10,9 +10,17 @@ import pybullet as p
 import pybullet_data
 
 from atp.kinematics import Robot
+from atp_sim.config import DEFAULT_FORCE_NM, FORCE_SCALE, POSITION_GAIN, VELOCITY_GAIN
 
 SIM_TIMESTEP_S = 1.0 / 240.0
 TABLE_TOP_Z_M = 0.0
+# Stand-ins for the paper's objects (visual only: the arm passes through them), base frame, metres.
+TABLE_HALF_EXTENTS_M = (0.4, 0.25, 0.02)
+TABLE_CENTER_M = (0.0, -0.7, TABLE_TOP_Z_M - 0.02)
+BOTTLE_RADIUS_M, BOTTLE_HEIGHT_M = 0.035, 0.25
+BOTTLE_CENTER_M = (0.25, -0.7, 0.125)
+BAG_HALF_EXTENTS_M = (0.1, 0.05, 0.08)
+BAG_CENTER_M = (-0.25, -0.7, 0.08)
 
 
 class World:
@@ -33,22 +41,24 @@ class World:
             if info[12].decode() == robot.ee_link:
                 self.ee_index = j
         self.joint_indices = [names[n] for n in robot.joint_names]
+        efforts = [p.getJointInfo(self.body, j, physicsClientId=self.client)[10] for j in self.joint_indices]
+        self.effort_limits_nm = np.array([e if e > 0 else DEFAULT_FORCE_NM for e in efforts], dtype=np.float64)
         if with_objects:
             self._add_objects()
         self.reset(robot.home)
 
     def _add_objects(self) -> None:
         c = self.client
-        table = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.4, 0.25, 0.02], physicsClientId=c)
-        table_v = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.4, 0.25, 0.02], rgbaColor=[0.6, 0.45, 0.3, 1],
+        table = p.createCollisionShape(p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS_M, physicsClientId=c)
+        table_v = p.createVisualShape(p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS_M, rgbaColor=[0.6, 0.45, 0.3, 1],
                                       physicsClientId=c)
-        p.createMultiBody(0, table, table_v, basePosition=[0, -0.7, -0.02], physicsClientId=c)
-        bottle_v = p.createVisualShape(p.GEOM_CYLINDER, radius=0.035, length=0.25, rgbaColor=[0.2, 0.6, 0.9, 0.6],
-                                       physicsClientId=c)
-        p.createMultiBody(0, -1, bottle_v, basePosition=[0.25, -0.7, 0.125], physicsClientId=c)
-        bag_v = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.1, 0.05, 0.08], rgbaColor=[0.8, 0.3, 0.3, 0.6],
+        p.createMultiBody(0, table, table_v, basePosition=TABLE_CENTER_M, physicsClientId=c)
+        bottle_v = p.createVisualShape(p.GEOM_CYLINDER, radius=BOTTLE_RADIUS_M, length=BOTTLE_HEIGHT_M,
+                                       rgbaColor=[0.2, 0.6, 0.9, 0.6], physicsClientId=c)
+        p.createMultiBody(0, -1, bottle_v, basePosition=BOTTLE_CENTER_M, physicsClientId=c)
+        bag_v = p.createVisualShape(p.GEOM_BOX, halfExtents=BAG_HALF_EXTENTS_M, rgbaColor=[0.8, 0.3, 0.3, 0.6],
                                     physicsClientId=c)
-        p.createMultiBody(0, -1, bag_v, basePosition=[-0.25, -0.7, 0.08], physicsClientId=c)
+        p.createMultiBody(0, -1, bag_v, basePosition=BAG_CENTER_M, physicsClientId=c)
 
     def close(self) -> None:
         if self.client is not None:
@@ -98,6 +108,16 @@ class World:
         p.setJointMotorControlArray(self.body, self.joint_indices, p.POSITION_CONTROL,
                                     targetPositions=list(map(float, q)), physicsClientId=self.client,
                                     positionGains=[0.3] * len(q), **kwargs)
+
+    def track(self, q, qd) -> None:
+        """The controller's position motor: towards q (D,) rad with velocity feed-forward qd (D,) rad/s,
+        stiff gains and each joint's force capped at its (scaled) URDF effort limit."""
+        d = len(self.joint_indices)
+        p.setJointMotorControlArray(self.body, self.joint_indices, p.POSITION_CONTROL,
+                                    targetPositions=[float(v) for v in q], targetVelocities=[float(v) for v in qd],
+                                    positionGains=[POSITION_GAIN] * d, velocityGains=[VELOCITY_GAIN] * d,
+                                    forces=(self.effort_limits_nm * FORCE_SCALE).tolist(),
+                                    physicsClientId=self.client)
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):

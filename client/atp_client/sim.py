@@ -1,0 +1,207 @@
+"""Client side of the simulated arm (`atp-sim up`): execute a plan, read the arm's state, stop, reset,
+render. Torch-free: zenoh, pydantic, numpy only. Every function takes an open zenoh session.
+
+Keys, under `<prefix>/sim/<robot>/`: `execute`, `state` (published and queryable), `stop`, `reset`,
+`render` (docs/sim.md). Errors come back as `reply_err` {"code", "message", "field"} and are raised
+as the client's typed errors (atp_client.errors).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from atp_client.errors import ProtocolError, ServiceTimeout, ServiceUnavailable, service_error
+
+JSON_ENCODING = "application/json"
+DEFAULT_TIMEOUT_S = 5.0
+EXECUTE_TIMEOUT_MARGIN_S = 30.0    # on top of the trajectory's duration (the sim replies when it ends)
+TRAJECTORY_FIELDS = ("joint_names", "positions", "velocities", "time_from_start", "goal")
+
+
+class ExecutedMotion(BaseModel):
+    """The measured joints during the motion, sampled: time_from_start (N,) s, positions (N, D) rad."""
+
+    time_from_start: list[float]
+    positions: list[list[float]]
+
+
+class ExecutionReport(BaseModel):
+    """What the simulated arm did with one trajectory. Per-joint figures are (D,), in joint_names order."""
+
+    model_config = ConfigDict(extra="allow")
+
+    robot: str
+    joint_names: list[str]
+    status: str                          # completed | cancelled
+    cancelled: bool
+    success: bool                        # completed and final_goal_error_m <= goal_tolerance_m
+    goal_tolerance_m: float
+    tracking_rms_rad: list[float]
+    tracking_max_rad: list[float]
+    final_positions: list[float]
+    final_ee_position_m: list[float]
+    goal_m: list[float]
+    goal_source: str                     # plan (its `goal`) | last_waypoint (FK of it)
+    final_goal_error_m: float
+    final_waypoint_error_m: float
+    start_offset_rad: float              # the largest joint offset of the arm from the first waypoint
+    duration_s: float                    # the trajectory's
+    executed_s: float                    # simulated time the execution took, settle phase included
+    settle_s: float
+    wall_s: float
+    sim_seconds_per_wall_second: float | None
+    realtime: bool
+    executed: ExecutedMotion
+
+
+class SimState(BaseModel):
+    """One state message: positions (D,) rad, velocities (D,) rad/s, ee_position_m (3,),
+    ee_rotation (3, 3) rows, sim_time_s of simulated time."""
+
+    robot: str
+    sim_time_s: float
+    joint_names: list[str]
+    positions: list[float]
+    velocities: list[float]
+    ee_position_m: list[float]
+    ee_rotation: list[list[float]]
+    moving: bool
+    state_rate_hz: float
+
+
+def sim_key(prefix: str, robot: str, leaf: str) -> str:
+    return f"{prefix}/sim/{robot}/{leaf}"
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def trajectory_payload(plan: Any) -> dict:
+    """The fields the simulator reads, from a plan reply (dict or pydantic model), a PlanResult-like
+    object (attributes), or a bare {"positions", "time_from_start"}; numpy arrays become lists."""
+    if isinstance(plan, BaseModel):
+        plan = plan.model_dump()
+    if isinstance(plan, dict):
+        get = plan.get
+    else:
+        def get(name, default=None):
+            return getattr(plan, name, default)
+    doc = {k: _plain(get(k)) for k in TRAJECTORY_FIELDS if get(k) is not None}
+    for k in ("positions", "time_from_start"):
+        if k not in doc:
+            raise ValueError(f"a trajectory needs '{k}'")
+    return doc
+
+
+def _query(session: zenoh.Session, key: str, payload: bytes | None, timeout: float) -> tuple[bytes, str]:
+    """One query, one answer -> (bytes, encoding); raises the typed error of a reply_err."""
+    kwargs = {"timeout": timeout}
+    if payload is not None:
+        kwargs.update(payload=payload, encoding=JSON_ENCODING)
+    t0 = time.monotonic()
+    for reply in session.get(key, **kwargs):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes(), str(reply.ok.encoding)
+        raw = reply.err.payload.to_bytes()
+        try:
+            err = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise ProtocolError(f"{key}: error reply is not JSON: {raw[:200]!r}") from None
+        raise service_error(err if isinstance(err, dict) else {"message": str(err)})
+    if time.monotonic() - t0 >= timeout * 0.99:
+        raise ServiceTimeout(f"{key}: no answer within {timeout} s")
+    raise ServiceUnavailable(f"{key}: no simulator answered (is `atp-sim up --robot ...` running, reachable?)")
+
+
+def _json(raw: bytes, key: str) -> dict:
+    try:
+        return json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ProtocolError(f"{key}: reply is not JSON: {raw[:200]!r}") from None
+
+
+def execute(session: zenoh.Session, prefix: str, robot: str, plan_or_trajectory: Any,
+            timeout: float | None = None) -> ExecutionReport:
+    """Send a trajectory to the simulated arm and wait for its execution report. The sim checks it first
+    (joint names and count, joint and velocity limits, the start within tolerance of the arm) and
+    refuses an unsafe one with InvalidArgument, without moving. timeout default: the trajectory's
+    duration plus EXECUTE_TIMEOUT_MARGIN_S (enough for real time)."""
+    doc = trajectory_payload(plan_or_trajectory)
+    if timeout is None:
+        times = doc["time_from_start"]
+        timeout = float(times[-1] - times[0]) + EXECUTE_TIMEOUT_MARGIN_S if len(times) else DEFAULT_TIMEOUT_S
+    key = sim_key(prefix, robot, "execute")
+    raw, _ = _query(session, key, json.dumps(doc).encode(), timeout)
+    try:
+        return ExecutionReport.model_validate(_json(raw, key))
+    except ValidationError as e:
+        raise ProtocolError(f"{key}: reply is not an execution report: {e}") from None
+
+
+def state(session: zenoh.Session, prefix: str, robot: str, timeout: float = DEFAULT_TIMEOUT_S) -> SimState:
+    """The arm's latest state (asked for, not waited for on the stream)."""
+    key = sim_key(prefix, robot, "state")
+    raw, _ = _query(session, key, None, timeout)
+    try:
+        return SimState.model_validate(_json(raw, key))
+    except ValidationError as e:
+        raise ProtocolError(f"{key}: reply is not a state: {e}") from None
+
+
+def wait_for_sim(session: zenoh.Session, prefix: str, robot: str, timeout: float = 30.0) -> SimState:
+    """Poll `state` until the simulator answers (it takes a few seconds to start)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return state(session, prefix, robot, timeout=1.0)
+        except (ServiceUnavailable, ServiceTimeout):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def stop(session: zenoh.Session, prefix: str, robot: str, timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+    """Halt a running motion at once -> {"stopped": bool (a motion was running), "positions": [D]}."""
+    key = sim_key(prefix, robot, "stop")
+    return _json(_query(session, key, None, timeout)[0], key)
+
+
+def reset(session: zenoh.Session, prefix: str, robot: str, positions=None,
+          timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+    """Cancel any motion and put the arm at positions (D,) rad (default: its home) -> {"positions": [D]}."""
+    key = sim_key(prefix, robot, "reset")
+    payload = json.dumps({"positions": _plain(positions)}).encode() if positions is not None else None
+    return _json(_query(session, key, payload, timeout)[0], key)
+
+
+def render(session: zenoh.Session, prefix: str, robot: str, plan: Any, report: ExecutionReport | dict | None = None,
+           title: str | None = None, timeout: float = 30.0) -> bytes:
+    """PNG bytes of a plan (and of the executed motion when a report is given), drawn by the simulator."""
+    doc: dict = {"plan": trajectory_payload(plan)}
+    if report is not None:
+        doc["executed"] = report.model_dump() if isinstance(report, BaseModel) else report
+    if title:
+        doc["title"] = title
+    raw, _ = _query(session, sim_key(prefix, robot, "render"), json.dumps(doc).encode(), timeout)
+    return raw
+
+
+def subscribe_state(session: zenoh.Session, prefix: str, robot: str, callback: Callable[[SimState], None]):
+    """Subscribe to the state stream; callback(SimState) per message. Undeclare (or close the session)
+    to end it. Returns the zenoh Subscriber."""
+    def on_sample(sample: zenoh.Sample) -> None:
+        callback(SimState.model_validate_json(sample.payload.to_bytes()))
+    return session.declare_subscriber(sim_key(prefix, robot, "state"), on_sample)

@@ -1,0 +1,166 @@
+"""`atp-sim`: the PyBullet simulated arm.
+
+    atp-sim up --robot lwr4 [--fast | --realtime] [--gui] [--state-rate-hz 100] [zenoh flags]
+    atp-sim teach --robot lwr4 --keys keys.json --out demos.npz       (Cartesian key poses through IK)
+    atp-sim teach --robot lwr4 --replay states.json --out demos.npz   (replay recorded joint states)
+    atp-sim render --plan plan.json [--report report.json] --out plan.png
+
+Zenoh flags as the service's: --mode peer|client|router, --listen ENDPOINT, --connect ENDPOINT,
+--no-multicast-scouting, --config FILE, --prefix (default atp). See docs/sim.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from atp.constants import NUM_WAYPOINTS
+from atp.errors import AtpError
+from atp.kinematics import ROBOT_NAMES, get_robot
+from atp_sim.config import DEFAULT_STATE_RATE_HZ, SETTLE_S, START_TOLERANCE_RAD, SimConfig
+from atp_sim.zconfig import add_zenoh_args, config_from_args
+
+READY_LINE = "atp-sim ready"
+
+
+def serve(conf, cfg: SimConfig, prefix: str, stop: threading.Event) -> None:
+    """Run the simulator on Zenoh until `stop` is set."""
+    import zenoh
+
+    from atp_sim.controller import Controller
+    from atp_sim.node import SimNode
+
+    node: SimNode | None = None
+
+    def on_state(state: dict) -> None:
+        if node is not None:
+            node.publish_state(state)
+
+    with zenoh.open(conf) as session:
+        with Controller(cfg, on_state=on_state) as controller:
+            node = SimNode(session, controller, prefix)
+            try:
+                print(f"{READY_LINE} robot={cfg.robot} prefix={prefix} realtime={cfg.realtime} "
+                      f"state_rate_hz={cfg.state_rate_hz} keys={prefix}/sim/{cfg.robot}/*", flush=True)
+                stop.wait()
+            finally:
+                n, node = node, None
+                n.close()
+
+
+def _up(args) -> int:
+    cfg = SimConfig(robot=args.robot, realtime=not args.fast, state_rate_hz=args.state_rate_hz,
+                    settle_s=args.settle_s, start_tolerance_rad=args.start_tolerance_rad, gui=args.gui,
+                    with_objects=not args.no_objects)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    serve(config_from_args(args), cfg, args.prefix, stop)
+    return 0
+
+
+def _teach(args) -> int:
+    from atp.demos import Demonstrations, save_demonstrations
+    from atp_sim.teach import key_poses_from_doc, record, record_key_poses
+    from atp_sim.world import world
+
+    robot = get_robot(args.robot)
+    src = Path(args.keys or args.replay)
+    try:
+        doc = json.loads(src.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise AtpError(f"{src}: cannot read: {e}") from None
+    entries = doc.get("demonstrations") if isinstance(doc, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise AtpError(f"{src}: expected {{'demonstrations': [...]}}")
+    home_rot = robot.fk_pose(robot.home)[:3, :3]
+    trajs, labels, report = [], [], {}
+    with world(robot) as w:
+        for i, entry in enumerate(entries):
+            label = str(entry.get("label", f"demo_{i}"))
+            if args.keys:
+                rec, figures = record_key_poses(w, robot, key_poses_from_doc(entry.get("keys"), home_rot),
+                                                args.num_waypoints)
+            else:
+                rec, figures = record(w, np.asarray(entry["positions"], dtype=np.float64),
+                                      np.asarray(entry["time_from_start"], dtype=np.float64), args.num_waypoints)
+            trajs.append(rec)
+            labels.append(label)
+            report[label] = figures
+    save_demonstrations(args.out, Demonstrations(robot=robot.name, joint_names=robot.joint_names,
+                                                 positions=np.stack(trajs), labels=tuple(labels)))
+    print(json.dumps({"out": str(args.out), "demonstrations": report}, indent=2))
+    return 0
+
+
+def _render(args) -> int:
+    from atp_sim.render import render_png_from_docs, save_png
+
+    robot = get_robot(args.robot)
+    plan = json.loads(Path(args.plan).read_text())
+    report = json.loads(Path(args.report).read_text()) if args.report else None
+    save_png(args.out, render_png_from_docs(robot, plan, report, args.title))
+    print(args.out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="atp-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    up = sub.add_parser("up", help="run the simulated arm as a Zenoh controller")
+    up.add_argument("--robot", choices=ROBOT_NAMES, default="lwr4")
+    speed = up.add_mutually_exclusive_group()
+    speed.add_argument("--realtime", action="store_true", help="execute motions in real time (default)")
+    speed.add_argument("--fast", action="store_true", help="execute motions as fast as possible")
+    up.add_argument("--gui", action="store_true", help="open PyBullet's window (default headless)")
+    up.add_argument("--state-rate-hz", type=float, default=DEFAULT_STATE_RATE_HZ,
+                    help=f"state publication rate, of simulated time (default {DEFAULT_STATE_RATE_HZ:g})")
+    up.add_argument("--settle-s", type=float, default=SETTLE_S,
+                    help=f"hold the final waypoint this long after a trajectory (default {SETTLE_S} s)")
+    up.add_argument("--start-tolerance-rad", type=float, default=START_TOLERANCE_RAD,
+                    help=f"refuse trajectories starting farther from the arm (default {START_TOLERANCE_RAD} rad)")
+    up.add_argument("--no-objects", action="store_true", help="no table, bottle or bag")
+    add_zenoh_args(up)
+    up.set_defaults(func=_up)
+
+    teach = sub.add_parser("teach", help="record demonstrations on the simulated arm into a demonstrations file")
+    teach.add_argument("--robot", choices=ROBOT_NAMES, default="lwr4")
+    src = teach.add_mutually_exclusive_group(required=True)
+    src.add_argument("--keys", help="JSON {'demonstrations': [{'label', 'keys': [{position, rpy_deg|rotation, "
+                                    "duration_s}]}]}")
+    src.add_argument("--replay", help="JSON {'demonstrations': [{'label', 'time_from_start': [N], "
+                                      "'positions': [N x D]}]}")
+    teach.add_argument("--num-waypoints", type=int, default=NUM_WAYPOINTS)
+    teach.add_argument("--out", type=Path, required=True, help=".npz, .csv or .json (atp-train reads all three)")
+    teach.set_defaults(func=_teach)
+
+    render = sub.add_parser("render", help="draw a plan (and an execution report) as a PNG")
+    render.add_argument("--robot", choices=ROBOT_NAMES, default="lwr4")
+    render.add_argument("--plan", required=True, help="a plan reply or trajectory, JSON")
+    render.add_argument("--report", help="an execution report, JSON")
+    render.add_argument("--title")
+    render.add_argument("--out", type=Path, required=True)
+    render.set_defaults(func=_render)
+    return ap
+
+
+def main(argv=None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except AtpError as e:
+        print(json.dumps(e.to_dict()), file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,333 @@
+"""The simulated position-controlled arm: a physics thread that owns the PyBullet world and steps it,
+following a trajectory when one is running and holding position otherwise; callers on other threads
+submit, stop and reset through thread-safe methods. No Zenoh here (see node.py).
+
+Timing: the physics steps at SIM_TIMESTEP_S. Idle time always follows the wall clock; a motion runs
+in real time (`realtime=True`) or as fast as the CPU allows. The state callback fires at
+`state_rate_hz` of simulated time, from the physics thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pybullet
+
+from atp.errors import AtpError, InvalidArgumentError
+from atp.kinematics import Robot, get_robot
+from atp_sim.config import EXECUTION_GOAL_TOLERANCE_M, REALTIME_LAG_RESET_S, REPORT_SAMPLE_HZ, SimConfig
+from atp_sim.trajectory import Reference, Trajectory, check_limits, check_start, parse_trajectory
+from atp_sim.world import SIM_TIMESTEP_S, World
+
+log = logging.getLogger("atp_sim")
+
+COMMAND_TIMEOUT_S = 5.0          # a stop or reset is answered within this (it takes one physics step)
+STARTUP_TIMEOUT_S = 30.0
+
+
+class SimInternalError(AtpError):
+    code = "internal"
+
+
+@dataclass
+class Motion:
+    """One execution in progress. Errors accumulate per joint (D,) over the trajectory phase."""
+
+    traj: Trajectory
+    ref: Reference
+    goal_m: np.ndarray
+    goal_source: str
+    start_offset_rad: np.ndarray
+    done: threading.Event = field(default_factory=threading.Event)
+    report: dict | None = None
+    error: AtpError | None = None
+    t: float = 0.0
+    sq_sum: np.ndarray | None = None
+    abs_max: np.ndarray | None = None
+    count: int = 0
+    sample_times: list = field(default_factory=list)
+    sample_positions: list = field(default_factory=list)
+    next_sample_t: float = 0.0
+    wall_start: float = 0.0
+    sim_start: float = 0.0
+
+
+class Controller:
+    """Owns the physics thread. Use as a context manager, or start() / close()."""
+
+    def __init__(self, cfg: SimConfig, on_state: Callable[[dict], None] | None = None):
+        self.cfg = cfg
+        self.robot: Robot = get_robot(cfg.robot)
+        self.on_state = on_state
+        self._lock = threading.Lock()
+        self._pending: Motion | None = None
+        self._motion: Motion | None = None
+        self._commands: list[tuple[str, object, threading.Event, dict]] = []
+        self._shutdown = threading.Event()
+        self._ready = threading.Event()
+        self._failure: BaseException | None = None
+        self._q = self.robot.home.copy()
+        self._qd = np.zeros(self.robot.dof)
+        self._state: dict = {}
+        self._thread = threading.Thread(target=self._run, name="atp-sim-physics", daemon=True)
+
+    # --- lifecycle --------------------------------------------------------------------------------
+    def start(self) -> "Controller":
+        self._thread.start()
+        if not self._ready.wait(STARTUP_TIMEOUT_S) or self._failure is not None:
+            raise SimInternalError(f"the physics thread did not start: {self._failure}")
+        return self
+
+    def close(self) -> None:
+        self._shutdown.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=COMMAND_TIMEOUT_S)
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- API for other threads --------------------------------------------------------------------
+    @property
+    def moving(self) -> bool:
+        with self._lock:
+            return self._motion is not None or self._pending is not None
+
+    def state(self) -> dict:
+        """The latest published state (see _snapshot)."""
+        with self._lock:
+            return dict(self._state)
+
+    def submit(self, doc: dict) -> Motion:
+        """Check a trajectory payload and queue it; raises an AtpError (and nothing moves) if refused."""
+        self._check_alive()
+        traj = parse_trajectory(doc, self.robot)
+        if traj.goal is not None:
+            goal, source = traj.goal, "plan"
+        else:
+            goal, source = self.robot.fk(traj.positions[-1]), "last_waypoint"
+        with self._lock:
+            if self._motion is not None or self._pending is not None:
+                raise InvalidArgumentError("the arm is executing another trajectory: stop it first", field="state")
+            offset = check_start(self.robot, traj, self._q, self.cfg.start_tolerance_rad)
+            ref = Reference(traj, offset)
+            check_limits(self.robot, traj, ref)
+            motion = Motion(traj=traj, ref=ref, goal_m=np.asarray(goal, dtype=np.float64), goal_source=source,
+                            start_offset_rad=offset)
+            self._pending = motion
+        return motion
+
+    def wait(self, motion: Motion, timeout: float | None = None) -> dict:
+        """Block until the motion ends -> its execution report; raises its AtpError if it failed."""
+        if not motion.done.wait(timeout):
+            raise SimInternalError(f"the execution did not finish within {timeout} s")
+        if motion.error is not None:
+            raise motion.error
+        return motion.report  # type: ignore[return-value]
+
+    def execute(self, doc: dict, timeout: float | None = None) -> dict:
+        return self.wait(self.submit(doc), timeout)
+
+    def stop(self) -> dict:
+        """Halt a running motion at once (hold where the arm is) -> {"stopped": bool, "positions": (D,)}."""
+        return self._command("stop", None)
+
+    def reset(self, positions=None) -> dict:
+        """Cancel any motion and put the arm at positions (D,) rad (default: home), at rest."""
+        if positions is None:
+            q = self.robot.home.copy()
+        else:
+            q = np.asarray(positions, dtype=np.float64)
+            if q.shape != (self.robot.dof,) or not np.all(np.isfinite(q)):
+                raise InvalidArgumentError(f"positions must be {self.robot.dof} finite joint values (rad)",
+                                           field="positions")
+            if not self.robot.within_limits(q):
+                raise InvalidArgumentError("positions are outside the joint limits", field="positions")
+        return self._command("reset", q)
+
+    def _command(self, name: str, arg) -> dict:
+        self._check_alive()
+        done, box = threading.Event(), {}
+        with self._lock:
+            self._commands.append((name, arg, done, box))
+        if not done.wait(COMMAND_TIMEOUT_S):
+            raise SimInternalError(f"the physics thread did not answer '{name}' within {COMMAND_TIMEOUT_S} s")
+        return box
+
+    def _check_alive(self) -> None:
+        if self._failure is not None or not self._thread.is_alive():
+            raise SimInternalError(f"the physics thread has stopped: {self._failure}")
+
+    # --- physics thread ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            world = World(self.robot, gui=self.cfg.gui, with_objects=self.cfg.with_objects)
+        except pybullet.error as e:
+            self._failure = e
+            self._ready.set()
+            return
+        try:
+            self._loop(world)
+        except (pybullet.error, ValueError, FloatingPointError) as e:
+            log.exception("physics thread failed")
+            self._failure = e
+            self._fail_motions(SimInternalError(f"the simulator failed: {e}"))
+        finally:
+            world.close()
+
+    def _fail_motions(self, err: AtpError) -> None:
+        with self._lock:
+            motions = [m for m in (self._motion, self._pending) if m is not None]
+            self._motion = self._pending = None
+        for m in motions:
+            m.error = err
+            m.done.set()
+
+    def _loop(self, world: World) -> None:
+        dt = SIM_TIMESTEP_S
+        zeros = np.zeros(self.robot.dof)
+        hold = self.robot.home.copy()
+        sim_t = 0.0
+        pub_period = 1.0 / self.cfg.state_rate_hz
+        next_pub = 0.0
+        anchor_wall, anchor_sim = time.monotonic(), 0.0
+        self._publish(world, sim_t)
+        self._ready.set()
+        while not self._shutdown.is_set():
+            with self._lock:
+                commands, self._commands = self._commands, []
+                if self._motion is None and self._pending is not None:
+                    self._motion, self._pending = self._pending, None
+                    self._motion.wall_start, self._motion.sim_start = time.perf_counter(), sim_t
+                motion = self._motion
+            for name, arg, done, box in commands:
+                if name == "stop":
+                    q_now = world.joint_state()[0]
+                    box.update(stopped=motion is not None, positions=q_now.tolist())
+                    if motion is not None:
+                        self._finish(world, motion, sim_t, cancelled=True)
+                        motion = None
+                    hold = q_now
+                elif name == "reset":
+                    if motion is not None:
+                        self._finish(world, motion, sim_t, cancelled=True)
+                        motion = None
+                    world.reset(arg)
+                    hold = np.array(arg)
+                    box.update(positions=hold.tolist())
+                done.set()
+            in_trajectory = False
+            if motion is not None:
+                t_next = motion.t + dt
+                in_trajectory = t_next <= motion.ref.duration_s + 0.5 * dt
+                if in_trajectory:
+                    q_ref, qd_ref = motion.ref(t_next)
+                else:
+                    q_ref, qd_ref = motion.ref.end, zeros
+                world.track(q_ref, qd_ref)
+            else:
+                world.track(hold, zeros)
+            world.step()
+            sim_t += dt
+            q, qd = world.joint_state()
+            with self._lock:
+                self._q, self._qd = q, qd
+            if motion is not None:
+                motion.t = t_next
+                if in_trajectory:
+                    self._accumulate(motion, q, q_ref)
+                if motion.t >= motion.ref.duration_s + self.cfg.settle_s - 0.5 * dt:
+                    self._finish(world, motion, sim_t, cancelled=False)
+                    hold = motion.ref.end.copy()
+                    motion = None
+            if sim_t >= next_pub - 0.5 * dt:
+                self._publish(world, sim_t)
+                next_pub += pub_period
+            if self.cfg.realtime or motion is None:
+                delay = anchor_wall + (sim_t - anchor_sim) - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -REALTIME_LAG_RESET_S:
+                    anchor_wall, anchor_sim = time.monotonic(), sim_t
+            else:
+                anchor_wall, anchor_sim = time.monotonic(), sim_t
+
+    def _accumulate(self, m: Motion, q: np.ndarray, q_ref: np.ndarray) -> None:
+        err = q - q_ref
+        if m.sq_sum is None:
+            m.sq_sum, m.abs_max = np.zeros_like(err), np.zeros_like(err)
+        m.sq_sum += err**2
+        np.maximum(m.abs_max, np.abs(err), out=m.abs_max)
+        m.count += 1
+        if m.t >= m.next_sample_t - 1e-9:
+            m.sample_times.append(m.t)
+            m.sample_positions.append(q.tolist())
+            m.next_sample_t += 1.0 / REPORT_SAMPLE_HZ
+
+    def _finish(self, world: World, m: Motion, sim_t: float, cancelled: bool) -> None:
+        """Write the execution report and release the waiter; the motion is no longer current."""
+        q, _ = world.joint_state()
+        ee, _ = world.ee_pose()
+        dof = self.robot.dof
+        rms = np.sqrt(m.sq_sum / m.count) if m.count else np.zeros(dof)
+        mx = m.abs_max if m.abs_max is not None else np.zeros(dof)
+        goal_err = float(np.linalg.norm(ee - m.goal_m))
+        wall = time.perf_counter() - m.wall_start
+        executed = sim_t - m.sim_start
+        if not m.sample_times or m.sample_times[-1] < m.t - 1e-9:
+            m.sample_times.append(m.t)
+            m.sample_positions.append(q.tolist())
+        m.report = {
+            "robot": self.robot.name,
+            "joint_names": list(self.robot.joint_names),
+            "status": "cancelled" if cancelled else "completed",
+            "cancelled": cancelled,
+            "success": (not cancelled) and goal_err <= EXECUTION_GOAL_TOLERANCE_M,
+            "goal_tolerance_m": EXECUTION_GOAL_TOLERANCE_M,
+            "tracking_rms_rad": rms.tolist(),
+            "tracking_max_rad": mx.tolist(),
+            "final_positions": q.tolist(),
+            "final_ee_position_m": ee.tolist(),
+            "goal_m": m.goal_m.tolist(),
+            "goal_source": m.goal_source,
+            "final_goal_error_m": goal_err,
+            "final_waypoint_error_m": float(np.linalg.norm(ee - self.robot.fk(m.traj.positions[-1]))),
+            "start_offset_rad": float(np.abs(m.start_offset_rad).max()),
+            "duration_s": m.ref.duration_s,
+            "executed_s": executed,
+            "settle_s": max(0.0, min(self.cfg.settle_s, m.t - m.ref.duration_s)),
+            "wall_s": wall,
+            "sim_seconds_per_wall_second": executed / wall if wall > 0 else None,
+            "realtime": self.cfg.realtime,
+            "executed": {"time_from_start": m.sample_times, "positions": m.sample_positions},
+        }
+        with self._lock:
+            if self._motion is m:
+                self._motion = None
+        m.done.set()
+
+    def _publish(self, world: World, sim_t: float) -> None:
+        q, qd = world.joint_state()
+        pos, rot = world.ee_pose()
+        with self._lock:
+            moving = self._motion is not None
+            self._state = state = {
+                "robot": self.robot.name,
+                "sim_time_s": sim_t,
+                "joint_names": list(self.robot.joint_names),
+                "positions": q.tolist(),
+                "velocities": qd.tolist(),
+                "ee_position_m": pos.tolist(),
+                "ee_rotation": rot.tolist(),
+                "moving": moving,
+                "state_rate_hz": self.cfg.state_rate_hz,
+            }
+        if self.on_state is not None:
+            self.on_state(state)
