@@ -125,7 +125,9 @@ def write_model(store: Path, name: str, model: JointVAE, robot: Robot, manifest_
             try:
                 os.rename(tmp, root / f"v{version}")  # fails if another writer took this version
             except OSError:
-                continue
+                if (root / f"v{version}").exists():
+                    continue
+                raise
             _fsync_dir(root)
             return version, root / f"v{version}"
         raise ModelStoreError(f"could not claim a version number for {name}")

@@ -30,6 +30,8 @@ from atp.store import load_model
 TARGET_SPEEDUP = 200.0
 TARGET_SINGLE_MS = 0.5
 TARGET_BATCH64_MS = 5.0
+# Errors below this are float64 rounding of a ~1 m kinematic chain, not a difference in method.
+NUMERIC_NOISE_M = 1e-12
 STORE = Path(__file__).resolve().parent.parent / "model_store"
 
 
@@ -119,7 +121,8 @@ def main(argv=None) -> int:
                     "batch64_ms": f"< {TARGET_BATCH64_MS}", "goal_error": "ours <= SLSQP's"},
         "met": {"speedup": slsqp_ms / single_ms >= TARGET_SPEEDUP, "single": single_ms < TARGET_SINGLE_MS,
                 "batch64": batch_t * 1000 < TARGET_BATCH64_MS,
-                "error": max(ours_err) <= max(max(slsqp_err), 1e-4)},
+                "error": max(ours_err) <= max(max(slsqp_err), NUMERIC_NOISE_M)},
+        "error_comparison": f"ours <= max(SLSQP's, {NUMERIC_NOISE_M} m): below a picometre both are float64 noise",
     }
     text = json.dumps(report, indent=2)
     print(text)

@@ -1,0 +1,117 @@
+"""The joint VAE and its training: shapes, determinism, capacities, and the atp-train CLI end to end."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from atp.augmentation import AugmentationConfig
+from atp.demos import load_demonstrations
+from atp.model import JointVAE, ModelConfig, Normalizer
+from atp.pipeline import build_model, evaluate, fit
+from atp.training import TrainConfig, kl_continuous_per_channel, kl_discrete
+
+from conftest import PAPER_DEMOS
+
+SHORT = dict(epochs=4, batch_size=100)
+SHORT_SAMPLES = 400
+
+
+def test_architecture_is_the_papers(lwr4):
+    model = build_model(lwr4, 50, np.zeros((2, 3)) + [[0, 0, 0], [1, 1, 1]], seed=0)
+    enc = [m.out_features for m in model.encoder if isinstance(m, torch.nn.Linear)]
+    dec = [m.out_features for m in model.decoder if isinstance(m, torch.nn.Linear)]
+    assert enc == [300, 200, 2 * 5 + 4 + 3]
+    assert dec == [200, 300, 350]
+    assert model.decoder[0].in_features == 5 + 4 + 3          # z, c and the goal x_g
+    assert all(isinstance(m, (torch.nn.Linear, torch.nn.ReLU)) for m in model.encoder)
+
+
+def test_normalizer_round_trip(lwr4):
+    norm = Normalizer((lwr4.lower + lwr4.upper) / 2, (lwr4.upper - lwr4.lower) / 2, [0, -0.7, 0.2], [0.1, 0.05, 0.1])
+    q = torch.as_tensor(np.stack([lwr4.lower, lwr4.upper]), dtype=torch.float32)
+    u = norm.joints(q)
+    torch.testing.assert_close(u, torch.tensor([[-1.0] * 7, [1.0] * 7]))
+    torch.testing.assert_close(norm.joints_inv(u), q)
+
+
+def test_kl_terms_against_closed_forms():
+    mu = torch.tensor([[0.0, 1.0], [0.0, -1.0]])
+    logvar = torch.tensor([[0.0, math.log(4.0)], [0.0, math.log(4.0)]])
+    kl = kl_continuous_per_channel(mu, logvar)
+    torch.testing.assert_close(kl, torch.tensor([0.0, 0.5 * (1 + 4 - 1 - math.log(4.0))]))
+    uniform = torch.full((3, 4), 0.25)
+    assert kl_discrete(uniform).item() == pytest.approx(0.0, abs=1e-6)
+    onehot = torch.eye(4)[:3]
+    assert kl_discrete(onehot).item() == pytest.approx(math.log(4), abs=1e-6)
+
+
+def _short_fit(lwr4, seed):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4)
+    return fit(lwr4, demos, AugmentationConfig(num_samples=SHORT_SAMPLES, seed=seed), TrainConfig(seed=seed, **SHORT))
+
+
+def test_training_is_deterministic_with_a_seed(lwr4):
+    a = _short_fit(lwr4, 3)
+    b = _short_fit(lwr4, 3)
+    c = _short_fit(lwr4, 4)
+    for (ka, va), (_, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
+        torch.testing.assert_close(va, vb, rtol=0, atol=0, msg=ka)
+    assert a.history.loss == b.history.loss
+    assert a.history.loss != c.history.loss
+
+
+def test_training_reduces_loss_and_tracks_kl_per_channel(lwr4):
+    res = _short_fit(lwr4, 0)
+    assert len(res.history.kl_continuous) == SHORT["epochs"]
+    assert len(res.history.kl_continuous[0]) == 5
+    assert res.history.recon[-1] < res.history.recon[0]
+    report = evaluate(res, lwr4, load_demonstrations(PAPER_DEMOS, lwr4))
+    assert len(report["demo_codes"]) == 4 and all(0 <= c < 4 for c in report["demo_codes"])
+    assert report["raw_goal_error_m"]["median"] > 0
+
+
+def test_bad_train_config_is_refused():
+    from atp.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError, match="epochs"):
+        TrainConfig(epochs=0)
+    with pytest.raises(InvalidArgumentError, match="capacity_ramp_fraction"):
+        TrainConfig(capacity_ramp_fraction=0.0)
+
+
+def test_atp_train_cli_writes_versions_with_report(tmp_path):
+    store = tmp_path / "store"
+    cmd = [sys.executable, "-m", "atp.cli.train", PAPER_DEMOS, "--store", str(store), "--name", "t",
+           "--seed", "1", "--epochs", "3", "--samples", "300"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "epoch" in out.stderr  # the progress bar
+    summary = json.loads(out.stdout)
+    assert summary["model"] == "t/v1"
+    folder = store / "t" / "v1"
+    report = json.loads((folder / "report.json").read_text())
+    for key in ("demo_codes", "kl_per_channel", "informative_channels", "raw_goal_error_m"):
+        assert key in report
+    assert set(report["raw_goal_error_m"]) >= {"median", "max"}
+    for png in ("kl.png", "latent_table.png", "traversal_z0.png", "traversal_z1.png", "goal_error.png"):
+        data = (folder / "report" / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["robot"] == "lwr4" and manifest["training"]["seed"] == 1
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert json.loads(again.stdout)["model"] == "t/v2"
+
+
+def test_atp_train_cli_refuses_bad_demos(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"demonstrations": [{"positions": [[0, 0]]}]}')
+    out = subprocess.run([sys.executable, "-m", "atp.cli.train", str(bad), "--store", str(tmp_path / "s"),
+                          "--name", "t", "--epochs", "1"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "bad.json, demonstration 0, field 'positions'" in out.stderr
+    assert not (tmp_path / "s" / "t").exists() or not any((tmp_path / "s" / "t").iterdir())
