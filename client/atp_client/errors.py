@@ -12,12 +12,14 @@ class ServiceError(AtpClientError):
 
     code = "internal"
 
-    def __init__(self, message: str, field: str | None = None, index: int | None = None, instance: str | None = None):
+    def __init__(self, message: str, field: str | None = None, index: int | None = None, instance: str | None = None,
+                 retryable: bool = False):
         super().__init__(f"[{self.code}] {message}" + (f" (field: {field})" if field else ""))
         self.message = message
         self.field = field
         self.index = index
         self.instance = instance
+        self.retryable = retryable
 
 
 class InvalidArgument(ServiceError, ValueError):
@@ -47,7 +49,7 @@ ERROR_CLASSES = {cls.code: cls for cls in (InvalidArgument, UnknownModel, Unreac
 def service_error(payload: dict, instance: str | None = None) -> ServiceError:
     cls = ERROR_CLASSES.get(payload.get("code"), InternalError)
     return cls(str(payload.get("message", "")), field=payload.get("field"), index=payload.get("index"),
-               instance=instance)
+               instance=instance, retryable=bool(payload.get("retryable", False)))
 
 
 class ServiceUnavailable(AtpClientError):

@@ -8,7 +8,6 @@ Shapes: positions (T, D) rad; velocities (T, D) rad/s; time_from_start (T,) s.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -223,12 +222,14 @@ class HealthReply(BaseModel):
 
 
 class ErrorReply(BaseModel):
-    """The payload of every `reply_err`, JSON always. `index`: the failed plan's place in a stream."""
+    """The payload of every `reply_err`, JSON always. `index`: the failed plan's place in a stream;
+    `retryable`: another instance may answer (this one is shutting down)."""
 
     code: ErrorCode
     message: str
     field: str | None = None
     index: int | None = None
+    retryable: bool = False
 
 
 SCHEMA_MODELS = {
@@ -236,6 +237,3 @@ SCHEMA_MODELS = {
     "models_reply": ModelsReply, "health_reply": HealthReply, "error_reply": ErrorReply,
 }
 
-
-def is_finite_number(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

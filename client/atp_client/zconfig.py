@@ -49,7 +49,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
-    g.add_argument("--config", "-c", dest="config_file", metavar="FILE", help="a zenoh JSON5 config file")
+    g.add_argument("--config", dest="config_file", metavar="FILE", help="a zenoh JSON5 config file")
 
 
 def settings_from_args(args: argparse.Namespace, default_listen: tuple[str, ...] = ()) -> ZenohSettings:

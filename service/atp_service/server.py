@@ -25,7 +25,7 @@ from atp_client.wire import (DEFAULT_PREFIX, EncodeQuery, HealthReply, ModelInfo
                              RefusedModel, alive_key, instance_key, key)
 from atp_client.zconfig import ZenohSettings
 
-from atp_service.batcher import Batcher, Job
+from atp_service.batcher import Batcher, Job, ServiceStopping
 from atp_service.registry import ModelRegistry
 from atp_service.translate import encode_reply, expand, plan_reply
 
@@ -146,6 +146,8 @@ class PlanningService:
         body = {"code": code, "message": error.message, "field": error.field}
         if index is not None:
             body["index"] = index
+        if isinstance(error, ServiceStopping):
+            body["retryable"] = True
         self.errors_replied += 1
         data, enc = codec.encode_payload(body, "json")
         try:
@@ -191,7 +193,7 @@ class PlanningService:
     # --- handlers (return True when the query was handed to the batcher) ------------------------------
     def _on_plan(self, query: zenoh.Query, reply_key: str) -> bool:
         if self._stopping:
-            raise AtpError("the service is shutting down")
+            raise ServiceStopping("the service is shutting down")
         obj, fmt = self._read(query, codec.parse_plan_parameters)
         q = PlanQuery.model_validate(obj)
         entry = self.registry.resolve(q.model, q.version)

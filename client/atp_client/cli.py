@@ -1,0 +1,98 @@
+"""`atp`: plan, stream, encode and list models from the command line.
+
+    atp plan --goal 0,-0.7,0.2 --c 1 --z 0,1.2,0,0,0          a readable summary
+    atp plan --goal 0,-0.7,0.2 --codes all --json              one JSON object per line
+    atp models | atp health
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from atp_client.client import Client
+from atp_client.codec import split_list
+from atp_client.errors import AtpClientError, ServiceError
+from atp_client.wire import DEFAULT_PREFIX
+from atp_client.zconfig import add_zenoh_arguments, settings_from_args
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in split_list(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a list of numbers") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="atp", description="Client of the atp planning service.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p):
+        add_zenoh_arguments(p)
+        p.add_argument("--prefix", default=DEFAULT_PREFIX)
+        p.add_argument("--timeout", type=float, default=10.0, metavar="S")
+        p.add_argument("--json", action="store_true", help="print the wire JSON instead of a summary")
+
+    plan = sub.add_parser("plan", help="plan a trajectory (or a stream of them)")
+    common(plan)
+    plan.add_argument("--goal", type=_floats, required=True, help="x,y,z in metres (base frame)")
+    plan.add_argument("--c", type=int, default=0, help="discrete code index")
+    plan.add_argument("--z", type=_floats, help="continuous latent, comma separated")
+    plan.add_argument("--model")
+    plan.add_argument("--version", type=int)
+    plan.add_argument("--no-project", action="store_true", help="the decoder's trajectory, not projected")
+    plan.add_argument("--duration", type=float, metavar="S")
+    plan.add_argument("--start", type=_floats, help="start configuration (rad)")
+    plan.add_argument("--codes", help="stream: 'all' or a list of codes")
+    plan.add_argument("--sweep-channel", type=int, help="stream: the z channel to sweep")
+    plan.add_argument("--sweep-values", type=_floats, help="stream: the values of the swept channel")
+
+    for name in ("models", "health"):
+        common(sub.add_parser(name, help=f"the service's {name}"))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        with Client(settings=settings_from_args(args), prefix=args.prefix, timeout_s=args.timeout) as client:
+            if args.command == "plan":
+                return _plan(client, args)
+            reply = client.models() if args.command == "models" else client.health()
+            if args.json or args.command == "health":
+                print(json.dumps(reply, indent=None if args.json else 2))
+            else:
+                for m in reply["models"]:
+                    print(f"{m['name']}/v{m['version']}{' (default)' if m['default'] else ''}: robot "
+                          f"{m['manifest'].get('robot')}, K={m['latent_discrete']}, Z={m['latent_continuous']}, "
+                          f"T={m['num_waypoints']}, versions {m['versions']}")
+                for r in reply["refused"]:
+                    print(f"refused {r['path']}: {r['reason']}")
+            return 0
+    except ServiceError as e:
+        print(f"atp: {e}", file=sys.stderr)
+        return 3
+    except AtpClientError as e:
+        print(f"atp: {type(e).__name__}: {e}", file=sys.stderr)
+        return 4
+
+
+def _plan(client: Client, args) -> int:
+    constraints = {"start": args.start} if args.start else {}
+    common = dict(model=args.model, version=args.version, project=not args.no_project, duration_s=args.duration,
+                  **constraints)
+    if args.codes or args.sweep_channel is not None:
+        codes = None if not args.codes else ("all" if args.codes == "all" else [int(v) for v in split_list(args.codes)])
+        plans = client.plans(args.goal, c=args.c, z=args.z, codes=codes, z_channel=args.sweep_channel,
+                             z_values=args.sweep_values, **common)
+    else:
+        plans = [client.plan(args.goal, c=args.c, z=args.z, **common)]
+    for p in plans:
+        print(json.dumps(p.to_dict()) if args.json else p.summary() + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,276 @@
+"""The thin client: plan, stream plans, encode, list models, over Zenoh. No torch.
+
+Instances announce themselves with liveliness tokens `<prefix>/alive/<id>`; the client keeps the live set,
+sends each query to the next instance in turn on its own key `<prefix>/instance/<id>/...` (zenoh does
+not spread queries over replicas of one queryable), and when an instance gives no answer (it died, or
+the attempt timed out) it tries the next one. With no instance known yet it asks the shared key.
+Every get uses ConsolidationMode.NONE so that each plan of a stream arrives as its own reply.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections.abc import Iterator, Sequence
+
+import zenoh
+
+from atp_client import codec
+from atp_client.errors import ProtocolError, ServiceError, ServiceTimeout, ServiceUnavailable, service_error
+from atp_client.plan import Encoding, Plan
+from atp_client.wire import DEFAULT_PREFIX, alive_key, instance_key, key
+from atp_client.zconfig import ZenohSettings
+
+DEFAULT_TIMEOUT_S = 10.0
+DISCOVERY_WAIT_S = 1.0        # first query: how long to wait for a liveliness token before asking the shared key
+SUSPECT_S = 2.0               # an instance that gave no answer is skipped this long (liveliness usually drops it)
+ZENOH_TIMEOUT_PAYLOAD = b"Timeout"
+
+
+class Client:
+    """A session to the atp planning service.
+
+    Zenoh settings as zenoh's tools name them (mode, listen, connect, multicast_scouting, config_file),
+    or a ready ZenohSettings. `session` and `prefix` are public for modules that build on the client
+    (atp_client.sim). Use as a context manager, or call close(): an open session keeps a process alive.
+    """
+
+    def __init__(self, mode: str | None = None, listen: Sequence[str] = (), connect: Sequence[str] = (),
+                 multicast_scouting: bool | None = None, config_file: str | None = None, *,
+                 settings: ZenohSettings | None = None, prefix: str = DEFAULT_PREFIX,
+                 timeout_s: float = DEFAULT_TIMEOUT_S, attempts: int = 3, fmt: str = "msgpack"):
+        if attempts < 1:
+            raise ValueError("attempts must be >= 1")
+        if fmt not in ("json", "msgpack"):
+            raise ValueError("fmt must be 'json' or 'msgpack'")
+        self.settings = settings or ZenohSettings(mode=mode, listen=tuple(listen), connect=tuple(connect),
+                                                  multicast_scouting=multicast_scouting, config_file=config_file)
+        self.prefix = prefix
+        self.timeout_s = timeout_s
+        self.attempts = attempts
+        self.fmt = fmt
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._suspect: dict[str, float] = {}
+        self._rr = itertools.count()
+        self._opened_s = time.monotonic()
+        self.session = zenoh.open(self.settings.to_config())
+        self._alive_sub = self.session.liveliness().declare_subscriber(alive_key(prefix), self._on_alive, history=True)
+
+    # --- lifecycle -------------------------------------------------------------------------------------
+    def close(self) -> None:
+        if not self.session.is_closed():
+            self._alive_sub.undeclare()
+            self.session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- instances -------------------------------------------------------------------------------------
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        instance = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(instance)
+                self._suspect.pop(instance, None)
+            else:
+                self._alive.discard(instance)
+
+    @property
+    def instances(self) -> list[str]:
+        """Live service instances (by liveliness token)."""
+        with self._lock:
+            return sorted(self._alive)
+
+    def wait_for_service(self, timeout_s: float = 10.0, count: int = 1) -> list[str]:
+        """Block until `count` instances are alive; ServiceUnavailable after timeout_s."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            live = self.instances
+            if len(live) >= count:
+                return live
+            time.sleep(0.02)
+        raise ServiceUnavailable(f"{len(self.instances)} of {count} atp service instance(s) alive under "
+                                 f"{alive_key(self.prefix)} after {timeout_s} s (zenoh settings: {self.settings})")
+
+    def _targets(self, name: str) -> list[tuple[str, str | None]]:
+        """(key, instance) to try, in turn: live instances round-robin, then the shared key."""
+        if not self._alive and time.monotonic() - self._opened_s < DISCOVERY_WAIT_S:
+            end = self._opened_s + DISCOVERY_WAIT_S
+            while not self._alive and time.monotonic() < end:
+                time.sleep(0.01)
+        now = time.monotonic()
+        with self._lock:
+            live = sorted(i for i in self._alive if self._suspect.get(i, 0.0) <= now)
+            if not live:
+                live = sorted(self._alive)
+        n = next(self._rr)
+        order = live[n % len(live):] + live[:n % len(live)] if live else []
+        targets = [(instance_key(self.prefix, i, name), i) for i in order]
+        targets = targets[:self.attempts]
+        if len(targets) < self.attempts:
+            targets.append((key(self.prefix, name), None))
+        return targets
+
+    def _mark_suspect(self, instance: str | None) -> None:
+        if instance is not None:
+            with self._lock:
+                self._suspect[instance] = time.monotonic() + SUSPECT_S
+
+    # --- queries ---------------------------------------------------------------------------------------
+    def _encode_request(self, body: dict) -> tuple[bytes, str]:
+        return codec.encode_payload(body, self.fmt)
+
+    def _replies(self, name: str, body: dict | None, timeout_s: float | None) -> Iterator[tuple[str | None, object]]:
+        """Send one query with failover; yield (instance, reply object | ServiceError) as replies arrive.
+        Fails over only while nothing has arrived yet."""
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        payload, encoding = self._encode_request(body) if body is not None else (None, None)
+        tried, timed_out = [], False
+        for target, instance in self._targets(name):
+            tried.append(target)
+            got = 0
+            t0 = time.monotonic()
+            replies = self.session.get(target, payload=payload, encoding=encoding, timeout=timeout,
+                                       consolidation=zenoh.ConsolidationMode.NONE)
+            for reply in replies:
+                if reply.ok is not None:
+                    got += 1
+                    yield instance, codec.decode_reply(reply.ok.payload.to_bytes(), str(reply.ok.encoding))
+                    continue
+                data = reply.err.payload.to_bytes()
+                if data == ZENOH_TIMEOUT_PAYLOAD:
+                    timed_out = True
+                    break
+                try:
+                    err = service_error(codec.decode_reply(data, str(reply.err.encoding)), instance)
+                except ValueError:
+                    raise ProtocolError(f"an error reply that is not JSON: {data[:200]!r}") from None
+                if err.retryable and got == 0:
+                    break
+                got += 1
+                yield instance, err
+            if got:
+                return
+            timed_out = timed_out or time.monotonic() - t0 >= timeout
+            self._mark_suspect(instance)
+        if timed_out:
+            raise ServiceTimeout(f"no answer to {name!r} within {timeout} s from {tried}")
+        raise ServiceUnavailable(f"no atp service answered {tried} (is atp-service up, with matching zenoh settings "
+                                 f"and prefix {self.prefix!r}?)")
+
+    def _one(self, name: str, body: dict | None, timeout_s: float | None):
+        for _, obj in self._replies(name, body, timeout_s):
+            if isinstance(obj, ServiceError):
+                raise obj
+            return obj
+        raise ProtocolError(f"the query {name!r} ended without a reply")
+
+    # --- the API ---------------------------------------------------------------------------------------
+    def plan(self, goal: Sequence[float], c: int | Sequence[float] = 0, z: Sequence[float] | None = None, *,
+             model: str | None = None, version: int | None = None, project: bool = True,
+             duration_s: float | None = None, timeout_s: float | None = None, **constraints) -> Plan:
+        """One plan to goal (3,) m with discrete code c and continuous latent z (Z,).
+        constraints: start (D,) rad, via_points [{index|phase, joints|position, tolerance}], joint_limits,
+        hold_orientation, goal_tolerance_m. Raises the ServiceError subclass of the wire error code."""
+        body = plan_body(goal, c, z, model=model, version=version, project=project, duration_s=duration_s,
+                         **constraints)
+        return Plan.from_wire(self._one("plan", body, timeout_s))
+
+    def plans(self, goal: Sequence[float] | None = None, c: int | Sequence[float] = 0,
+              z: Sequence[float] | None = None, *, codes: str | Sequence[int] | None = None,
+              z_channel: int | None = None, z_values: Sequence[float] | None = None,
+              goals: Sequence[Sequence[float]] | None = None, skip_errors: bool = False,
+              model: str | None = None, version: int | None = None, project: bool = True,
+              duration_s: float | None = None, timeout_s: float | None = None, **constraints) -> Iterator[Plan]:
+        """A stream of plans, one per (code, z value, goal): codes="all" or a list, a sweep of z channel
+        z_channel over z_values, several goals. Yields plans as they arrive; a plan that failed raises its
+        ServiceError (or is skipped with skip_errors=True)."""
+        stream: dict = {}
+        if codes is not None:
+            stream["codes"] = codes if codes == "all" else [int(x) for x in codes]
+        if z_channel is not None or z_values is not None:
+            stream["z_sweep"] = {"channel": z_channel, "values": [float(v) for v in (z_values or [])]}
+        if goals is not None:
+            stream["goals"] = [[float(v) for v in g] for g in goals]
+        body = plan_body(goal, c, z, model=model, version=version, project=project, duration_s=duration_s,
+                         **constraints)
+        if stream:
+            body["stream"] = stream
+        seen, count = 0, None
+        for _, obj in self._replies("plan", body, timeout_s):
+            if isinstance(obj, ServiceError):
+                if obj.index is None:
+                    raise obj       # the request as a whole was refused
+                seen += 1
+                if not skip_errors:
+                    raise obj
+            else:
+                plan = Plan.from_wire(obj)
+                count = plan.count
+                seen += 1
+                yield plan
+            if count is not None and seen >= count:
+                return
+        if count is not None and seen < count:
+            raise ServiceTimeout(f"the stream ended after {seen} of {count} plans")
+
+    def encode(self, trajectory, *, model: str | None = None, version: int | None = None,
+               timeout_s: float | None = None) -> Encoding:
+        """The latent code of a trajectory: positions (T, D) rad (a Plan, an array or nested lists)."""
+        positions = trajectory.positions if isinstance(trajectory, Plan) else trajectory
+        rows = [[float(v) for v in row] for row in positions]
+        body = {"positions": rows, **({"model": model} if model else {}), **({"version": version} if version else {})}
+        return Encoding.from_wire(self._one("encode", body, timeout_s))
+
+    def models(self, timeout_s: float | None = None) -> dict:
+        """The models reply of one instance: {"instance", "models": [...with manifests], "refused": [...]}."""
+        return self._one("models", None, timeout_s)
+
+    def health(self, timeout_s: float | None = None) -> dict:
+        return self._one("health", None, timeout_s)
+
+
+def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, duration_s=None, **constraints) -> dict:
+    """The wire request object (wire.PlanQuery's fields) of a plan call."""
+    known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m"}
+    unknown = set(constraints) - known
+    if unknown:
+        raise TypeError(f"unknown constraint(s) {sorted(unknown)}; known: {sorted(known)}")
+    body: dict = {}
+    if goal is not None:
+        body["goal"] = [float(v) for v in goal]
+    body["c"] = int(c) if not isinstance(c, (list, tuple)) and not hasattr(c, "tolist") else [float(v) for v in c]
+    if z is not None:
+        body["z"] = [float(v) for v in z]
+    if model is not None:
+        body["model"] = model
+    if version is not None:
+        body["version"] = int(version)
+    if not project:
+        body["project"] = False
+    if duration_s is not None:
+        body["duration_s"] = float(duration_s)
+    cons = {}
+    for k, v in constraints.items():
+        if k == "start" and v is not None:
+            cons[k] = [float(x) for x in v]
+        elif k == "via_points" and v is not None:
+            cons[k] = [_via_dict(p) for p in v]
+        elif v is not None:
+            cons[k] = v
+    if cons:
+        body["constraints"] = cons
+    return body
+
+
+def _via_dict(p) -> dict:
+    d = p.model_dump(exclude_none=True) if hasattr(p, "model_dump") else dict(p)
+    for k in ("joints", "position"):
+        if k in d and d[k] is not None:
+            d[k] = [float(v) for v in d[k]]
+    return d
