@@ -25,9 +25,11 @@ from atp.constants import NUM_WAYPOINTS
 from atp.errors import AtpError
 from atp.kinematics import ROBOT_NAMES, get_robot
 from atp_sim.config import DEFAULT_STATE_RATE_HZ, SETTLE_S, START_TOLERANCE_RAD, SimConfig
-from atp_sim.zconfig import add_zenoh_args, config_from_args
+from atp_client.zconfig import add_zenoh_arguments, settings_from_args
 
 READY_LINE = "atp-sim ready"
+# As the service: with no flags a peer on this machine, listening on loopback only.
+DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 
 
 def serve(conf, cfg: SimConfig, prefix: str, stop: threading.Event) -> None:
@@ -62,7 +64,7 @@ def _up(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    serve(config_from_args(args), cfg, args.prefix, stop)
+    serve(settings_from_args(args, DEFAULT_LISTEN).to_config(), cfg, args.prefix, stop)
     return 0
 
 
@@ -128,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--start-tolerance-rad", type=float, default=START_TOLERANCE_RAD,
                     help=f"refuse trajectories starting farther from the arm (default {START_TOLERANCE_RAD} rad)")
     up.add_argument("--no-objects", action="store_true", help="no table, bottle or bag")
-    add_zenoh_args(up)
+    add_zenoh_arguments(up)
+    up.add_argument("--prefix", default="atp", help="key-expression prefix (default: atp)")
     up.set_defaults(func=_up)
 
     teach = sub.add_parser("teach", help="record demonstrations on the simulated arm into a demonstrations file")

@@ -222,6 +222,7 @@ class Controller:
                     world.reset(arg)
                     hold = np.array(arg)
                     box.update(positions=hold.tolist())
+                self._snapshot(world, sim_t)  # a state query right after the answer sees the change
                 done.set()
             in_trajectory = False
             if motion is not None:
@@ -314,6 +315,12 @@ class Controller:
         m.done.set()
 
     def _publish(self, world: World, sim_t: float) -> None:
+        state = self._snapshot(world, sim_t)
+        if self.on_state is not None:
+            self.on_state(state)
+
+    def _snapshot(self, world: World, sim_t: float) -> dict:
+        """Refresh the state answered to queries -> it."""
         q, qd = world.joint_state()
         pos, rot = world.ee_pose()
         with self._lock:
@@ -329,5 +336,4 @@ class Controller:
                 "moving": moving,
                 "state_rate_hz": self.cfg.state_rate_hz,
             }
-        if self.on_state is not None:
-            self.on_state(state)
+        return state
