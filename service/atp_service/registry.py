@@ -1,6 +1,6 @@
 """The loaded models of a model store, kept current while the service runs.
 
-A scan loads every version folder not yet seen (the newest `keep_versions` of each name), drops versions
+A scan loads every version folder not yet seen (the newest `keep_versions` that load, per name), drops versions
 whose folder vanished, and refuses a corrupt or half-written folder with a logged reason; a refused folder
 is tried again once its files change (a copy that was still being written). Swapping in a new version
 replaces a dict under a lock: a query already holding the old planner finishes with it.
@@ -73,10 +73,13 @@ class ModelRegistry:
             current = {n: dict(v) for n, v in self._models.items()}
             refused_now = dict(self._refused)
         for name in names:
-            wanted = list_versions(self.store, name)[-self.keep_versions:]
             have = current.setdefault(name, {})
-            for v in wanted:
+            kept: list[int] = []
+            for v in reversed(list_versions(self.store, name)):   # newest first, until keep_versions load
+                if len(kept) == self.keep_versions:
+                    break
                 if v in have:
+                    kept.append(v)
                     continue
                 folder = self.store / name / f"v{v}"
                 sig = _signature(folder)
@@ -93,9 +96,10 @@ class ModelRegistry:
                     continue
                 refused_now.pop(folder, None)
                 have[v] = Entry(loaded=loaded, planner=Planner(loaded))
+                kept.append(v)
                 changes.append(f"loaded {name}/v{v}")
             for v in list(have):
-                if v not in wanted:
+                if v not in kept:
                     del have[v]
                     changes.append(f"unloaded {name}/v{v}")
         for name in list(current):

@@ -1,0 +1,140 @@
+"""Service lifecycle with real processes: hot reload of a new model version, refusal of a corrupt one,
+failover between two instances when one is SIGKILLed under load, clean shutdown on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from atp_client import Client, ServiceError
+from test_service_support import copy_model_version, running_service, start_service
+
+GOAL = [0.0, -0.7, 0.2]
+
+
+def _load(client: Client, stop: threading.Event, results: list, errors: list, threads: int = 4):
+    def work(t):
+        i = 0
+        while not stop.is_set():
+            z = [0.0, (t * 1000 + i) / 1e4, 0.0, 0.0, 0.0]
+            try:
+                p = client.plan(GOAL, c=1, z=z)
+                if not np.allclose(p.z, z):
+                    errors.append(f"mixed-up reply on thread {t}")
+                results.append((p.instance, p.model_version))
+            except Exception as e:  # noqa: BLE001 - collected and asserted by the test
+                errors.append(f"{type(e).__name__}: {e}")
+            i += 1
+    ts = [threading.Thread(target=work, args=(t,)) for t in range(threads)]
+    for th in ts:
+        th.start()
+    return ts
+
+
+def test_new_version_is_served_without_restart_and_corrupt_one_refused(tmp_path):
+    store = tmp_path / "store"
+    copy_model_version(store, 1)
+    with running_service(tmp_path, store=store, instance_id="reload", extra=["--reload-interval", "0.2"]) as svc, \
+            Client(connect=[svc.endpoint], multicast_scouting=False, timeout_s=20.0) as client:
+        client.wait_for_service()
+        assert client.plan(GOAL, c=1).model_version == 1
+        stop, results, errors = threading.Event(), [], []
+        threads = _load(client, stop, results, errors, threads=3)
+        try:
+            time.sleep(0.5)
+            # A corrupt version: weights that do not match the manifest's sha256.
+            bad = copy_model_version(store, 2)
+            (bad / "weights.pt").write_bytes(b"not a torch file")
+            # A half-written one: a manifest that is cut off.
+            half = copy_model_version(store, 3)
+            text = (half / "manifest.json").read_text()
+            (half / "manifest.json").write_text(text[: len(text) // 2])
+            time.sleep(1.0)
+            models = client.models()
+            refused = {r["path"].rsplit("/", 1)[-1]: r["reason"] for r in models["refused"]}
+            assert set(refused) == {"v2", "v3"}, refused
+            assert "sha256" in refused["v2"] and "JSON" in refused["v3"]
+            assert client.plan(GOAL, c=1).model_version == 1   # the good version keeps serving
+            copy_model_version(store, 4)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and client.plan(GOAL, c=1).model_version != 4:
+                time.sleep(0.1)
+            time.sleep(0.3)
+        finally:
+            stop.set()
+            for th in threads:
+                th.join(timeout=30)
+        assert not errors, errors[:5]
+        versions = [v for _, v in results]
+        assert 1 in versions and versions[-1] == 4 and set(versions) <= {1, 4}
+        assert client.plan(GOAL, c=1).model_version == 4
+        assert client.plan(GOAL, c=1, version=1).model_version == 1   # older loaded versions stay addressable
+        log = svc.log()
+        assert "refused model" in log and "loaded lwr4-grasp/v4" in log
+
+
+def test_failover_when_an_instance_is_killed(tmp_path):
+    a = start_service(tmp_path, instance_id="alpha")
+    b = start_service(tmp_path, instance_id="beta", connect=[a.endpoint])
+    try:
+        with Client(connect=[a.endpoint, b.endpoint], multicast_scouting=False, timeout_s=5.0, attempts=3) as client:
+            assert set(client.wait_for_service(count=2)) == {"alpha", "beta"}
+            stop, results, errors = threading.Event(), [], []
+            threads = _load(client, stop, results, errors, threads=8)
+            time.sleep(1.5)
+            served_before = {i for i, _ in results}
+            b.proc.send_signal(signal.SIGKILL)
+            b.proc.wait(timeout=10)
+            n_at_kill = len(results)
+            time.sleep(2.0)
+            stop.set()
+            for th in threads:
+                th.join(timeout=60)
+            assert not errors, errors[:5]
+            assert served_before == {"alpha", "beta"}          # queries were spread over both
+            after = [i for i, _ in results[n_at_kill + 50:]]
+            assert after and set(after) == {"alpha"}
+            assert client.instances == ["alpha"]
+            assert len(results) > n_at_kill + 100
+    finally:
+        b.stop(signal.SIGKILL)
+        a.stop()
+
+
+def test_sigterm_answers_in_flight_queries_and_exits_cleanly(tmp_path):
+    svc = start_service(tmp_path, instance_id="term")
+    try:
+        with Client(connect=[svc.endpoint], multicast_scouting=False, timeout_s=10.0, attempts=1) as client:
+            client.wait_for_service()
+            outcomes = []
+            big = {"codes": "all", "z_channel": 1, "z_values": [0.01 * i for i in range(60)]}
+
+            def stream():
+                try:
+                    outcomes.append(("ok", len(list(client.plans(GOAL, **big)))))
+                except ServiceError as e:
+                    outcomes.append(("err", e.code))
+                except Exception as e:  # noqa: BLE001 - asserted below
+                    outcomes.append(("other", f"{type(e).__name__}: {e}"))
+
+            ts = [threading.Thread(target=stream) for _ in range(4)]
+            for th in ts:
+                th.start()
+            time.sleep(0.05)
+            t0 = time.monotonic()
+            rc = svc.stop(signal.SIGTERM)
+            for th in ts:
+                th.join(timeout=30)
+            assert rc == 0 and time.monotonic() - t0 < 15.0
+            assert len(outcomes) == 4
+            # Each query got a complete answer: all its plans, or a typed error (refused while stopping).
+            for kind, what in outcomes:
+                assert (kind == "ok" and what == 240) or (kind == "err" and what == "internal"), outcomes
+            assert "stopped:" in svc.log()
+    finally:
+        svc.stop(signal.SIGKILL)
