@@ -39,7 +39,7 @@ def fit(robot: Robot, demos: Demonstrations, augmentation: AugmentationConfig, t
         progress=None) -> FitResult:
     samples, goals, _ = augment(robot, demos.positions, augmentation)
     model = build_model(robot, demos.positions.shape[1], goals, training.seed)
-    history = train(model, samples, goals, training, progress=progress)
+    history = train(model, samples, goals, training, progress=progress, robot_name=robot.name)
     return FitResult(model=model, history=history, augmentation=augmentation, training=training)
 
 

@@ -36,6 +36,17 @@ class TrainConfig:
     capacity_ramp_fraction: float = 0.5           # C_z reaches its maximum after this fraction of steps
     capacity_discrete_ramp_fraction: float | None = None   # C_c's; None: the same as C_z's
     capacity_continuous_delay_fraction: float = 0.0      # C_z stays 0 for this fraction of steps first
+    # Optional (not in the paper): a capacity on the batch estimate of the mutual information
+    # I(xi; c) = H(mean q(c|xi)) - mean H(q(c|xi)). The per-sample KL above bounds it from above but
+    # is ln K for any hard code, however many codes are used; this term sets how many are:
+    # C = ln(number of motion types). None: off (the paper's objective).
+    capacity_discrete_mi_max_nats: float | None = None
+    # Optional (not in the paper): a Gaussian term on the decoded goal's end-effector position,
+    # -log N(FK(q_T of the reconstruction); x_g, std^2), through a differentiable FK. None: off.
+    goal_fk_std_m: float | None = None
+    # ... and the same on decodes of prior samples (z ~ N(0, I), c uniform) at the batch's goals,
+    # which is how the planner uses the decoder.
+    goal_fk_prior: bool = False
     recon_std: float = 0.03            # normalised joint units (1 = half the joint range)
     goal_regression_weight: float = 1.0
     seed: int = 0
@@ -76,7 +87,8 @@ def kl_discrete(probs: torch.Tensor) -> torch.Tensor:
     return (probs * torch.log(probs * k + EPS)).sum(dim=1).mean()
 
 
-def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None) -> TrainHistory:
+def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None,
+          robot_name: str = "lwr4") -> TrainHistory:
     """Train `model` in place. progress(epoch, epochs, stats dict) is called once per epoch."""
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
@@ -86,13 +98,13 @@ def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: Train
     # nothing measurable in the result.
     torch.set_flush_denormal(True)
     try:
-        return _train(model, samples, goals, config, progress, gen)
+        return _train(model, samples, goals, config, progress, gen, robot_name)
     finally:
         torch.set_flush_denormal(False)
         torch.set_num_threads(prev_threads)
 
 
-def _train(model, samples, goals, config, progress, gen) -> TrainHistory:
+def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHistory:
     norm = model.normalizer
     with torch.no_grad():
         x_all = norm.joints(torch.as_tensor(samples, dtype=torch.float32)).reshape(len(samples), -1)
@@ -111,6 +123,16 @@ def _train(model, samples, goals, config, progress, gen) -> TrainHistory:
     inv_temperature = 1.0 / model.config.temperature
     log_k = math.log(k_dim)
     bs = config.batch_size
+    mi_max = config.capacity_discrete_mi_max_nats
+    fk = None
+    if config.goal_fk_std_m is not None:
+        from atp.kinematics import get_robot
+        from atp.torch_kinematics import TorchChainFK
+
+        fk = TorchChainFK(get_robot(robot_name).chain)
+        fk_scale = 0.5 / config.goal_fk_std_m**2
+        g_phys_all = torch.as_tensor(goals, dtype=torch.float32)
+        t_wp, dof = model.config.num_waypoints, model.config.dof
     step = 0
     t0 = time.perf_counter()
     model.train()
@@ -122,6 +144,10 @@ def _train(model, samples, goals, config, progress, gen) -> TrainHistory:
         eps_ep = torch.randn((n, z_dim), generator=gen)
         u = torch.rand((n, k_dim), generator=gen)
         gumbel_ep = -torch.log(-torch.log(u + EPS) + EPS)
+        if fk is not None:
+            gp_ep = g_phys_all[perm]
+            prior_z = torch.randn((n, z_dim), generator=gen)
+            prior_c = F.one_hot(torch.randint(0, k_dim, (n,), generator=gen), k_dim).float()
         logs = []
         for b in range(steps_per_epoch):
             sl = slice(b * bs, (b + 1) * bs)
@@ -138,10 +164,24 @@ def _train(model, samples, goals, config, progress, gen) -> TrainHistory:
 
             recon = recon_scale * (x_hat - x).pow(2).sum(dim=1).mean()
             kl_z = 0.5 * (mu * mu + std * std - 1.0 - logvar).mean(dim=0)        # (Z,)
-            kl_c = (log_probs.exp() * log_probs).sum(dim=1).mean() + log_k       # KL(q(c|xi) || U(K))
+            probs = log_probs.exp()
+            neg_entropy = (probs * log_probs).sum(dim=1).mean()                 # -mean H(q(c|xi))
+            kl_c = neg_entropy + log_k                                          # KL(q(c|xi) || U(K))
             goal_nll = 0.5 * (goal_pred - g).pow(2).sum(dim=1).mean()
             loss = (recon + config.gamma * (kl_z.sum() - cap_z).abs() + config.gamma * (kl_c - cap_c).abs()
                     + config.goal_regression_weight * goal_nll)
+            if fk is not None:
+                last = x_hat[:, -dof:]
+                if config.goal_fk_prior:
+                    prior = model.decode_normalized(prior_z[sl], prior_c[sl], g)[:, -dof:]
+                    last = torch.cat([last, prior])
+                q_last = norm.joints_inv(last)
+                target = gp_ep[sl].repeat(2, 1) if config.goal_fk_prior else gp_ep[sl]
+                loss = loss + fk_scale * (fk(q_last) - target).pow(2).sum(dim=1).mean() * (2 if config.goal_fk_prior else 1)
+            if mi_max is not None:
+                marginal = probs.mean(dim=0)
+                mutual_info = -(marginal * torch.log(marginal + EPS)).sum() + neg_entropy
+                loss = loss + config.gamma * (mutual_info - min(1.0, step / ramp_c) * mi_max).abs()
 
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -104,3 +104,17 @@ def test_paper_goal_reachable_top_down(name):
 def test_wrong_shape_is_a_clear_error(lwr4):
     with pytest.raises(ValueError, match=r"expected \(\.\.\., 7\)"):
         lwr4.fk(np.zeros(6))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_torch_fk_matches_and_its_gradient_is_the_jacobian(name, rng):
+    from atp.torch_kinematics import TorchChainFK
+
+    robot = get_robot(name)
+    fk = TorchChainFK(robot.chain, dtype=torch.float64)
+    qs = rng.uniform(robot.lower, robot.upper, size=(6, robot.dof))
+    q = torch.tensor(qs, requires_grad=True)
+    pos = fk(q)
+    np.testing.assert_allclose(pos.detach().numpy(), robot.fk(qs), atol=1e-12)
+    grad = torch.autograd.grad(pos[:, 1].sum(), q)[0].numpy()
+    np.testing.assert_allclose(grad, robot.jacobian(qs)[:, 1], atol=1e-10)
