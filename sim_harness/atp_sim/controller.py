@@ -46,6 +46,9 @@ class Motion:
     done: threading.Event = field(default_factory=threading.Event)
     report: dict | None = None
     error: AtpError | None = None
+    q_grid: np.ndarray | None = None      # (N, D) the reference at every physics step, rad
+    qd_grid: np.ndarray | None = None     # (N, D) rad/s
+    steps: int = 0
     t: float = 0.0
     sq_sum: np.ndarray | None = None
     abs_max: np.ndarray | None = None
@@ -119,8 +122,11 @@ class Controller:
             offset = check_start(self.robot, traj, self._q, self.cfg.start_tolerance_rad)
             ref = Reference(traj, offset)
             check_limits(self.robot, traj, ref)
+            # The reference is evaluated once for every physics step, so the loop only indexes it.
+            n = int(round(ref.duration_s / SIM_TIMESTEP_S))
+            q_grid, qd_grid = ref(SIM_TIMESTEP_S * np.arange(1, n + 1))
             motion = Motion(traj=traj, ref=ref, goal_m=np.asarray(goal, dtype=np.float64), goal_source=source,
-                            start_offset_rad=offset)
+                            start_offset_rad=offset, q_grid=q_grid, qd_grid=qd_grid)
             self._pending = motion
         return motion
 
@@ -226,10 +232,10 @@ class Controller:
                 done.set()
             in_trajectory = False
             if motion is not None:
-                t_next = motion.t + dt
-                in_trajectory = t_next <= motion.ref.duration_s + 0.5 * dt
+                t_next = (motion.steps + 1) * dt
+                in_trajectory = motion.steps < len(motion.q_grid)
                 if in_trajectory:
-                    q_ref, qd_ref = motion.ref(t_next)
+                    q_ref, qd_ref = motion.q_grid[motion.steps], motion.qd_grid[motion.steps]
                 else:
                     q_ref, qd_ref = motion.ref.end, zeros
                 world.track(q_ref, qd_ref)
@@ -241,6 +247,7 @@ class Controller:
             with self._lock:
                 self._q, self._qd = q, qd
             if motion is not None:
+                motion.steps += 1
                 motion.t = t_next
                 if in_trajectory:
                     self._accumulate(motion, q, q_ref)

@@ -43,6 +43,9 @@ class World:
         self.joint_indices = [names[n] for n in robot.joint_names]
         efforts = [p.getJointInfo(self.body, j, physicsClientId=self.client)[10] for j in self.joint_indices]
         self.effort_limits_nm = np.array([e if e > 0 else DEFAULT_FORCE_NM for e in efforts], dtype=np.float64)
+        d = len(self.joint_indices)
+        self._gains = ([POSITION_GAIN] * d, [VELOCITY_GAIN] * d)
+        self._forces = (self.effort_limits_nm * FORCE_SCALE).tolist()
         if with_objects:
             self._add_objects()
         self.reset(robot.home)
@@ -112,11 +115,10 @@ class World:
     def track(self, q, qd) -> None:
         """The controller's position motor: towards q (D,) rad with velocity feed-forward qd (D,) rad/s,
         stiff gains and each joint's force capped at its (scaled) URDF effort limit."""
-        d = len(self.joint_indices)
         p.setJointMotorControlArray(self.body, self.joint_indices, p.POSITION_CONTROL,
-                                    targetPositions=[float(v) for v in q], targetVelocities=[float(v) for v in qd],
-                                    positionGains=[POSITION_GAIN] * d, velocityGains=[VELOCITY_GAIN] * d,
-                                    forces=(self.effort_limits_nm * FORCE_SCALE).tolist(),
+                                    targetPositions=np.asarray(q, dtype=float).tolist(),
+                                    targetVelocities=np.asarray(qd, dtype=float).tolist(),
+                                    positionGains=self._gains[0], velocityGains=self._gains[1], forces=self._forces,
                                     physicsClientId=self.client)
 
     def step(self, n: int = 1) -> None:
