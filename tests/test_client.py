@@ -186,3 +186,22 @@ def test_16_threads_x_200_queries_no_mixups(service, client):
     print(f"\n{threads * per_thread} plans in {elapsed:.2f} s: {threads * per_thread / elapsed:.0f} plans/s")
     h = client.health()
     assert h["status"] == "ok"
+
+
+def test_client_distribution_has_no_torch():
+    """client/pyproject.toml ships atp_client alone; its modules import only zenoh, msgpack, pydantic, numpy
+    and the standard library."""
+    import ast
+    import tomllib
+    meta = tomllib.loads((ROOT / "client/pyproject.toml").read_text())
+    deps = " ".join(meta["project"]["dependencies"])
+    assert "torch" not in deps and meta["project"]["scripts"]["atp"] == "atp_client.cli:main"
+    allowed = {"zenoh", "msgpack", "pydantic", "numpy", "atp_client"} | set(sys.stdlib_module_names)
+    for path in (ROOT / "client/atp_client").glob("*.py"):
+        if path.name == "sim.py":
+            continue    # the simulator engineer's module
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
+            for n in names:
+                assert n.split(".")[0] in allowed, f"{path.name} imports {n}"

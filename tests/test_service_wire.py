@@ -257,3 +257,15 @@ def test_bad_requests_in_a_burst_do_not_stall(session):
         else:
             assert json.loads(rs[0].err.payload.to_bytes())["code"] == ("invalid_argument" if i % 3 == 1
                                                                          else "unreachable_goal")
+
+
+def test_example_with_only_zenoh_and_json(service):
+    import subprocess
+    import sys
+
+    from test_service_support import ROOT
+    out = subprocess.run([sys.executable, str(ROOT / "client/examples/plan_with_zenoh_and_json.py"),
+                          "--connect", service.endpoint], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("goal error") == 6           # 1 by selector + 1 by payload + 4 codes
+    assert "'code': 'invalid_argument'" in out.stdout

@@ -1,0 +1,42 @@
+# A zenohd router with its REST plugin, the planning service and the simulated arm, both in client
+# mode behind the router. Everything else (your programs, `atp plan`, curl) talks to the router:
+#
+#   docker compose up --build
+#   atp plan --mode client --connect tcp/localhost:7447 --goal 0,-0.7,0.2 --c 1 --z 0,1.2,0,0,0
+#   curl 'http://localhost:8000/atp/plan?goal=0,-0.7,0.2;c=1;z=0,1.2,0,0,0'
+#
+# See docs/wire.md for the keys, the payloads and the REST reply format.
+
+x-atp-image: &atp-image
+  build:
+    context: .
+    dockerfile_inline: |
+      FROM python:3.11-slim
+      WORKDIR /atp
+      # torch is pinned to the CPU wheel, as `make venv` does
+      RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+      COPY . /atp
+      RUN pip install --no-cache-dir -e .
+  image: atp:latest
+  depends_on: [zenohd]
+  restart: unless-stopped
+
+services:
+  zenohd:
+    image: eclipse/zenoh:1.10.2
+    command: ["--listen", "tcp/0.0.0.0:7447", "--rest-http-port", "8000", "--no-multicast-scouting"]
+    ports:
+      - "7447:7447"     # zenoh
+      - "8000:8000"     # REST plugin
+
+  service:
+    <<: *atp-image
+    command: ["atp-service", "up", "--mode", "client", "--connect", "tcp/zenohd:7447",
+              "--no-multicast-scouting", "--model-store", "/atp/model_store"]
+    stop_signal: SIGTERM
+    stop_grace_period: 15s
+
+  sim:
+    <<: *atp-image
+    command: ["atp-sim", "up", "--mode", "client", "--connect", "tcp/zenohd:7447",
+              "--no-multicast-scouting", "--robot", "lwr4"]
