@@ -184,6 +184,25 @@ def throughput(endpoint: str, seconds: float, clients: int = CLIENTS) -> dict:
             "errors": len(errors), "first_errors": errors[:3]}
 
 
+def planner_alone(queries: int) -> dict:
+    """The core planner in this process, batch of 1: the part of the added latency that is planning."""
+    import torch
+
+    from atp.planner import PlanRequest, Planner
+    from atp.store import load_model
+    torch.set_num_threads(1)
+    planner = Planner(load_model(ROOT / "model_store", "lwr4-grasp"))
+    req = PlanRequest(goal=tuple(BODY["goal"]), c=BODY["c"], z=tuple(BODY["z"]))
+    for _ in range(50):
+        planner.plan_batch([req])
+    ts = []
+    for _ in range(queries):
+        t0 = time.perf_counter()
+        planner.plan_batch([req])
+        ts.append(time.perf_counter() - t0)
+    return _pcts(ts)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--queries", type=int, default=500)
@@ -211,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
                        str(tmp / "reply.json"), str(tmp / "reply.msgpack")])
         assert bare.stdout.readline().strip() == "ready"
         lat = latency(svc_ep, bare_ep, args.queries)
+        alone = planner_alone(args.queries)
         thr_svc = throughput(svc_ep, args.seconds)
         thr_bare = throughput(bare_ep, args.seconds)
     finally:
@@ -220,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
                 p.wait(timeout=30)
     result = {
         "reply_bytes": {"json": (tmp / "reply.json").stat().st_size, "msgpack": (tmp / "reply.msgpack").stat().st_size},
-        "latency": lat, "throughput": {"service": thr_svc, "bare": thr_bare,
+        "latency": lat, "planner_alone_batch1": alone, "throughput": {"service": thr_svc, "bare": thr_bare,
                                        "service_over_bare": thr_svc["plans_per_s"] / thr_bare["plans_per_s"]},
         "targets": {"added_p50_ms_max": TARGET_ADDED_P50_MS, "plans_per_s_min": TARGET_PLANS_PER_S},
     }
@@ -229,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in lat.items():
         print(f"{name:<18}{r['service']['p50_ms']:>12.3f}{r['service']['p99_ms']:>9.3f}{r['bare']['p50_ms']:>10.3f}"
               f"{r['bare']['p99_ms']:>9.3f}{r['added_p50_ms']:>11.3f}{r['added_p99_ms']:>9.3f}")
+    print(f"of which the core planner alone (batch of 1, in-process): p50 {alone['p50_ms']:.3f} ms, "
+          f"p99 {alone['p99_ms']:.3f} ms")
     print(f"throughput, {CLIENTS} clients: service {thr_svc['plans_per_s']:.0f} plans/s "
           f"({thr_svc['errors']} errors), bare {thr_bare['plans_per_s']:.0f} replies/s, "
           f"ratio {result['throughput']['service_over_bare']:.2f}")
