@@ -246,3 +246,38 @@ def test_render_a_plan_and_its_execution(session, home_plan, tmp_path):
     with pytest.raises(InvalidArgument, match="execution report"):
         sim.render(session, PREFIX, ROBOT, {"positions": [[0.0] * 7] * 2, "time_from_start": [0, 1]},
                    report={"executed": "nonsense"})
+
+
+# --- the client: Client.plan_and_execute and `atp plan --execute --png` -------------------------
+def test_client_plans_from_the_arm_and_executes(session, service_port, fast_port):
+    from atp_client.client import Client
+
+    robot = get_robot(ROBOT)
+    sim.reset(session, PREFIX, ROBOT, positions=robot.home + 0.1)
+    with Client(connect=[endpoint(service_port), endpoint(fast_port)], multicast_scouting=False,
+                prefix=PREFIX, timeout_s=PLAN_TIMEOUT_S) as client:
+        plan, report = client.plan_and_execute(PAPER_GOAL_M, c=1, robot=ROBOT)
+        np.testing.assert_allclose(plan.positions[0], robot.home + 0.1, atol=STILL_TOL_RAD)
+        assert report.final_goal_error_m < EXECUTION_GOAL_TOLERANCE_M
+        again = client.execute({"positions": [plan.positions[-1].tolist()] * 2, "time_from_start": [0.0, 0.5]},
+                               robot=ROBOT)
+        assert again.final_goal_error_m < EXECUTION_GOAL_TOLERANCE_M
+
+
+def test_atp_cli_plan_execute_png(session, service_port, fast_port, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sim.reset(session, PREFIX, ROBOT, positions=get_robot(ROBOT).home - 0.1)
+    png = tmp_path / "plan.png"
+    exe = str(Path(sys.executable).with_name("atp"))
+    run = subprocess.run([exe, "plan", "--goal", "0,-0.7,0.2", "--c", "2", "--execute", "--png", str(png), "--json",
+                          "--connect", endpoint(service_port), "--connect", endpoint(fast_port),
+                          "--no-multicast-scouting", "--prefix", PREFIX, "--timeout", str(PLAN_TIMEOUT_S)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    plan_line, report_line = run.stdout.strip().splitlines()
+    report = sim.ExecutionReport.model_validate_json(report_line)
+    assert report.final_goal_error_m < EXECUTION_GOAL_TOLERANCE_M and json.loads(plan_line)["c"] == 2
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -205,3 +205,34 @@ def subscribe_state(session: zenoh.Session, prefix: str, robot: str, callback: C
     def on_sample(sample: zenoh.Sample) -> None:
         callback(SimState.model_validate_json(sample.payload.to_bytes()))
     return session.declare_subscriber(sim_key(prefix, robot, "state"), on_sample)
+
+
+# --- used by Client and the `atp` CLI ----------------------------------------------------------------
+def plan_and_execute(client, goal, c=0, z=None, *, robot: str = "lwr4", timeout: float | None = None,
+                     **plan_options):
+    """Plan from where the arm is (its current joints as the start constraint) and execute it.
+    client: an atp_client Client (its `session`, `prefix` and `plan`). Returns (Plan, ExecutionReport)."""
+    q_now = state(client.session, client.prefix, robot).positions
+    plan = client.plan(goal, c, z, start=q_now, **plan_options)
+    return plan, execute(client.session, client.prefix, robot, plan, timeout)
+
+
+def report_summary(report: ExecutionReport) -> str:
+    return (f"executed on the simulated {report.robot}: {report.status}, final end-effector "
+            f"{(np.round(report.final_ee_position_m, 4) + 0.0).tolist()} m, {report.final_goal_error_m * 1000:.3f} mm from the "
+            f"goal; tracking RMS {max(report.tracking_rms_rad):.2e} rad (max {max(report.tracking_max_rad):.2e} rad, "
+            f"worst joint); {report.duration_s:.2f} s trajectory + {report.settle_s:.2f} s settle in "
+            f"{report.wall_s:.2f} s wall")
+
+
+def execute_and_render(client, plan, robot: str, do_execute: bool, png_path=None,
+                       timeout: float | None = None) -> ExecutionReport | None:
+    """What `atp plan --execute --png FILE` does after planning: execute on the simulator (when asked)
+    and write a PNG of the plan and the executed motion (drawn by the simulator)."""
+    report = execute(client.session, client.prefix, robot, plan, timeout) if do_execute else None
+    if png_path is not None:
+        png = render(client.session, client.prefix, robot, plan, report,
+                     title=f"c={getattr(plan, 'c', '?')}" + (f", {report.status}" if report else ""))
+        with open(png_path, "wb") as f:
+            f.write(png)
+    return report
