@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 
+from atp_client import sim
 from atp_client.client import Client
 from atp_client.codec import split_list
 from atp_client.errors import AtpClientError, ServiceError
@@ -48,6 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--codes", help="stream: 'all' or a list of codes")
     plan.add_argument("--sweep-channel", type=int, help="stream: the z channel to sweep")
     plan.add_argument("--sweep-values", type=_floats, help="stream: the values of the swept channel")
+    plan.add_argument("--execute", action="store_true",
+                      help="execute on the simulated arm (atp-sim up); without --start, plan from its current joints")
+    plan.add_argument("--robot", default="lwr4", help="the simulated arm for --execute / --png (default lwr4)")
+    plan.add_argument("--png", metavar="FILE", help="draw the plan (and its execution) as a PNG, by the simulator")
 
     for name in ("models", "health"):
         common(sub.add_parser(name, help=f"the service's {name}"))
@@ -81,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _plan(client: Client, args) -> int:
     constraints = {"start": args.start} if args.start else {}
+    if args.execute and not args.start:
+        constraints = {"start": sim.state(client.session, client.prefix, args.robot).positions}
     common = dict(model=args.model, version=args.version, project=not args.no_project, duration_s=args.duration,
                   **constraints)
     if args.codes or args.sweep_channel is not None:
@@ -89,8 +96,12 @@ def _plan(client: Client, args) -> int:
                              z_values=args.sweep_values, **common)
     else:
         plans = [client.plan(args.goal, c=args.c, z=args.z, **common)]
-    for p in plans:
+    for i, p in enumerate(plans):
         print(json.dumps(p.to_dict()) if args.json else p.summary() + "\n")
+        if i == 0 and (args.execute or args.png):   # a stream: only its first plan
+            report = sim.execute_and_render(client, p, args.robot, args.execute, args.png)
+            if report is not None:
+                print(report.model_dump_json() if args.json else sim.report_summary(report) + "\n")
     return 0
 
 

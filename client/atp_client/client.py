@@ -234,6 +234,20 @@ class Client:
     def health(self, timeout_s: float | None = None) -> dict:
         return self._one("health", None, timeout_s)
 
+    # --- the simulated arm (atp_client.sim; `atp-sim up --robot ...` must be reachable) ----------------
+    def execute(self, plan, robot: str = "lwr4", timeout_s: float | None = None):
+        """Execute a plan (or {"positions", "time_from_start"}) on the simulated arm -> ExecutionReport."""
+        from atp_client import sim  # sim imports nothing of Client's; imported late to keep the modules apart
+
+        return sim.execute(self.session, self.prefix, robot, plan, timeout_s)
+
+    def plan_and_execute(self, goal: Sequence[float], c: int | Sequence[float] = 0, z: Sequence[float] | None = None,
+                         *, robot: str = "lwr4", timeout_s: float | None = None, **plan_options):
+        """Plan from the arm's current joints (the start constraint) and execute -> (Plan, ExecutionReport)."""
+        from atp_client import sim
+
+        return sim.plan_and_execute(self, goal, c, z, robot=robot, timeout=timeout_s, **plan_options)
+
 
 def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, duration_s=None, **constraints) -> dict:
     """The wire request object (wire.PlanQuery's fields) of a plan call."""
