@@ -26,6 +26,7 @@ HELD_TOL_RAD = 1e-3           # after stop, the arm holds (drift over the observ
 STATE_RATE_REL_TOL = 0.02     # rate of simulated time between state stamps
 WALL_RATE_REL_TOL = 0.15      # messages per wall second on a loaded 2-core machine
 PLAN_TIMEOUT_S = 30.0
+TRACKING_RMS_TOL_RAD = 1e-3   # position control with velocity feed-forward, per joint over the motion
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +108,7 @@ def test_every_code_executes_to_the_goal_within_1mm(session):
         np.testing.assert_allclose(report.goal_m, PAPER_GOAL_M)
         assert len(report.tracking_rms_rad) == len(report.tracking_max_rad) == 7
         assert all(0 <= r <= m for r, m in zip(report.tracking_rms_rad, report.tracking_max_rad))
+        assert max(report.tracking_rms_rad) < TRACKING_RMS_TOL_RAD
         assert report.executed_s == pytest.approx(report.duration_s + report.settle_s, abs=0.01)
         after = sim.state(session, PREFIX, ROBOT)
         assert np.linalg.norm(np.array(after.ee_position_m) - PAPER_GOAL_M) < EXECUTION_GOAL_TOLERANCE_M

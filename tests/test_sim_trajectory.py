@@ -102,6 +102,7 @@ def test_render_motion_png(lwr4, demo_doc):
 
 # --- teaching ------------------------------------------------------------------------------------
 TEACH_GOAL_TOL_M = 1e-3          # the recorded (measured) demonstration ends this close to the last key
+REPLAY_TRACKING_TOL_RAD = 2e-3   # the measured joints of a replay stay this close to the replayed ones
 
 
 def test_teach_cli_records_key_poses_into_a_demonstrations_file(lwr4, tmp_path):
@@ -130,8 +131,8 @@ def test_replaying_joint_states_records_what_the_arm_did(lwr4, demo_doc, tmp_pat
     with world(lwr4, with_objects=False) as w:
         rec, figures = record(w, q, np.asarray(demo_doc["time_from_start"]), NUM_WAYPOINTS)
     assert rec.shape == q.shape
-    assert figures["tracking_max_rad"] < 0.02
-    np.testing.assert_allclose(rec, q, atol=0.02)             # measured joints follow the replayed ones
+    assert figures["tracking_max_rad"] < REPLAY_TRACKING_TOL_RAD
+    np.testing.assert_allclose(rec, q, atol=REPLAY_TRACKING_TOL_RAD)   # measured joints follow the replayed ones
     assert np.linalg.norm(lwr4.fk(rec[-1]) - lwr4.fk(q[-1])) < TEACH_GOAL_TOL_M
     path = tmp_path / "replayed.csv"
     save_demonstrations(path, Demonstrations("lwr4", lwr4.joint_names, rec[None], ("replayed",)))

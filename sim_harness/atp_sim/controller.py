@@ -46,8 +46,8 @@ class Motion:
     done: threading.Event = field(default_factory=threading.Event)
     report: dict | None = None
     error: AtpError | None = None
-    q_grid: np.ndarray | None = None      # (N, D) the reference at every physics step, rad
-    qd_grid: np.ndarray | None = None     # (N, D) rad/s
+    q_grid: np.ndarray | None = None      # (N + 1, D) the reference at every physics step, rad
+    qd_grid: np.ndarray | None = None     # (N + 1, D) rad/s
     steps: int = 0
     t: float = 0.0
     sq_sum: np.ndarray | None = None
@@ -124,7 +124,7 @@ class Controller:
             check_limits(self.robot, traj, ref)
             # The reference is evaluated once for every physics step, so the loop only indexes it.
             n = int(round(ref.duration_s / SIM_TIMESTEP_S))
-            q_grid, qd_grid = ref(SIM_TIMESTEP_S * np.arange(1, n + 1))
+            q_grid, qd_grid = ref(SIM_TIMESTEP_S * np.arange(0, n + 1))
             motion = Motion(traj=traj, ref=ref, goal_m=np.asarray(goal, dtype=np.float64), goal_source=source,
                             start_offset_rad=offset, q_grid=q_grid, qd_grid=qd_grid)
             self._pending = motion
@@ -232,10 +232,13 @@ class Controller:
                 done.set()
             in_trajectory = False
             if motion is not None:
+                # PyBullet's position motor lands one step later at q_target + dt * qd_target: so the
+                # reference of the step's start with its velocity arrives at the reference of its end.
                 t_next = (motion.steps + 1) * dt
-                in_trajectory = motion.steps < len(motion.q_grid)
+                in_trajectory = motion.steps < len(motion.q_grid) - 1
                 if in_trajectory:
                     q_ref, qd_ref = motion.q_grid[motion.steps], motion.qd_grid[motion.steps]
+                    q_expected = motion.q_grid[motion.steps + 1]
                 else:
                     q_ref, qd_ref = motion.ref.end, zeros
                 world.track(q_ref, qd_ref)
@@ -250,7 +253,7 @@ class Controller:
                 motion.steps += 1
                 motion.t = t_next
                 if in_trajectory:
-                    self._accumulate(motion, q, q_ref)
+                    self._accumulate(motion, q, q_expected)
                 if motion.t >= motion.ref.duration_s + self.cfg.settle_s - 0.5 * dt:
                     self._finish(world, motion, sim_t, cancelled=False)
                     hold = motion.ref.end.copy()

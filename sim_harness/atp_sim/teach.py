@@ -122,7 +122,9 @@ def record(world, positions: np.ndarray, times: np.ndarray, num_waypoints: int,
     ref = np.stack([np.interp(sim_t, times, positions[:, d]) for d in range(positions.shape[1])], 1)
     vel = np.gradient(ref, SIM_TIMESTEP_S, axis=0)
     measured = [world.joint_state()[0]]
-    for q_ref, qd_ref in zip(ref[1:], vel[1:]):
+    # PyBullet's position motor lands at q_target + dt * qd_target: command each sample with its
+    # velocity, arrive at the next one.
+    for q_ref, qd_ref in zip(ref[:-1], vel[:-1]):
         world.track(q_ref, qd_ref)
         world.step()
         measured.append(world.joint_state()[0])
