@@ -156,6 +156,7 @@ def test_16_threads_x_200_queries_no_mixups(service, client):
     threads, per_thread = 16, 200
     failures: list[str] = []
     done = [0] * threads
+    batch_sizes: list[float] = []
     rng = np.random.default_rng(7)
     goals = rng.uniform([-0.1, -0.72, 0.1], [0.1, -0.58, 0.3], size=(threads, per_thread, 3))
 
@@ -172,6 +173,7 @@ def test_16_threads_x_200_queries_no_mixups(service, client):
                 failures.append(f"thread {t} query {i}: got the reply of another query")
             elif not p.goal_error_m < 1e-3:
                 failures.append(f"thread {t} query {i}: goal error {p.goal_error_m}")
+            batch_sizes.append(p.timing_ms["batch_size"])
             done[t] += 1
 
     t0 = time.perf_counter()
@@ -183,7 +185,10 @@ def test_16_threads_x_200_queries_no_mixups(service, client):
     elapsed = time.perf_counter() - t0
     assert not failures, failures[:5]
     assert sum(done) == threads * per_thread
-    print(f"\n{threads * per_thread} plans in {elapsed:.2f} s: {threads * per_thread / elapsed:.0f} plans/s")
+    # Concurrent queries were planned together: one decode and one projection call for several.
+    assert max(batch_sizes) > 1
+    print(f"\n{threads * per_thread} plans in {elapsed:.2f} s: {threads * per_thread / elapsed:.0f} plans/s, "
+          f"mean batch {np.mean(batch_sizes):.1f}")
     h = client.health()
     assert h["status"] == "ok"
 
@@ -205,3 +210,11 @@ def test_client_distribution_has_no_torch():
                 [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
             for n in names:
                 assert n.split(".")[0] in allowed, f"{path.name} imports {n}"
+
+
+def test_client_from_a_zenoh_config_file(service, tmp_path):
+    conf = tmp_path / "client.json5"
+    conf.write_text('{ mode: "peer", connect: { endpoints: ["%s"] }, scouting: { multicast: { enabled: false } } }'
+                    % service.endpoint)
+    with Client(config_file=str(conf)) as c:
+        assert c.plan(GOAL, c=1).instance == "cli1"

@@ -9,10 +9,11 @@ import threading
 import time
 
 import numpy as np
-import pytest
+import zenoh
 
 from atp_client import Client, ServiceError
-from test_service_support import copy_model_version, running_service, start_service
+from test_service_support import (copy_model_version, endpoint, free_port, running_service, start_service,
+                                  zenoh_config)
 
 GOAL = [0.0, -0.7, 0.2]
 
@@ -138,3 +139,22 @@ def test_sigterm_answers_in_flight_queries_and_exits_cleanly(tmp_path):
             assert "stopped:" in svc.log()
     finally:
         svc.stop(signal.SIGKILL)
+
+
+def test_service_and_client_in_client_mode_behind_a_router(tmp_path):
+    """The compose.yaml topology: a router (a zenoh-python session in router mode stands in for zenohd),
+    the service and the client both in client mode, connected to it only."""
+    router_ep = endpoint(free_port())
+    conf = zenoh_config(listen=[router_ep])
+    conf.insert_json5("mode", '"router"')
+    with zenoh.open(conf):
+        svc = start_service(tmp_path, instance_id="behind", connect=[router_ep], extra=["--mode", "client"],
+                            listen=False)
+        try:
+            with Client(mode="client", connect=[router_ep], multicast_scouting=False, timeout_s=10.0) as client:
+                assert client.wait_for_service() == ["behind"]
+                p = client.plan(GOAL, c=1, z=[0, 1.2, 0, 0, 0])
+                assert p.instance == "behind" and p.converged
+                assert len(list(client.plans(GOAL, codes="all"))) == 4
+        finally:
+            svc.stop()

@@ -87,25 +87,29 @@ class ServiceProcess:
 
 
 def start_service(tmp_path: Path, store: Path | None = None, instance_id: str = "svc", connect: list[str] = (),
-                  extra: list[str] = ()) -> ServiceProcess:
+                  extra: list[str] = (), listen: bool = True) -> ServiceProcess:
+    """listen=False: no listening endpoint (client mode behind a router); readiness is then checked
+    through the first `connect` endpoint."""
     port = free_port()
     log_path = tmp_path / f"service-{instance_id}.log"
-    cmd = [sys.executable, "-m", "atp_service.cli", "up", "--listen", endpoint(port), "--no-multicast-scouting",
+    cmd = [sys.executable, "-m", "atp_service.cli", "up", "--no-multicast-scouting",
            "--instance-id", instance_id, "--model-store", str(store or ROOT / "model_store"), *extra]
+    if listen:
+        cmd += ["--listen", endpoint(port)]
     for c in connect:
         cmd += ["--connect", c]
     env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
     with open(log_path, "wb") as logf:
         proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
     svc = ServiceProcess(proc, port, instance_id, log_path)
-    wait_ready(svc)
+    wait_ready(svc, via=None if listen else connect[0])
     return svc
 
 
-def wait_ready(svc: ServiceProcess, prefix: str = "atp") -> dict:
-    """Poll <prefix>/instance/<id>/health until it answers."""
+def wait_ready(svc: ServiceProcess, prefix: str = "atp", via: str | None = None) -> dict:
+    """Poll <prefix>/instance/<id>/health (through `via`, default the service's endpoint) until it answers."""
     end = time.monotonic() + STARTUP_TIMEOUT_S
-    with zenoh.open(zenoh_config(connect=[svc.endpoint])) as s:
+    with zenoh.open(zenoh_config(connect=[via or svc.endpoint])) as s:
         while time.monotonic() < end:
             if svc.proc.poll() is not None:
                 raise RuntimeError(f"atp-service exited with {svc.proc.returncode}:\n{svc.log()}")
