@@ -3,6 +3,7 @@ failover between two instances when one is SIGKILLed under load, clean shutdown 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import signal
 import threading
@@ -55,11 +56,18 @@ def test_new_version_is_served_without_restart_and_corrupt_one_refused(tmp_path)
             half = copy_model_version(store, 3)
             text = (half / "manifest.json").read_text()
             (half / "manifest.json").write_text(text[: len(text) // 2])
+            # Weights truncated, with a manifest that matches them: torch.load itself fails.
+            cut = copy_model_version(store, 5)
+            data = (cut / "weights.pt").read_bytes()[:5000]
+            (cut / "weights.pt").write_bytes(data)
+            manifest = json.loads((cut / "manifest.json").read_text())
+            manifest["weights"]["sha256"] = hashlib.sha256(data).hexdigest()
+            (cut / "manifest.json").write_text(json.dumps(manifest))
             time.sleep(1.0)
             models = client.models()
             refused = {r["path"].rsplit("/", 1)[-1]: r["reason"] for r in models["refused"]}
-            assert set(refused) == {"v2", "v3"}, refused
-            assert "sha256" in refused["v2"] and "JSON" in refused["v3"]
+            assert set(refused) == {"v2", "v3", "v5"}, refused
+            assert "sha256" in refused["v2"] and "JSON" in refused["v3"] and "weights" in refused["v5"]
             assert client.plan(GOAL, c=1).model_version == 1   # the good version keeps serving
             copy_model_version(store, 4)
             deadline = time.monotonic() + 10

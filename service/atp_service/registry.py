@@ -94,6 +94,11 @@ class ModelRegistry:
                     refused_now[folder] = (sig, e.message)
                     log.warning("refused model %s: %s", folder, e.message)
                     continue
+                except Exception as e:  # noqa: BLE001 - torch.load's own errors (unpickling, zip): refused, logged
+                    reason = f"{folder}: cannot load the weights ({type(e).__name__}: {str(e).splitlines()[0][:200]})"
+                    refused_now[folder] = (sig, reason)
+                    log.warning("refused model %s: %s", folder, reason)
+                    continue
                 refused_now.pop(folder, None)
                 have[v] = Entry(loaded=loaded, planner=Planner(loaded))
                 kept.append(v)
@@ -125,6 +130,8 @@ class ModelRegistry:
                     self.scan()
                 except OSError as e:
                     log.warning("model store scan failed: %s", e)
+                except Exception:  # noqa: BLE001 - the watcher must outlive a bad scan; logged with traceback
+                    log.exception("model store scan failed")
         self._thread = threading.Thread(target=loop, name="atp-model-watch", daemon=True)
         self._thread.start()
 
