@@ -1,1 +1,2 @@
-"""atp_sim: the PyBullet simulated arm (teaching demonstrations; later a Zenoh controller)."""
+"""atp_sim: the PyBullet simulated arm as a Zenoh controller (execute, state, stop, reset, render),
+teaching demonstrations on it, and pictures of plans and executions. See docs/sim.md."""
