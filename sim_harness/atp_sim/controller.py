@@ -181,11 +181,12 @@ class Controller:
             return
         try:
             self._loop(world)
-        except (pybullet.error, ValueError, FloatingPointError) as e:
+        except Exception as e:  # the thread's boundary: record it, fail the waiters with a typed error
             log.exception("physics thread failed")
             self._failure = e
-            self._fail_motions(SimInternalError(f"the simulator failed: {e}"))
+            self._fail_motions(SimInternalError(f"the simulator failed: {type(e).__name__}: {e}"))
         finally:
+            self._fail_motions(SimInternalError("the simulator is shutting down"))
             world.close()
 
     def _fail_motions(self, err: AtpError) -> None:

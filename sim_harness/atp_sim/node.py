@@ -80,13 +80,21 @@ class SimNode:
         with query:
             try:
                 body, encoding = fn(query)
-                query.reply(query.key_expr, body, encoding=encoding)
             except AtpError as e:
-                query.reply_err(json.dumps(e.to_dict()), encoding=JSON)
+                body, encoding, ok = json.dumps(e.to_dict()), JSON, False
             except (ValueError, TypeError, KeyError) as e:
                 log.exception("query on %s failed", query.key_expr)
-                query.reply_err(json.dumps({"code": "internal", "message": f"{type(e).__name__}: {e}", "field": None}),
-                                encoding=JSON)
+                body, encoding, ok = json.dumps({"code": "internal", "message": f"{type(e).__name__}: {e}",
+                                                 "field": None}), JSON, False
+            else:
+                ok = True
+            try:
+                if ok:
+                    query.reply(query.key_expr, body, encoding=encoding)
+                else:
+                    query.reply_err(body, encoding=encoding)
+            except zenoh.ZError as e:  # the querier is gone (timed out, closed): nobody to tell
+                log.warning("reply on %s not delivered: %s", query.key_expr, e)
 
     def _execute(self, query: zenoh.Query) -> tuple[bytes, str]:
         motion = self.controller.submit(decode_payload(_payload(query)))
