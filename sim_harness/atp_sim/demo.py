@@ -49,7 +49,7 @@ def run(out_dir: Path, store: Path, realtime: bool) -> dict:
                 png = out_dir / f"execute_{label}.png"
                 png.write_bytes(sim.render(client.session, client.prefix, ROBOT, plan, report,
                                            title=f"{label}: {report.final_goal_error_m * 1000:.3f} mm from the goal"))
-                print(f"{label:18s} planned goal error {plan.goal_error_m * 1000:.4f} mm | "
+                print(f"{label:18s} planned goal error {plan.goal_error_m:.1e} m | "
                       + sim.report_summary(report) + f" | {png}")
                 results.append({"label": label, "c": c, "planned_goal_error_m": plan.goal_error_m,
                                 **report.model_dump(exclude={"executed"})})
