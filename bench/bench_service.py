@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--queries", type=int, default=500)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--service-args", default="", help="extra atp-service flags, e.g. '--gil-switch-ms 1'")
     ap.add_argument("--bare-server", nargs=3, metavar=("PORT", "JSON", "MSGPACK"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.bare_server:
@@ -217,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     svc_port, bare_port = _free_port(), _free_port()
     svc_ep, bare_ep = f"tcp/127.0.0.1:{svc_port}", f"tcp/127.0.0.1:{bare_port}"
     svc = _spawn([sys.executable, "-m", "atp_service.cli", "up", "--listen", svc_ep, "--no-multicast-scouting",
-                  "--instance-id", "bench", "--log-level", "WARNING"])
+                  "--instance-id", "bench", "--log-level", "WARNING", *args.service_args.split()])
     bare = None
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"atp-bench-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)

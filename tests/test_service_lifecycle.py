@@ -10,6 +10,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 import zenoh
 
 from atp_client import Client, ServiceError
@@ -115,8 +116,9 @@ def test_failover_when_an_instance_is_killed(tmp_path):
         a.stop()
 
 
-def test_sigterm_answers_in_flight_queries_and_exits_cleanly(tmp_path):
-    svc = start_service(tmp_path, instance_id="term")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_answers_in_flight_queries_and_exits_cleanly(tmp_path, sig):
+    svc = start_service(tmp_path, instance_id=f"term{int(sig)}")
     try:
         with Client(connect=[svc.endpoint], multicast_scouting=False, timeout_s=10.0, attempts=1) as client:
             client.wait_for_service()
@@ -136,7 +138,7 @@ def test_sigterm_answers_in_flight_queries_and_exits_cleanly(tmp_path):
                 th.start()
             time.sleep(0.05)
             t0 = time.monotonic()
-            rc = svc.stop(signal.SIGTERM)
+            rc = svc.stop(sig)
             for th in ts:
                 th.join(timeout=30)
             assert rc == 0 and time.monotonic() - t0 < 15.0

@@ -36,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--drain-timeout", type=float, default=5.0, metavar="S",
                     help="on shutdown, keep answering queued plans for at most this long")
     up.add_argument("--torch-threads", type=int, default=1)
+    up.add_argument("--gil-switch-ms", type=float, default=5.0,
+                    help="Python's GIL switch interval (ms); shorter takes in queries sooner under load")
     up.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return parser
 
@@ -50,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     config = ServiceConfig(store=args.model_store, prefix=args.prefix, instance_id=args.instance_id,
                            default_model=args.default_model, reload_interval_s=args.reload_interval,
                            max_batch=args.max_batch, batch_window_s=args.batch_window_ms / 1000.0,
-                           drain_timeout_s=args.drain_timeout, torch_threads=args.torch_threads)
+                           drain_timeout_s=args.drain_timeout, torch_threads=args.torch_threads,
+                           gil_switch_interval_s=args.gil_switch_ms / 1000.0)
     stop = threading.Event()
 
     def on_signal(signum, _frame):

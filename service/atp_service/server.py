@@ -8,6 +8,7 @@ encode) or queues a job for the batcher, whose sink replies and finalizes the qu
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 import uuid
@@ -49,6 +50,9 @@ class ServiceConfig:
     batch_window_s: float = 0.0
     drain_timeout_s: float = 5.0
     torch_threads: int = 1
+    # Python hands the GIL over every this many seconds (default 5 ms): shorter lets zenoh's callback
+    # threads take in new queries while the batcher plans, so they join the next batch sooner.
+    gil_switch_interval_s: float = 0.005
 
 
 class _QuerySink:
@@ -91,6 +95,7 @@ class PlanningService:
     # --- lifecycle -------------------------------------------------------------------------------------
     def start(self) -> "PlanningService":
         torch.set_num_threads(self.config.torch_threads)
+        sys.setswitchinterval(self.config.gil_switch_interval_s)
         self.registry.scan()
         if not self.registry.entries():
             log.warning("no model could be loaded from %s; serving errors until one appears", self.config.store)
