@@ -1,7 +1,8 @@
 """Batching: one worker thread turns whatever plan requests are queued into one plan_batch call per model.
 
 A job is one query: one plan or a stream of many. The worker takes up to `max_batch` plans from the front
-of the queue (a long stream is split over several calls, so its first replies leave early), optionally
+of the queue (a long stream is split over several calls, so its first replies leave early, and the rest
+of it goes to the back of the queue so that it does not hold up the queries behind it), optionally
 waiting `window_s` for more to arrive, plans them, and hands each result to the job's sink as soon as its
 batch is done. No zenoh here: the sink is whatever the server passes in.
 """
@@ -112,16 +113,17 @@ class Batcher:
                 return []
             if self.window_s > 0 and self._queued_plans < self.max_batch:
                 end = self._queue[0].received_s + self.window_s
-                while self._queued_plans < self.max_batch and (left := end - time.perf_counter()) > 0:
+                while (self._queued_plans < self.max_batch and self._accepting
+                       and (left := end - time.perf_counter()) > 0):
                     self._cond.wait(left)
             taken = []
             while self._queue and len(taken) < self.max_batch:
-                job = self._queue[0]
+                job = self._queue.popleft()
                 n = min(job.count - job.next_index, self.max_batch - len(taken))
                 taken += [(job, i) for i in range(job.next_index, job.next_index + n)]
                 job.next_index += n
-                if job.next_index == job.count:
-                    self._queue.popleft()
+                if job.next_index < job.count:
+                    self._queue.append(job)     # the rest of a long stream waits behind the others
             self._queued_plans -= len(taken)
             return taken
 
