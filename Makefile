@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test demo bench clean-venv
+.PHONY: venv test demo serve bench clean-venv
 
 venv: $(STAMP)
 
@@ -18,11 +18,21 @@ $(STAMP): pyproject.toml
 test: venv
 	$(BIN)/python -m pytest -q
 
+# The main job, end to end: starts the service with the bundled model (embedded, peer mode, loopback)
+# and the simulated arm, plans for the paper's goal with every discrete code, prints each plan's goal
+# error, executes each plan on the simulator and writes PNGs and a report into demo_out/.
 demo: venv
-	$(BIN)/python -m atp.demo
+	$(BIN)/python -m atp_sim.demo --out-dir demo_out
+
+# The service alone, in the foreground (Ctrl-C stops it): embedded peer mode, the bundled model store.
+serve: venv
+	$(BIN)/atp-service up
 
 bench: venv
-	$(BIN)/python -m bench.run_all
+	$(BIN)/python -m bench.bench_training --out bench/results/training.json
+	$(BIN)/python -m bench.bench_projection --out bench/results/projection.json
+	$(BIN)/python -m bench.bench_service --out bench/results/service.json
+	$(BIN)/python -m bench.bench_sim --out bench/results/sim.json
 
 clean-venv:
 	rm -rf $(VENV)

@@ -47,6 +47,10 @@ class TrainConfig:
     # ... and the same on decodes of prior samples (z ~ N(0, I), c uniform) at the batch's goals,
     # which is how the planner uses the decoder.
     goal_fk_prior: bool = False
+    # Evaluate the FK terms on every n-th batch only, weighted by n (same expected gradient): the
+    # differentiable FK is ~30 small ops whose overhead would otherwise cost a third of a step.
+    goal_fk_every: int = 1
+    goal_fk_recon: bool = True         # False: the FK term on the prior decodes only
     recon_std: float = 0.03            # normalised joint units (1 = half the joint range)
     goal_regression_weight: float = 1.0
     seed: int = 0
@@ -170,14 +174,14 @@ def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHis
             goal_nll = 0.5 * (goal_pred - g).pow(2).sum(dim=1).mean()
             loss = (recon + config.gamma * (kl_z.sum() - cap_z).abs() + config.gamma * (kl_c - cap_c).abs()
                     + config.goal_regression_weight * goal_nll)
-            if fk is not None:
-                last = x_hat[:, -dof:]
+            if fk is not None and step % config.goal_fk_every == 0:
+                parts = [x_hat[:, -dof:]] if config.goal_fk_recon else []
                 if config.goal_fk_prior:
-                    prior = model.decode_normalized(prior_z[sl], prior_c[sl], g)[:, -dof:]
-                    last = torch.cat([last, prior])
-                q_last = norm.joints_inv(last)
-                target = gp_ep[sl].repeat(2, 1) if config.goal_fk_prior else gp_ep[sl]
-                loss = loss + fk_scale * (fk(q_last) - target).pow(2).sum(dim=1).mean() * (2 if config.goal_fk_prior else 1)
+                    parts.append(model.decode_normalized(prior_z[sl], prior_c[sl], g)[:, -dof:])
+                q_last = norm.joints_inv(torch.cat(parts) if len(parts) > 1 else parts[0])
+                target = gp_ep[sl].repeat(len(parts), 1)
+                weight = fk_scale * config.goal_fk_every * len(parts)
+                loss = loss + weight * (fk(q_last) - target).pow(2).sum(dim=1).mean()
             if mi_max is not None:
                 marginal = probs.mean(dim=0)
                 mutual_info = -(marginal * torch.log(marginal + EPS)).sum() + neg_entropy

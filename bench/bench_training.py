@@ -59,12 +59,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--epochs", type=int, default=250)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                    help="override a TrainConfig field, e.g. --set goal_fk_std_m=null")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
+    overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
     robot = get_robot("lwr4")
     demos = load_demonstrations(DEMOS, robot)
     samples, goals, _ = augment(robot, demos.positions, AugmentationConfig(seed=0))
-    cfg = TrainConfig(epochs=args.epochs, seed=0, threads=args.threads)
+    cfg = TrainConfig(epochs=args.epochs, seed=0, threads=args.threads, **overrides)
     model = build_model(robot, samples.shape[1], goals, seed=0)
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
@@ -76,7 +79,7 @@ def main(argv=None) -> int:
     hist = train(model, samples, goals, cfg)
     ours = time.perf_counter() - t0
     report = {
-        "epochs": args.epochs, "samples": len(samples), "batch": cfg.batch_size, "threads": args.threads,
+        "config": cfg.to_dict(), "epochs": args.epochs, "samples": len(samples), "batch": cfg.batch_size, "threads": args.threads,
         "atp_train_seconds": round(ours, 2), "bare_mlp_seconds": round(bare, 2), "ratio": round(ours / bare, 3),
         "targets": {"ratio": f"<= {TARGET_RATIO}", "seconds": f"< {TARGET_SECONDS}"},
         "met": {"ratio": ours / bare <= TARGET_RATIO, "seconds": ours < TARGET_SECONDS},
