@@ -170,6 +170,9 @@ BAD_REQUESTS = [
     # (what, selector, payload, encoding, expected code, expected field prefix)
     ("malformed JSON", "atp/plan", b'{"goal": [0, -0.7', "application/json", "invalid_argument", "payload"),
     ("malformed msgpack", "atp/plan", b"\x83\xa4goal\x93\x00", "application/msgpack", "invalid_argument", "payload"),
+    ("deeply nested JSON", "atp/plan", b"[" * 100_000 + b"]" * 100_000, None, "invalid_argument", "payload"),
+    ("deeply nested msgpack", "atp/plan", b"\x91" * 100_000 + b"\x00", "application/msgpack", "invalid_argument",
+     "payload"),
     ("payload not an object", "atp/plan", b"[1, 2, 3]", "application/json", "invalid_argument", "payload"),
     ("wrong type", "atp/plan", b'{"goal": ["a", 0, 0]}', None, "invalid_argument", "goal"),
     ("c as a string", "atp/plan", b'{"goal": [0, -0.7, 0.2], "c": "1"}', None, "invalid_argument", "c"),

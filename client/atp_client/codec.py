@@ -56,7 +56,8 @@ def decode_payload(data: bytes, encoding: str | None = None, max_bytes: int = MA
             obj = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
     except WireFormatError as e:
         raise WireFormatError(f"malformed JSON payload: {e.message}", field="payload") from None
-    except (ValueError, TypeError, UnicodeDecodeError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as e:
+    except (ValueError, TypeError, RecursionError, UnicodeDecodeError, msgpack.ExtraData, msgpack.FormatError,
+            msgpack.StackError) as e:
         raise WireFormatError(f"malformed {fmt} payload: {e}", field="payload") from None
     if not isinstance(obj, dict):
         raise WireFormatError(f"the {fmt} payload must be an object (a map), got {type(obj).__name__}",
