@@ -7,6 +7,13 @@ capacity-controlled KL terms.
          - log q(x_g | xi)                             Gaussian, unit std in normalised units
 
 C(t) rises linearly from 0 to its maximum (Dupont's schedule), each capacity on its own ramp.
+
+Two optional terms, off by default (the paper's objective), each measured in bench/grouping_seeds:
+    + gamma |I_batch(xi; c) - C_I(t)|        capacity_discrete_mi_max_nats
+    + |FK(q_T) - x_g|^2 / (2 s^2)           goal_fk_std_m (reconstructions; and, with goal_fk_prior,
+                                             decodes of z ~ N(0, I), c ~ U(K) at the batch's goals)
+recon_std = 0.03 (not 0.01) is what lets the capacities bind at gamma = 30: with 0.01 the KL sits
+above C all along, and an L1 term above its target has the same gradient whatever C is.
 Shapes: samples (S, T, D) rad, goals (S, 3) m.
 """
 

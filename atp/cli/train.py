@@ -21,6 +21,8 @@ from atp.kinematics import ROBOT_NAMES, get_robot
 from atp.pipeline import evaluate, fit, report_to_tempdir, store_result
 from atp.training import TrainConfig
 
+GOAL_FK_STD_M = 0.003
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="atp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -31,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--epochs", type=int, default=PAPER_EPOCHS)
     ap.add_argument("--samples", type=int, default=DEFAULT_NUM_SAMPLES, help="augmented trajectories")
     ap.add_argument("--robot", default="lwr4", choices=ROBOT_NAMES)
+    ap.add_argument("--goal-fk", action="store_true",
+                    help="add the goal term (not in the paper): -log N(FK(q_T); x_g, (3 mm)^2) on reconstructions "
+                         "and on decodes of prior samples; halves the decoder's goal error, ~2x training time")
     ap.add_argument("--no-pictures", action="store_true", help="skip the report's PNGs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
@@ -42,7 +47,8 @@ def main(argv=None) -> int:
         robot = get_robot(args.robot)
         demos = load_many(args.demos, robot)
         aug = AugmentationConfig(num_samples=args.samples, seed=args.seed)
-        cfg = TrainConfig(epochs=args.epochs, seed=args.seed)
+        extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
+        cfg = TrainConfig(epochs=args.epochs, seed=args.seed, **extra)
         bar = tqdm(total=args.epochs, unit="epoch", disable=args.quiet, file=sys.stderr)
 
         def progress(epoch, total, stats):
