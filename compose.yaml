@@ -13,8 +13,10 @@ x-atp-image: &atp-image
     dockerfile_inline: |
       FROM python:3.11-slim
       WORKDIR /atp
-      # torch is pinned to the CPU wheel, as `make venv` does
-      RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+      # torch is pinned as `make venv` pins it. For a CPU-only image, point TORCH_INDEX at an index
+      # that serves CPU wheels (build arg); left empty, pip takes the default index's build.
+      ARG TORCH_INDEX=
+      RUN pip install --no-cache-dir torch==2.13.0 ${TORCH_INDEX:+--index-url $TORCH_INDEX}
       COPY . /atp
       RUN pip install --no-cache-dir -e .
   image: atp:latest

@@ -22,24 +22,6 @@ from atp.errors import InvalidArgumentError
 ROBOTS_DIR = Path(__file__).parent / "robots"
 
 
-def _rotations_about_axes(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula for every joint at once. axes (D, 3) unit; angles (B, D) -> (B, D, 3, 3)."""
-    x, y, z = axes[:, 0], axes[:, 1], axes[:, 2]
-    c, s = np.cos(angles), np.sin(angles)
-    v = 1.0 - c
-    out = np.empty(angles.shape + (3, 3))
-    out[..., 0, 0] = c + x * x * v
-    out[..., 0, 1] = x * y * v - z * s
-    out[..., 0, 2] = x * z * v + y * s
-    out[..., 1, 0] = y * x * v + z * s
-    out[..., 1, 1] = c + y * y * v
-    out[..., 1, 2] = y * z * v - x * s
-    out[..., 2, 0] = z * x * v - y * s
-    out[..., 2, 1] = z * y * v + x * s
-    out[..., 2, 2] = c + z * z * v
-    return out
-
-
 @dataclass(frozen=True)
 class CompiledChain:
     """A serial chain of D revolute joints: T_ee = S_0 R_0(q_0) S_1 R_1(q_1) ... S_{D-1} R(q_{D-1}) S_tail.
@@ -56,18 +38,37 @@ class CompiledChain:
     def dof(self) -> int:
         return self.static.shape[0]
 
+    def __post_init__(self):
+        # S_i R_i(q) = S_i [I + sin(q) K_i + (1 - cos(q)) K_i^2] (Rodrigues), so each joint's local
+        # transform is three precomputed matrices weighted by sin and cos: a few whole-array
+        # operations instead of per-element assembly (per-call overhead dominates at B = 1).
+        k = np.zeros((self.dof, 3, 3))
+        a = self.axes
+        k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+        k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+        s_rot = self.static[:, :3, :3]
+        base = np.zeros((self.dof, 4, 4))
+        base[:, :3, :3] = s_rot
+        base[:, :3, 3] = self.static[:, :3, 3]
+        base[:, 3, 3] = 1.0
+        sin_part = np.zeros((self.dof, 4, 4))
+        sin_part[:, :3, :3] = s_rot @ k
+        cos_part = np.zeros((self.dof, 4, 4))
+        cos_part[:, :3, :3] = s_rot @ k @ k
+        object.__setattr__(self, "_base", base)
+        object.__setattr__(self, "_sin_part", sin_part)
+        object.__setattr__(self, "_cos_part", cos_part)
+
     def frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q (B, D) -> (ee pose (B, 4, 4), joint origins (B, D, 3), world joint axes (B, D, 3)).
 
         Rotating about a joint's own axis moves neither its origin nor its axis, so both are read
         off the accumulated transform after that joint.
         """
-        b = q.shape[0]
-        local = np.zeros((b, self.dof, 4, 4))
-        local[..., :3, :3] = _rotations_about_axes(self.axes, q)
-        local[..., 3, 3] = 1.0
-        local = self.static[None] @ local  # S_i R_i(q_i), (B, D, 4, 4)
-        acc = np.empty((b, self.dof, 4, 4))
+        s = np.sin(q)[..., None, None]
+        c1 = (1.0 - np.cos(q))[..., None, None]
+        local = self._base + s * self._sin_part + c1 * self._cos_part     # S_i R_i(q_i), (B, D, 4, 4)
+        acc = np.empty_like(local)
         t = local[:, 0]
         acc[:, 0] = t
         for i in range(1, self.dof):

@@ -62,6 +62,30 @@ def check_goal_in_workspace(goal: np.ndarray, margin_m: float = WORKSPACE_MARGIN
             f"(allowed margin {margin_m} m)", best_distance_m=None, field="goal")
 
 
+class NumpyDecoder:
+    """The decoder's forward pass in float64 numpy, from the model's own weights: at the batch sizes
+    of a service (1-64) torch's per-call overhead is most of a decode. Tested against the model."""
+
+    def __init__(self, model):
+        layers = [m for m in model.decoder if isinstance(m, torch.nn.Linear)]
+        self.weights = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
+                        for m in layers]
+        n = model.normalizer
+        self.goal_mean, self.goal_std = n.goal_mean.double().numpy(), n.goal_std.double().numpy()
+        self.center, self.half = n.joint_center.double().numpy(), n.joint_half_range.double().numpy()
+        self.k = model.config.latent_discrete
+        self.shape = (model.config.num_waypoints, model.config.dof)
+
+    def __call__(self, goals: np.ndarray, codes: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """goals (B, 3) m, codes (B,) int, z (B, Z) -> xi (B, T, D) rad."""
+        h = np.concatenate([z, np.eye(self.k)[codes], (goals - self.goal_mean) / self.goal_std], axis=1)
+        for i, (w, b) in enumerate(self.weights):
+            h = h @ w + b
+            if i < len(self.weights) - 1:
+                np.maximum(h, 0.0, out=h)
+        return h.reshape(-1, *self.shape) * self.half + self.center
+
+
 class Planner:
     """Plans with one loaded model."""
 
@@ -71,6 +95,7 @@ class Planner:
         self.robot = loaded.robot
         self.k = self.model.config.latent_discrete
         self.z_dim = self.model.config.latent_continuous
+        self.decoder = NumpyDecoder(self.model)
 
     def validate(self, req: PlanRequest) -> None:
         goal = np.asarray(req.goal, dtype=np.float64)
@@ -106,16 +131,16 @@ class Planner:
             return out  # type: ignore[return-value]
         t0 = time.perf_counter()
         goals = np.array([requests[i].goal for i in ok], dtype=np.float64)
-        codes = torch.tensor([int(requests[i].c) for i in ok])
+        codes = np.array([int(requests[i].c) for i in ok])
         z = np.array([requests[i].z if requests[i].z is not None else [0.0] * self.z_dim for i in ok],
                      dtype=np.float64)
-        with torch.no_grad():
-            xi = self.model.decode(torch.as_tensor(goals, dtype=torch.float32),
-                                   torch.nn.functional.one_hot(codes, self.k).float(),
-                                   torch.as_tensor(z, dtype=torch.float32)).double().numpy()
+        xi = self.decoder(goals, codes, z)
         t1 = time.perf_counter()
-        raw_err = np.linalg.norm(self.robot.fk(xi[:, -1]) - goals, axis=1)
         proj_idx = [j for j, i in enumerate(ok) if requests[i].project]
+        unprojected = [j for j, i in enumerate(ok) if not requests[i].project]
+        raw_err = np.full(len(ok), np.nan)
+        if unprojected:
+            raw_err[unprojected] = np.linalg.norm(self.robot.fk(xi[unprojected, -1]) - goals[unprojected], axis=1)
         projected = {}
         if proj_idx:
             # Requests with their own goal tolerance are grouped by tolerance.
@@ -126,6 +151,7 @@ class Planner:
                 cfg = ProjectionConfig() if tol is None else ProjectionConfig(goal_tolerance_m=tol)
                 res = project(self.robot, xi[js], goals[js], [requests[ok[j]].constraints for j in js], cfg)
                 projected.update(zip(js, res))
+                raw_err[js] = [r.raw_goal_error_m for r in res]
         t2 = time.perf_counter()
         for j, i in enumerate(ok):
             req = requests[i]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
 import os
 import re
 import shutil
@@ -174,7 +175,7 @@ def load_version(folder: Path) -> LoadedModel:
         model.load_state_dict(state)
     except ModelStoreError:
         raise
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+    except (KeyError, TypeError, ValueError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as e:
         raise ModelStoreError(f"{folder}: cannot build the model ({type(e).__name__}: {e})") from None
     model.eval()
     return LoadedModel(name=manifest["name"], version=int(manifest["version"]), path=folder, manifest=manifest,

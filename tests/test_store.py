@@ -107,3 +107,15 @@ def test_copied_version_is_a_new_version(tmp_path):
     shutil.copytree(f"{BUNDLED}/lwr4-grasp", tmp_path / "lwr4-grasp")
     src = tmp_path / "lwr4-grasp" / f"v{list_versions(tmp_path, 'lwr4-grasp')[-1]}"
     assert load_version(src).name == "lwr4-grasp"
+
+
+def test_unreadable_weights_with_matching_sha_are_refused(tmp_path, lwr4, small_model):
+    from atp.store import sha256_file
+
+    _, folder = write_model(tmp_path, "m", small_model, lwr4, {})
+    (folder / WEIGHTS).write_bytes(b"not a torch file at all")
+    doc = json.loads((folder / "manifest.json").read_text())
+    doc["weights"]["sha256"] = sha256_file(folder / WEIGHTS)
+    (folder / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(ModelStoreError, match="cannot build the model"):
+        load_version(folder)

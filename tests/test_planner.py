@@ -1,0 +1,73 @@
+"""The planner (decode -> project -> time-parametrize) and the time parametrization."""
+
+import numpy as np
+import pytest
+import torch
+
+from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M
+from atp.errors import InvalidArgumentError, UnreachableGoalError
+from atp.planner import NumpyDecoder, Planner, PlanRequest
+from atp.projection import Constraints
+from atp.store import load_model
+from atp.timing import VELOCITY_LIMIT_FRACTION, parametrize
+
+DECODER_AGREEMENT_RAD = 1e-5     # float64 numpy against the float32 torch model
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner(load_model("model_store", "lwr4-grasp"))
+
+
+def test_numpy_decoder_matches_the_model(planner):
+    rng = np.random.default_rng(0)
+    goals = rng.uniform([-0.15, -0.75, 0.05], [0.15, -0.55, 0.35], size=(16, 3))
+    codes = rng.integers(0, 4, 16)
+    z = rng.standard_normal((16, 5))
+    ref = planner.model.decode(torch.as_tensor(goals, dtype=torch.float32),
+                               torch.nn.functional.one_hot(torch.as_tensor(codes), 4).float(),
+                               torch.as_tensor(z, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(NumpyDecoder(planner.model)(goals, codes, z), ref, atol=DECODER_AGREEMENT_RAD)
+
+
+def test_plan_batch_mixes_good_and_bad_requests(planner):
+    reqs = [PlanRequest(goal=PAPER_GOAL_M, c=k) for k in range(4)]
+    reqs += [PlanRequest(goal=(0.0, -0.7, 3.0), c=0), PlanRequest(goal=PAPER_GOAL_M, c=9),
+             PlanRequest(goal=(0.0, float("nan"), 0.2), c=0), PlanRequest(goal=PAPER_GOAL_M, c=0, z=(1.0, 2.0)),
+             PlanRequest(goal=PAPER_GOAL_M, c=1, project=False)]
+    out = planner.plan_batch(reqs)
+    for k in range(4):
+        r = out[k]
+        assert r.goal_error_m < GOAL_TOLERANCE_M and r.c == k and r.converged
+        assert r.positions.shape == (50, 7) and r.velocities.shape == (50, 7) and r.time_from_start.shape == (50,)
+        assert r.raw_goal_error_m > r.goal_error_m
+    assert isinstance(out[4], UnreachableGoalError) and out[4].field == "goal"
+    assert isinstance(out[5], InvalidArgumentError) and out[5].field == "c"
+    assert isinstance(out[6], InvalidArgumentError) and out[6].field == "goal"
+    assert isinstance(out[7], InvalidArgumentError) and out[7].field == "z"
+    raw = out[8]
+    assert not raw.converged and raw.goal_error_m == pytest.approx(raw.raw_goal_error_m)
+    assert raw.goal_error_m == pytest.approx(
+        np.linalg.norm(planner.robot.fk(raw.positions[-1]) - np.array(PAPER_GOAL_M)), abs=1e-12)
+
+
+def test_plan_from_a_start_configuration(planner):
+    start = planner.robot.home + 0.05
+    r = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=0, constraints=Constraints(start=tuple(start)))])[0]
+    np.testing.assert_allclose(r.positions[0], start, atol=1e-12)
+    assert r.goal_error_m < GOAL_TOLERANCE_M
+
+
+def test_time_parametrization_respects_velocity_limits(lwr4):
+    demo = np.load("model_store/demos/paper_grasps_lwr4.npz")["positions"][0]
+    fast = parametrize(demo, lwr4.velocity_limits, duration_s=0.2)
+    assert fast.stretched and fast.duration_s > 0.2
+    seg = np.abs(np.diff(demo, axis=0)) / np.diff(fast.time_from_start)[:, None]
+    assert np.all(seg <= VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits + 1e-9)
+    assert np.all(np.abs(fast.velocities) <= VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits + 1e-9)
+    slow = parametrize(demo, lwr4.velocity_limits, duration_s=10.0)
+    assert not slow.stretched and slow.duration_s == 10.0
+    np.testing.assert_allclose(slow.time_from_start[[0, -1]], [0.0, 10.0])
+    np.testing.assert_array_equal(slow.velocities[[0, -1]], 0.0)
+    with pytest.raises(InvalidArgumentError, match="duration_s"):
+        parametrize(demo, lwr4.velocity_limits, duration_s=-1.0)
