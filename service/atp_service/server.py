@@ -27,6 +27,7 @@ from atp_client.wire import (DEFAULT_PREFIX, EncodeQuery, HealthReply, ModelInfo
 from atp_client.zconfig import ZenohSettings
 
 from atp_service.batcher import Batcher, Job, ServiceStopping
+from atp_service.encoding import encode_payload
 from atp_service.registry import ModelRegistry
 from atp_service.translate import encode_reply, expand, plan_reply
 
@@ -65,7 +66,7 @@ class _QuerySink:
     def result(self, index, result, timing_ms):
         body = plan_reply(result, self.reqs[index], self.entry, index, len(self.reqs), self.service.instance_id,
                           timing_ms)
-        data, enc = codec.encode_payload(body, self.fmt)
+        data, enc = encode_payload(body, self.fmt)
         self.service._reply(self.query, self.reply_key, data, enc)
         self.service.plans_served += 1
 
@@ -154,7 +155,7 @@ class PlanningService:
         if isinstance(error, ServiceStopping):
             body["retryable"] = True
         self.errors_replied += 1
-        data, enc = codec.encode_payload(body, "json")
+        data, enc = encode_payload(body, "json")
         try:
             query.reply_err(data, encoding=enc)
         except zenoh.ZError as e:
@@ -216,7 +217,7 @@ class PlanningService:
         out = entry.planner.encode(q.positions) if _rectangular(q.positions) else None
         if out is None:
             raise InvalidArgumentError("positions must be a (T, D) array: every row the same length", field="positions")
-        data, enc = codec.encode_payload(encode_reply(out, entry, self.instance_id), fmt)
+        data, enc = encode_payload(encode_reply(out, entry, self.instance_id), fmt)
         self._reply(query, reply_key, data, enc)
         return False
 
@@ -231,7 +232,7 @@ class PlanningService:
                                     joint_names=list(e.loaded.robot.joint_names), manifest=e.loaded.manifest))
         refused = [RefusedModel(path=p, reason=r) for p, r in self.registry.refused()]
         body = ModelsReply(instance=self.instance_id, models=models, refused=refused).model_dump()
-        data, enc = codec.encode_payload(body, self._reply_format(query))
+        data, enc = encode_payload(body, self._reply_format(query))
         self._reply(query, reply_key, data, enc)
         return False
 
@@ -242,7 +243,7 @@ class PlanningService:
                            models=[f"{e.name}/v{e.version}" for e in entries],
                            queued_plans=self.batcher.queued_plans if self.batcher else 0,
                            plans_served=self.plans_served, errors_replied=self.errors_replied).model_dump()
-        data, enc = codec.encode_payload(body, self._reply_format(query))
+        data, enc = encode_payload(body, self._reply_format(query))
         self._reply(query, reply_key, data, enc)
         return False
 
