@@ -13,7 +13,6 @@ Reports per-call times (median over repeats) and goal errors of both, and the ra
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
+from bench.common import emit
 from atp.constants import WORKSPACE_BOX_M
 from atp.metric import chomp_metric
 from atp.projection import project
@@ -124,11 +124,7 @@ def main(argv=None) -> int:
                 "error": max(ours_err) <= max(max(slsqp_err), NUMERIC_NOISE_M)},
         "error_comparison": f"ours <= max(SLSQP's, {NUMERIC_NOISE_M} m): below a picometre both are float64 noise",
     }
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    emit(report, args.out)
     return 0
 
 

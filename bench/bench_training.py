@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench.common import emit
 from atp.augmentation import AugmentationConfig, augment
 from atp.demos import load_demonstrations
 from atp.kinematics import get_robot
@@ -85,11 +86,7 @@ def main(argv=None) -> int:
         "met": {"ratio": ours / bare <= TARGET_RATIO, "seconds": ours < TARGET_SECONDS},
         "final_kl_continuous": [round(v, 3) for v in hist.kl_continuous[-1]],
     }
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    emit(report, args.out)
     return 0
 
 

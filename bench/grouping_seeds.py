@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import emit
 from atp.augmentation import AugmentationConfig
 from atp.demos import load_demonstrations
 from atp.kinematics import get_robot
@@ -57,10 +58,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
     summary = run(args.demos, args.seeds, args.epochs, overrides)
-    text = json.dumps(summary, indent=2)
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    emit(summary, args.out)
     return 0
 
 
