@@ -171,12 +171,18 @@ def load_version(folder: Path) -> LoadedModel:
         config = ModelConfig.from_dict(manifest["model"])
         n = manifest["normalization"]
         model = JointVAE(config, Normalizer(n["joint_center"], n["joint_half_range"], n["goal_mean"], n["goal_std"]))
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-        model.load_state_dict(state)
     except ModelStoreError:
         raise
-    except (KeyError, TypeError, ValueError, RuntimeError, OSError, EOFError, pickle.UnpicklingError) as e:
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise ModelStoreError(f"{folder}: cannot build the model ({type(e).__name__}: {e})") from None
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    except (RuntimeError, OSError, EOFError, pickle.UnpicklingError) as e:
+        raise ModelStoreError(f"{folder}: weights file cannot be read ({type(e).__name__}: {e})") from None
+    try:
+        model.load_state_dict(state)
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ModelStoreError(f"{folder}: weights do not fit the manifest's model ({type(e).__name__}: {e})") from None
     model.eval()
     return LoadedModel(name=manifest["name"], version=int(manifest["version"]), path=folder, manifest=manifest,
                        model=model, robot=robot)

@@ -117,5 +117,5 @@ def test_unreadable_weights_with_matching_sha_are_refused(tmp_path, lwr4, small_
     doc = json.loads((folder / "manifest.json").read_text())
     doc["weights"]["sha256"] = sha256_file(folder / WEIGHTS)
     (folder / "manifest.json").write_text(json.dumps(doc))
-    with pytest.raises(ModelStoreError, match="cannot build the model"):
+    with pytest.raises(ModelStoreError, match="weights file cannot be read"):
         load_version(folder)
