@@ -73,6 +73,24 @@ class TrainConfig:
         return asdict(self)
 
 
+# The schedule that goes with a number of motion types (measured in bench/grouping_seeds: the paper's
+# grouping in 4 of 5 seeds against 1 of 5 for the paper's objective): c alone carries information for
+# the first 30 % of training (C_z held at 0) while its capacity rises over the first 10 %, so the
+# codes settle on the split that explains the most; then z opens for the variation within a type.
+MOTION_TYPES_DISCRETE_RAMP_FRACTION = 0.1
+MOTION_TYPES_CONTINUOUS_DELAY_FRACTION = 0.3
+
+
+def motion_types_overrides(motion_types: int) -> dict:
+    """TrainConfig fields for a known number of motion types: a capacity of ln(motion_types) on the
+    mutual information I(xi; c), with the schedule above."""
+    if motion_types < 2:
+        raise InvalidArgumentError("motion_types must be at least 2", field="motion_types")
+    return {"capacity_discrete_mi_max_nats": math.log(motion_types),
+            "capacity_discrete_ramp_fraction": MOTION_TYPES_DISCRETE_RAMP_FRACTION,
+            "capacity_continuous_delay_fraction": MOTION_TYPES_CONTINUOUS_DELAY_FRACTION}
+
+
 @dataclass
 class TrainHistory:
     """Per epoch: mean loss, KL of each continuous channel (nats), KL of c (nats), recon loss."""

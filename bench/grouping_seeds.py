@@ -19,7 +19,8 @@ from atp.augmentation import AugmentationConfig
 from atp.demos import load_demonstrations
 from atp.kinematics import get_robot
 from atp.pipeline import evaluate, fit
-from atp.training import TrainConfig
+from atp.cli.train import GOAL_FK_STD_M
+from atp.training import TrainConfig, motion_types_overrides
 
 DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
 
@@ -54,9 +55,15 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=250)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                     help="override a TrainConfig field, e.g. --set recon_std=0.05")
+    ap.add_argument("--motion-types", type=int, default=None, metavar="N",
+                    help="as atp-train --motion-types: a capacity of ln N on I(xi; c), c learnt first")
+    ap.add_argument("--goal-fk", action="store_true", help="as atp-train --goal-fk")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    overrides = {k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)}
+    overrides = motion_types_overrides(args.motion_types) if args.motion_types is not None else {}
+    if args.goal_fk:
+        overrides.update(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True)
+    overrides.update({k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)})
     summary = run(args.demos, args.seeds, args.epochs, overrides)
     emit(summary, args.out)
     return 0

@@ -115,3 +115,20 @@ def test_atp_train_cli_refuses_bad_demos(tmp_path):
     assert out.returncode == 2
     assert "bad.json, demonstration 0, field 'positions'" in out.stderr
     assert not (tmp_path / "s" / "t").exists() or not any((tmp_path / "s" / "t").iterdir())
+
+
+def test_motion_types_schedule_and_goal_term_train(lwr4):
+    """The two optional terms run and stay deterministic; motion_types sets ln N on I(xi; c)."""
+    from atp.training import motion_types_overrides
+
+    over = motion_types_overrides(2)
+    assert over["capacity_discrete_mi_max_nats"] == pytest.approx(math.log(2))
+    demos = load_demonstrations(PAPER_DEMOS, lwr4)
+    cfg = TrainConfig(seed=2, goal_fk_std_m=0.003, goal_fk_prior=True, **over, **SHORT)
+    a = fit(lwr4, demos, AugmentationConfig(num_samples=SHORT_SAMPLES, seed=2), cfg)
+    b = fit(lwr4, demos, AugmentationConfig(num_samples=SHORT_SAMPLES, seed=2), cfg)
+    assert a.history.loss == b.history.loss and np.isfinite(a.history.loss).all()
+    from atp.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError, match="motion_types"):
+        motion_types_overrides(1)

@@ -19,7 +19,7 @@ from atp.demos import load_many
 from atp.errors import AtpError
 from atp.kinematics import ROBOT_NAMES, get_robot
 from atp.pipeline import evaluate, fit, report_to_tempdir, store_result
-from atp.training import TrainConfig
+from atp.training import TrainConfig, motion_types_overrides
 
 GOAL_FK_STD_M = 0.003
 
@@ -33,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--epochs", type=int, default=PAPER_EPOCHS)
     ap.add_argument("--samples", type=int, default=DEFAULT_NUM_SAMPLES, help="augmented trajectories")
     ap.add_argument("--robot", default="lwr4", choices=ROBOT_NAMES)
+    ap.add_argument("--motion-types", type=int, default=None, metavar="N",
+                    help="how many kinds of motion the demonstrations show (not in the paper): a capacity of "
+                         "ln N on the mutual information of c, with c learnt first; default: the paper's objective")
     ap.add_argument("--goal-fk", action="store_true",
                     help="add the goal term (not in the paper): -log N(FK(q_T); x_g, (3 mm)^2) on reconstructions "
                          "and on decodes of prior samples; halves the decoder's goal error, ~2x training time")
@@ -48,6 +51,8 @@ def main(argv=None) -> int:
         demos = load_many(args.demos, robot)
         aug = AugmentationConfig(num_samples=args.samples, seed=args.seed)
         extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
+        if args.motion_types is not None:
+            extra.update(motion_types_overrides(args.motion_types))
         cfg = TrainConfig(epochs=args.epochs, seed=args.seed, **extra)
         bar = tqdm(total=args.epochs, unit="epoch", disable=args.quiet, file=sys.stderr)
 

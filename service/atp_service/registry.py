@@ -94,11 +94,6 @@ class ModelRegistry:
                     refused_now[folder] = (sig, e.message)
                     log.warning("refused model %s: %s", folder, e.message)
                     continue
-                except Exception as e:  # noqa: BLE001 - torch.load's own errors (unpickling, zip): refused, logged
-                    reason = f"{folder}: cannot load the weights ({type(e).__name__}: {str(e).splitlines()[0][:200]})"
-                    refused_now[folder] = (sig, reason)
-                    log.warning("refused model %s: %s", folder, reason)
-                    continue
                 refused_now.pop(folder, None)
                 have[v] = Entry(loaded=loaded, planner=Planner(loaded))
                 kept.append(v)
