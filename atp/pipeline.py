@@ -13,7 +13,7 @@ import torch
 
 from atp.augmentation import AugmentationConfig, augment
 from atp.demos import Demonstrations
-from atp.evaluation import (demo_latents, informative_channels, paired_grouping, raw_goal_errors,
+from atp.evaluation import (decode, demo_latents, informative_channels, paired_grouping, raw_goal_errors,
                             workspace_grid)
 from atp.kinematics import Robot
 from atp.model import JointVAE, ModelConfig, Normalizer
@@ -50,6 +50,10 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
     errs = raw_goal_errors(result.model, robot, workspace_grid(), range(result.model.config.latent_discrete))
     used = sorted(set(int(c) for c in lat["codes"]))
     used_errs = errs[used]
+    grid = workspace_grid()
+    steps = [np.abs(np.diff(decode(result.model, grid, np.full(len(grid), k),
+                                   np.zeros((len(grid), result.model.config.latent_continuous))), axis=1)).max()
+             for k in range(result.model.config.latent_discrete)]
     return {
         "demo_labels": list(demos.labels),
         "demo_codes": [int(c) for c in lat["codes"]],
@@ -67,6 +71,9 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
             "all_codes_median": float(np.median(errs)),
             "per_code_median": [float(v) for v in np.median(errs, axis=1)],
         },
+        # Largest joint change between two waypoints of any decode over the box (z = 0, every code):
+        # a plausibility check (the demonstrations' is ~0.1 rad; a jump to another IK branch is ~3).
+        "decoded_max_step_rad": round(float(max(steps)), 4),
         "training_seconds": round(result.history.seconds, 2),
     }
 

@@ -15,7 +15,7 @@ import torch
 
 from atp.constants import WORKSPACE_BOX_M
 from atp.errors import AtpError, InvalidArgumentError, UnreachableGoalError
-from atp.projection import Constraints, ProjectionConfig, project
+from atp.projection import Constraints, ProjectionConfig, apply_start, project
 from atp.store import LoadedModel
 from atp.timing import parametrize
 
@@ -96,6 +96,7 @@ class Planner:
         self.k = self.model.config.latent_discrete
         self.z_dim = self.model.config.latent_continuous
         self.decoder = NumpyDecoder(self.model)
+        self.home = np.asarray(loaded.manifest.get("home", self.robot.home), dtype=np.float64)
 
     def validate(self, req: PlanRequest) -> None:
         goal = np.asarray(req.goal, dtype=np.float64)
@@ -135,6 +136,12 @@ class Planner:
         z = np.array([requests[i].z if requests[i].z is not None else [0.0] * self.z_dim for i in ok],
                      dtype=np.float64)
         xi = self.decoder(goals, codes, z)
+        # Every demonstration starts at the robot's home posture (recorded in the manifest); the
+        # decoder reproduces it only to ~0.05 rad. A projected plan without a start of its own starts
+        # exactly there, the difference spread smoothly like any start constraint.
+        to_home = [j for j, i in enumerate(ok) if requests[i].project and requests[i].constraints.start is None]
+        if to_home:
+            xi[to_home] = apply_start(xi[to_home], np.broadcast_to(self.home, (len(to_home), self.robot.dof)))
         t1 = time.perf_counter()
         proj_idx = [j for j, i in enumerate(ok) if requests[i].project]
         unprojected = [j for j, i in enumerate(ok) if not requests[i].project]

@@ -58,6 +58,10 @@ class TrainConfig:
     # differentiable FK is ~30 small ops whose overhead would otherwise cost a third of a step.
     goal_fk_every: int = 1
     goal_fk_recon: bool = True         # False: the FK term on the prior decodes only
+    # The prior decodes have no reconstruction to anchor them: with the FK term alone the decoder
+    # learnt to jump the last waypoint to another IK branch (j1 by 2.9 rad in one step). A Gaussian
+    # on their second differences (normalised units) keeps them smooth.
+    goal_fk_prior_smooth_std: float = 0.01
     recon_std: float = 0.03            # normalised joint units (1 = half the joint range)
     goal_regression_weight: float = 1.0
     seed: int = 0
@@ -160,6 +164,7 @@ def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHis
 
         fk = TorchChainFK(get_robot(robot_name).chain)
         fk_scale = 0.5 / config.goal_fk_std_m**2
+        smooth_scale = 0.5 / config.goal_fk_prior_smooth_std**2
         g_phys_all = torch.as_tensor(goals, dtype=torch.float32)
         t_wp, dof = model.config.num_waypoints, model.config.dof
     step = 0
@@ -202,7 +207,11 @@ def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHis
             if fk is not None and step % config.goal_fk_every == 0:
                 parts = [x_hat[:, -dof:]] if config.goal_fk_recon else []
                 if config.goal_fk_prior:
-                    parts.append(model.decode_normalized(prior_z[sl], prior_c[sl], g)[:, -dof:])
+                    prior = model.decode_normalized(prior_z[sl], prior_c[sl], g)
+                    pv = prior.view(-1, t_wp, dof)
+                    acc = pv[:, 2:] - 2 * pv[:, 1:-1] + pv[:, :-2]
+                    loss = loss + smooth_scale * acc.pow(2).sum(dim=(1, 2)).mean()
+                    parts.append(prior[:, -dof:])
                 q_last = norm.joints_inv(torch.cat(parts) if len(parts) > 1 else parts[0])
                 target = gp_ep[sl].repeat(len(parts), 1)
                 weight = fk_scale * config.goal_fk_every * len(parts)

@@ -35,7 +35,8 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict) -> dict:
         row = {"seed": seed, "demo_codes": rep["demo_codes"], "paired_grouping": rep["paired_grouping"],
                "informative_channels": rep["informative_channels"], "kl_per_channel": rep["kl_per_channel"],
                "raw_goal_error_median_m": rep["raw_goal_error_m"]["median"],
-               "raw_goal_error_max_m": rep["raw_goal_error_m"]["max"], "seconds": rep["training_seconds"]}
+               "raw_goal_error_max_m": rep["raw_goal_error_m"]["max"],
+               "decoded_max_step_rad": rep["decoded_max_step_rad"], "seconds": rep["training_seconds"]}
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return {

@@ -51,6 +51,11 @@ def test_plan_batch_mixes_good_and_bad_requests(planner):
         np.linalg.norm(planner.robot.fk(raw.positions[-1]) - np.array(PAPER_GOAL_M)), abs=1e-12)
 
 
+def test_projected_plans_start_at_home_exactly(planner):
+    for r in planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=k) for k in range(4)]):
+        np.testing.assert_allclose(r.positions[0], planner.robot.home, atol=1e-12)
+
+
 def test_plan_from_a_start_configuration(planner):
     start = planner.robot.home + 0.05
     r = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=0, constraints=Constraints(start=tuple(start)))])[0]
