@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +13,7 @@ import torch
 
 from atp.augmentation import AugmentationConfig, augment
 from atp.demos import Demonstrations
+from atp.errors import InvalidArgumentError
 from atp.evaluation import (decode, demo_latents, informative_channels, paired_grouping, raw_goal_errors,
                             workspace_grid)
 from atp.kinematics import Robot
@@ -27,6 +28,7 @@ class FitResult:
     history: TrainHistory
     augmentation: AugmentationConfig
     training: TrainConfig
+    restarts: list[dict] | None = None      # with fit(restarts > 1): seed and final loss of each
 
 
 def build_model(robot: Robot, num_waypoints: int, goals: np.ndarray, seed: int) -> JointVAE:
@@ -36,11 +38,24 @@ def build_model(robot: Robot, num_waypoints: int, goals: np.ndarray, seed: int) 
 
 
 def fit(robot: Robot, demos: Demonstrations, augmentation: AugmentationConfig, training: TrainConfig,
-        progress=None) -> FitResult:
+        progress=None, restarts: int = 1) -> FitResult:
+    """Augment once, then train `restarts` times on the same data with training seeds seed, seed+1, ...
+    and keep the run with the lowest final loss (the training objective: no labels involved). Measured
+    in bench/grouping_seeds: runs that miss the paper's grouping end with a higher loss."""
+    if restarts < 1:
+        raise InvalidArgumentError("restarts must be at least 1", field="restarts")
     samples, goals, _ = augment(robot, demos.positions, augmentation)
-    model = build_model(robot, demos.positions.shape[1], goals, training.seed)
-    history = train(model, samples, goals, training, progress=progress, robot_name=robot.name)
-    return FitResult(model=model, history=history, augmentation=augmentation, training=training)
+    best, record = None, []
+    for i in range(restarts):
+        cfg = replace(training, seed=training.seed + i)
+        model = build_model(robot, demos.positions.shape[1], goals, cfg.seed)
+        history = train(model, samples, goals, cfg, progress=progress, robot_name=robot.name)
+        record.append({"seed": cfg.seed, "final_loss": round(history.loss[-1], 4)})
+        if best is None or history.loss[-1] < best.history.loss[-1]:
+            best = FitResult(model=model, history=history, augmentation=augmentation, training=cfg)
+    if restarts > 1:
+        best.restarts = record
+    return best
 
 
 def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
@@ -75,6 +90,7 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
         # a plausibility check (the demonstrations' is ~0.1 rad; a jump to another IK branch is ~3).
         "decoded_max_step_rad": round(float(max(steps)), 4),
         "training_seconds": round(result.history.seconds, 2),
+        "restarts": result.restarts,
     }
 
 

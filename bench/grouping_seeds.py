@@ -25,22 +25,25 @@ from atp.training import TrainConfig, motion_types_overrides
 DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
 
 
-def run(demos_path: Path, seeds, epochs: int, overrides: dict) -> dict:
+def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1) -> dict:
     robot = get_robot("lwr4")
     demos = load_demonstrations(demos_path, robot)
     rows = []
     for seed in seeds:
-        result = fit(robot, demos, AugmentationConfig(seed=seed), TrainConfig(epochs=epochs, seed=seed, **overrides))
+        result = fit(robot, demos, AugmentationConfig(seed=seed), TrainConfig(epochs=epochs, seed=seed, **overrides),
+                     restarts=restarts)
         rep = evaluate(result, robot, demos)
         row = {"seed": seed, "demo_codes": rep["demo_codes"], "paired_grouping": rep["paired_grouping"],
                "informative_channels": rep["informative_channels"], "kl_per_channel": rep["kl_per_channel"],
                "raw_goal_error_median_m": rep["raw_goal_error_m"]["median"],
                "raw_goal_error_max_m": rep["raw_goal_error_m"]["max"],
-               "decoded_max_step_rad": rep["decoded_max_step_rad"], "seconds": rep["training_seconds"]}
+               "decoded_max_step_rad": rep["decoded_max_step_rad"], "final_loss": result.history.loss[-1],
+               "final_recon": result.history.recon[-1], "restarts": result.restarts,
+               "seconds": rep["training_seconds"]}
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return {
-        "demos": str(demos_path), "epochs": epochs, "overrides": overrides, "runs": rows,
+        "demos": str(demos_path), "epochs": epochs, "overrides": overrides, "restarts": restarts, "runs": rows,
         "paired_grouping": f"{sum(r['paired_grouping'] for r in rows)} of {len(rows)}",
         "bottles_share_code": f"{sum(r['demo_codes'][0] == r['demo_codes'][1] for r in rows)} of {len(rows)}",
         "bags_share_code": f"{sum(r['demo_codes'][2] == r['demo_codes'][3] for r in rows)} of {len(rows)}",
@@ -59,13 +62,14 @@ def main(argv=None) -> int:
     ap.add_argument("--motion-types", type=int, default=None, metavar="N",
                     help="as atp-train --motion-types: a capacity of ln N on I(xi; c), c learnt first")
     ap.add_argument("--goal-fk", action="store_true", help="as atp-train --goal-fk")
+    ap.add_argument("--restarts", type=int, default=1, help="as atp-train --restarts")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     overrides = motion_types_overrides(args.motion_types) if args.motion_types is not None else {}
     if args.goal_fk:
         overrides.update(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True)
     overrides.update({k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)})
-    summary = run(args.demos, args.seeds, args.epochs, overrides)
+    summary = run(args.demos, args.seeds, args.epochs, overrides, args.restarts)
     emit(summary, args.out)
     return 0
 

@@ -132,3 +132,19 @@ def test_motion_types_schedule_and_goal_term_train(lwr4):
 
     with pytest.raises(InvalidArgumentError, match="motion_types"):
         motion_types_overrides(1)
+
+
+def test_restarts_keep_the_lowest_final_loss(lwr4):
+    from atp.errors import InvalidArgumentError
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4)
+    aug = AugmentationConfig(num_samples=SHORT_SAMPLES, seed=0)
+    best = fit(lwr4, demos, aug, TrainConfig(seed=5, **SHORT), restarts=3)
+    assert [r["seed"] for r in best.restarts] == [5, 6, 7]
+    losses = [r["final_loss"] for r in best.restarts]
+    assert best.training.seed == 5 + int(np.argmin(losses))
+    assert best.history.loss[-1] == pytest.approx(min(losses), abs=1e-3)
+    single = fit(lwr4, demos, aug, TrainConfig(seed=5 + int(np.argmin(losses)), **SHORT))
+    assert single.history.loss == best.history.loss
+    with pytest.raises(InvalidArgumentError, match="restarts"):
+        fit(lwr4, demos, aug, TrainConfig(seed=0, **SHORT), restarts=0)

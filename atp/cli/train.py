@@ -36,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--motion-types", type=int, default=None, metavar="N",
                     help="how many kinds of motion the demonstrations show (not in the paper): a capacity of "
                          "ln N on the mutual information of c, with c learnt first; default: the paper's objective")
+    ap.add_argument("--restarts", type=int, default=1, metavar="N",
+                    help="train N times on the same data (seeds SEED..SEED+N-1), keep the lowest final loss")
     ap.add_argument("--goal-fk", action="store_true",
                     help="add the goal term (not in the paper): -log N(FK(q_T); x_g, (3 mm)^2) on reconstructions "
                          "and on decodes of prior samples; halves the decoder's goal error, ~2x training time")
@@ -54,14 +56,14 @@ def main(argv=None) -> int:
         if args.motion_types is not None:
             extra.update(motion_types_overrides(args.motion_types))
         cfg = TrainConfig(epochs=args.epochs, seed=args.seed, **extra)
-        bar = tqdm(total=args.epochs, unit="epoch", disable=args.quiet, file=sys.stderr)
+        bar = tqdm(total=args.epochs * args.restarts, unit="epoch", disable=args.quiet, file=sys.stderr)
 
         def progress(epoch, total, stats):
             bar.update(1)
             bar.set_postfix_str(f"loss {stats['loss']:.1f} KL_c {stats['kl_c']:.2f} KL_z "
                                 + " ".join(f"{v:.2f}" for v in stats["kl_z"]))
 
-        result = fit(robot, demos, aug, cfg, progress=progress)
+        result = fit(robot, demos, aug, cfg, progress=progress, restarts=args.restarts)
         bar.close()
         report = evaluate(result, robot, demos)
         pictures = None if args.no_pictures else report_to_tempdir(result, robot, demos, report)
