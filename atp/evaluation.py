@@ -53,14 +53,15 @@ def decode(model: JointVAE, goals: np.ndarray, codes, z: np.ndarray) -> np.ndarr
     return out.double().numpy()
 
 
-def raw_goal_errors(model: JointVAE, robot: Robot, goals: np.ndarray, codes) -> np.ndarray:
-    """Decoder-only end-effector error at the last waypoint, z = 0, for every goal x code -> (len(codes), G) m."""
-    errs = []
+def decode_per_code(model: JointVAE, goals: np.ndarray, codes) -> np.ndarray:
+    """Decodes at z = 0 of every goal (G, 3) with every code -> (len(codes), G, T, D) rad."""
     zeros = np.zeros((len(goals), model.config.latent_continuous))
-    for k in codes:
-        xi = decode(model, goals, np.full(len(goals), k), zeros)
-        errs.append(np.linalg.norm(robot.fk(xi[:, -1]) - goals, axis=1))
-    return np.array(errs)
+    return np.stack([decode(model, goals, np.full(len(goals), k), zeros) for k in codes])
+
+
+def raw_goal_errors(robot: Robot, decodes: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Decoder-only end-effector error at the last waypoint. decodes (C, G, T, D), goals (G, 3) -> (C, G) m."""
+    return np.linalg.norm(robot.fk(decodes[:, :, -1]) - goals, axis=-1)
 
 
 def traversal(model: JointVAE, goal, code: int, channel: int, values) -> np.ndarray:

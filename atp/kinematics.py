@@ -117,20 +117,18 @@ class Robot:
         return len(self.joint_names)
 
     # --- kinematics (pure functions of q) ------------------------------------------------------
-    def _as_batch(self, q) -> tuple[np.ndarray, bool]:
+    def _as_batch(self, q) -> np.ndarray:
+        """q (..., D) -> (B, D) float64, B the product of the leading dimensions."""
         q = np.asarray(q, dtype=np.float64)
-        single = q.ndim == 1
-        q2 = q[None] if single else q.reshape(-1, q.shape[-1])
-        if q2.shape[-1] != self.dof:
+        if q.ndim == 0 or q.shape[-1] != self.dof:
             raise InvalidArgumentError(
                 f"q: expected (..., {self.dof}) joint values for {self.name}, got shape {q.shape}", field="q"
             )
-        return q2, single
+        return q.reshape(-1, self.dof)
 
     def fk_pose(self, q) -> np.ndarray:
         """q (..., D) radians -> end-effector pose (..., 4, 4), base frame."""
-        q2, _ = self._as_batch(q)
-        pose = self.chain.frames(q2)[0]
+        pose = self.chain.frames(self._as_batch(q))[0]
         return pose.reshape(np.shape(q)[:-1] + (4, 4))
 
     def fk(self, q) -> np.ndarray:
@@ -139,15 +137,13 @@ class Robot:
 
     def jacobian(self, q) -> np.ndarray:
         """q (..., D) -> geometric Jacobian (..., 6, D) of the end-effector frame origin, base frame."""
-        q2, _ = self._as_batch(q)
-        pose, origins, axes = self.chain.frames(q2)
-        jac = _jacobian_from_frames(pose, origins, axes)
+        jac = self.fk_and_jacobian(q)[1]
         return jac.reshape(np.shape(q)[:-1] + (6, self.dof))
 
     def fk_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """q (B, D) -> (pose (B, 4, 4), jacobian (B, 6, D)) from one pass over the chain."""
-        q2, _ = self._as_batch(q)
-        pose, origins, axes = self.chain.frames(q2)
+        """q (..., D) -> (pose (B, 4, 4), jacobian (B, 6, D)), B the flattened leading dimensions, from one
+        pass over the chain."""
+        pose, origins, axes = self.chain.frames(self._as_batch(q))
         return pose, _jacobian_from_frames(pose, origins, axes)
 
     def within_limits(self, q, slack: float = 0.0) -> np.ndarray:

@@ -117,10 +117,3 @@ class JointVAE(nn.Module):
         u = self.normalizer.joints(xi).reshape(xi.shape[0], -1)
         mu, _, logits, goal_u = self.encode_normalized(u)
         return F.softmax(logits, dim=1), mu, self.normalizer.goal_inv(goal_u)
-
-
-def sample_gumbel_softmax(logits: torch.Tensor, temperature: float, generator=None) -> torch.Tensor:
-    """Relaxed one-hot sample (B, K) from logits (B, K) (Maddison 2017 / Jang 2017)."""
-    u = torch.rand(logits.shape, generator=generator)
-    g = -torch.log(-torch.log(u + EPS) + EPS)
-    return F.softmax((logits + g) / temperature, dim=1)

@@ -14,8 +14,8 @@ import torch
 from atp.augmentation import AugmentationConfig, augment
 from atp.demos import Demonstrations
 from atp.errors import InvalidArgumentError
-from atp.evaluation import (decode, demo_latents, informative_channels, paired_grouping, raw_goal_errors,
-                            workspace_grid)
+from atp.evaluation import (decode_per_code, demo_latents, informative_channels, paired_grouping,
+                            raw_goal_errors, workspace_grid)
 from atp.kinematics import Robot
 from atp.model import JointVAE, ModelConfig, Normalizer
 from atp.store import write_model
@@ -62,13 +62,11 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
     """The report's numbers (report.json)."""
     lat = demo_latents(result.model, demos.positions)
     kl = result.history.kl_continuous[-1]
-    errs = raw_goal_errors(result.model, robot, workspace_grid(), range(result.model.config.latent_discrete))
+    grid = workspace_grid()
+    decodes = decode_per_code(result.model, grid, range(result.model.config.latent_discrete))
+    errs = raw_goal_errors(robot, decodes, grid)
     used = sorted(set(int(c) for c in lat["codes"]))
     used_errs = errs[used]
-    grid = workspace_grid()
-    steps = [np.abs(np.diff(decode(result.model, grid, np.full(len(grid), k),
-                                   np.zeros((len(grid), result.model.config.latent_continuous))), axis=1)).max()
-             for k in range(result.model.config.latent_discrete)]
     return {
         "demo_labels": list(demos.labels),
         "demo_codes": [int(c) for c in lat["codes"]],
@@ -79,7 +77,7 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
         "kl_discrete": round(float(result.history.kl_discrete[-1]), 4),
         "informative_channels": informative_channels(kl),
         "raw_goal_error_m": {
-            "over": f"{len(workspace_grid())} goals on a grid over the workspace box, z = 0, the codes the "
+            "over": f"{len(grid)} goals on a grid over the workspace box, z = 0, the codes the "
                     f"demonstrations use ({used})",
             "median": float(np.median(used_errs)),
             "max": float(used_errs.max()),
@@ -88,7 +86,7 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
         },
         # Largest joint change between two waypoints of any decode over the box (z = 0, every code):
         # a plausibility check (the demonstrations' is ~0.1 rad; a jump to another IK branch is ~3).
-        "decoded_max_step_rad": round(float(max(steps)), 4),
+        "decoded_max_step_rad": round(float(np.abs(np.diff(decodes, axis=2)).max()), 4),
         "training_seconds": round(result.history.seconds, 2),
         "restarts": result.restarts,
     }

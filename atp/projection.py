@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -29,7 +28,7 @@ from atp.constants import (GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD, VIA_JOINT_T
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.ik import orientation_error
 from atp.kinematics import Robot
-from atp.metric import chomp_metric
+from atp.metric import metric
 
 PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (m or rad)
 ORIENTATION_TOLERANCE_RAD = 1e-3
@@ -120,16 +119,6 @@ class ProjectionResult:
         return self.converged and self.error is None
 
 
-@lru_cache(maxsize=8)
-def _k_inverse(num_waypoints: int) -> np.ndarray:
-    """K^-1 (T, T), zero in the fixed start row/column: the covariant update's smoothing kernel."""
-    m = chomp_metric(num_waypoints)
-    kinv = np.zeros_like(m)
-    kinv[1:, 1:] = np.linalg.inv(m[1:, 1:])
-    kinv.setflags(write=False)
-    return kinv
-
-
 def start_shape(num_waypoints: int) -> np.ndarray:
     """How a change of the start spreads: 1 at t = 0, falling linearly to 0 at the goal. (T,)."""
     return np.linspace(1.0, 0.0, num_waypoints)
@@ -172,8 +161,9 @@ def _limit_rows(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: fl
     return np.array(rows_t, dtype=int), np.array(rows_d, dtype=int), np.array(rows_r, dtype=np.float64)
 
 
-def _violation(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
-    return float(max(0.0, (lower - xi).max(), (xi - upper).max()))
+def _violations(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Largest limit violation of each trajectory, (B, T, D) -> (B,) rad (0 when inside)."""
+    return np.maximum(np.maximum((lower - xi).max(axis=(1, 2)), (xi - upper).max(axis=(1, 2))), 0.0)
 
 
 def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints, cfg: ProjectionConfig,
@@ -181,7 +171,7 @@ def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Const
     """Projection of one trajectory (T, D) with every kind of constraint. Returns (xi, iterations,
     converged, via errors)."""
     t_count, dof = xi.shape
-    kinv = _k_inverse(t_count)
+    kinv = metric(t_count).m_pinv   # K^-1 with the fixed start's row and column zero
     target_rot = robot.fk_pose(xi[-1])[:3, :3] if cons.hold_orientation else None
     eye = np.eye(dof)
     best, best_err = xi.copy(), np.inf
@@ -215,14 +205,16 @@ def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Const
                 via_err.append(float(np.linalg.norm(e)))
             resid.append(e)
             ok &= via_err[-1] < tol
+        within_limits = True
         if cons.joint_limits:
             lt, ld, lr = _limit_rows(xi, robot.lower, robot.upper, cfg.joint_limit_margin_rad)
-            ok &= _violation(xi, robot.lower, robot.upper) == 0.0
+            within_limits = _violations(xi[None], robot.lower, robot.upper)[0] == 0.0
+            ok &= within_limits
             rows_t.append(lt)
             rows_w.append(eye[ld])
             resid.append(lr)
         score = goal_err + sum(via_err)
-        if score < best_err and (not cons.joint_limits or _violation(xi, robot.lower, robot.upper) == 0.0):
+        if score < best_err and within_limits:
             best, best_err = xi.copy(), score
         if ok:
             return xi, it, True, via_err
@@ -246,7 +238,7 @@ def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: Pro
     the errors of inactive items are NaN.
     """
     b, t_count, dof = xi.shape
-    ramp = _k_inverse(t_count)[:, -1]
+    ramp = metric(t_count).goal_ramp()
     ramp = ramp / ramp[-1]        # alpha such that q_T moves by exactly the J^+ step
     iters = np.zeros(b, dtype=int)
     raw = np.full(b, np.nan)
@@ -273,11 +265,6 @@ def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: Pro
         xi[todo] += ramp[None, :, None] * dq[:, None, :]
         iters[todo] += 1
     return xi, iters, raw, final
-
-
-def _violations(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Largest limit violation of each trajectory, (B, T, D) -> (B,) rad (0 when inside)."""
-    return np.maximum(np.maximum((lower - xi).max(axis=(1, 2)), (xi - upper).max(axis=(1, 2))), 0.0)
 
 
 def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Constraints] | Constraints | None = None,

@@ -22,8 +22,6 @@ class TorchChainFK(torch.nn.Module):
         a = self.axes
         k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
         k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
-        self.register_buffer("skew", k)                                             # (D, 3, 3)
-        self.register_buffer("skew2", k @ k)
         srot = self.static[:, :3, :3]
         self.register_buffer("static_rot", srot)
         self.register_buffer("static_rot_skew", srot @ k)

@@ -54,10 +54,6 @@ class TrainConfig:
     # ... and the same on decodes of prior samples (z ~ N(0, I), c uniform) at the batch's goals,
     # which is how the planner uses the decoder.
     goal_fk_prior: bool = False
-    # Evaluate the FK terms on every n-th batch only, weighted by n (same expected gradient): the
-    # differentiable FK is ~30 small ops whose overhead would otherwise cost a third of a step.
-    goal_fk_every: int = 1
-    goal_fk_recon: bool = True         # False: the FK term on the prior decodes only
     # The prior decodes have no reconstruction to anchor them: with the FK term alone the decoder
     # learnt to jump the last waypoint to another IK branch (j1 by 2.9 rad in one step). A Gaussian
     # on their second differences (normalised units) keeps them smooth.
@@ -109,15 +105,20 @@ class TrainHistory:
         return asdict(self)
 
 
-def kl_continuous_per_channel(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-    """KL(N(mu, exp(logvar)) || N(0, 1)) per channel, averaged over the batch. (B, Z) -> (Z,)."""
-    return 0.5 * (mu.pow(2) + logvar.exp() - 1.0 - logvar).mean(dim=0)
+def kl_continuous_per_channel(mu: torch.Tensor, logvar: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, std^2) || N(0, 1)) per channel, averaged over the batch; std = exp(logvar / 2), the
+    reparametrization's, passed in so it is computed once. (B, Z) x3 -> (Z,)."""
+    return 0.5 * (mu * mu + std * std - 1.0 - logvar).mean(dim=0)
 
 
-def kl_discrete(probs: torch.Tensor) -> torch.Tensor:
-    """KL(q(c|xi) || uniform) averaged over the batch. (B, K) -> ()."""
-    k = probs.shape[1]
-    return (probs * torch.log(probs * k + EPS)).sum(dim=1).mean()
+def mean_negative_entropy(probs: torch.Tensor, log_probs: torch.Tensor) -> torch.Tensor:
+    """-mean H(q(c|xi)) from q and log q, both (B, K) -> ()."""
+    return (probs * log_probs).sum(dim=1).mean()
+
+
+def kl_discrete(log_probs: torch.Tensor) -> torch.Tensor:
+    """KL(q(c|xi) || U(K)) = log K - H(q(c|xi)), averaged over the batch. log q (B, K) -> ()."""
+    return mean_negative_entropy(log_probs.exp(), log_probs) + math.log(log_probs.shape[1])
 
 
 def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None,
@@ -197,15 +198,15 @@ def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHis
             x_hat = model.decode_normalized(z, c, g)
 
             recon = recon_scale * (x_hat - x).pow(2).sum(dim=1).mean()
-            kl_z = 0.5 * (mu * mu + std * std - 1.0 - logvar).mean(dim=0)        # (Z,)
+            kl_z = kl_continuous_per_channel(mu, logvar, std)                    # (Z,)
             probs = log_probs.exp()
-            neg_entropy = (probs * log_probs).sum(dim=1).mean()                 # -mean H(q(c|xi))
-            kl_c = neg_entropy + log_k                                          # KL(q(c|xi) || U(K))
+            neg_entropy = mean_negative_entropy(probs, log_probs)
+            kl_c = neg_entropy + log_k                                          # kl_discrete, sharing -H
             goal_nll = 0.5 * (goal_pred - g).pow(2).sum(dim=1).mean()
             loss = (recon + config.gamma * (kl_z.sum() - cap_z).abs() + config.gamma * (kl_c - cap_c).abs()
                     + config.goal_regression_weight * goal_nll)
-            if fk is not None and step % config.goal_fk_every == 0:
-                parts = [x_hat[:, -dof:]] if config.goal_fk_recon else []
+            if fk is not None:
+                parts = [x_hat[:, -dof:]]
                 if config.goal_fk_prior:
                     prior = model.decode_normalized(prior_z[sl], prior_c[sl], g)
                     pv = prior.view(-1, t_wp, dof)
@@ -214,7 +215,7 @@ def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHis
                     parts.append(prior[:, -dof:])
                 q_last = norm.joints_inv(torch.cat(parts) if len(parts) > 1 else parts[0])
                 target = gp_ep[sl].repeat(len(parts), 1)
-                weight = fk_scale * config.goal_fk_every * len(parts)
+                weight = fk_scale * len(parts)
                 loss = loss + weight * (fk(q_last) - target).pow(2).sum(dim=1).mean()
             if mi_max is not None:
                 marginal = probs.mean(dim=0)

@@ -9,7 +9,8 @@ import torch
 from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M, WORKSPACE_BOX_M
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.metric import smoothness_cost
-from atp.projection import (Constraints, ProjectionConfig, ViaPoint, _k_inverse, _solve_rows, apply_start,
+from atp.metric import metric
+from atp.projection import (Constraints, ProjectionConfig, ViaPoint, _solve_rows, apply_start,
                             project, project_one)
 from atp.store import load_model
 
@@ -150,7 +151,7 @@ def test_update_is_the_smallest_m_norm_change():
     the constraint it meets checked by finite differences."""
     t_count, dof = 8, 3
     rng = np.random.default_rng(0)
-    kinv = _k_inverse(t_count)
+    kinv = metric(t_count).m_pinv
     rows_t = np.array([7, 7, 3])
     rows_w = rng.standard_normal((3, dof))
     resid = rng.standard_normal(3)

@@ -42,11 +42,11 @@ def test_normalizer_round_trip(lwr4):
 def test_kl_terms_against_closed_forms():
     mu = torch.tensor([[0.0, 1.0], [0.0, -1.0]])
     logvar = torch.tensor([[0.0, math.log(4.0)], [0.0, math.log(4.0)]])
-    kl = kl_continuous_per_channel(mu, logvar)
+    kl = kl_continuous_per_channel(mu, logvar, torch.exp(0.5 * logvar))
     torch.testing.assert_close(kl, torch.tensor([0.0, 0.5 * (1 + 4 - 1 - math.log(4.0))]))
-    uniform = torch.full((3, 4), 0.25)
+    uniform = torch.log(torch.full((3, 4), 0.25))
     assert kl_discrete(uniform).item() == pytest.approx(0.0, abs=1e-6)
-    onehot = torch.eye(4)[:3]
+    onehot = torch.log_softmax(50.0 * torch.eye(4)[:3], dim=1)   # one-hot to within e^-50
     assert kl_discrete(onehot).item() == pytest.approx(math.log(4), abs=1e-6)
 
 

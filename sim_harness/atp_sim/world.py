@@ -92,17 +92,6 @@ class World:
         rot = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
         return np.array(st[4]), rot
 
-    def jacobian(self, q) -> np.ndarray:
-        """PyBullet's Jacobian of the end-effector link frame origin, (6, D) (linear; angular)."""
-        self.reset(q)
-        # calculateJacobian's point is in the link's URDF frame (pybullet 3.2.7, checked against
-        # finite differences on the iiwa whose last link has its COM 2 cm off the frame).
-        local = [0.0, 0.0, 0.0]
-        zeros = [0.0] * len(self.joint_indices)
-        lin, ang = p.calculateJacobian(self.body, self.ee_index, local, list(map(float, q)), zeros, zeros,
-                                       physicsClientId=self.client)
-        return np.vstack([np.array(lin), np.array(ang)])
-
     def command(self, q, qd=None) -> None:
         """Position control towards q (D,) with optional velocity feed-forward qd (D,)."""
         kwargs = {}
