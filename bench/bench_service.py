@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +30,7 @@ import numpy as np
 import zenoh
 
 from atp_client import Client
+from atp_client.zconfig import free_loopback_port, loopback_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SELECTOR = "atp/plan?goal=0,-0.7,0.2;c=1;z=0,1.2,0,0,0"
@@ -38,20 +38,6 @@ BODY = {"goal": [0.0, -0.7, 0.2], "c": 1, "z": [0.0, 1.2, 0.0, 0.0, 0.0]}
 TARGET_ADDED_P50_MS = 1.0
 TARGET_PLANS_PER_S = 1000.0
 CLIENTS = 16
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _config(connect=(), listen=()) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return conf
 
 
 def bare_server(port: int, json_file: str, msgpack_file: str) -> None:
@@ -65,7 +51,7 @@ def bare_server(port: int, json_file: str, msgpack_file: str) -> None:
             fmt = "msgpack" if query.payload is not None and len(query.payload) else "json"
             query.reply(query.key_expr, replies[fmt], encoding="application/" + fmt)
 
-    with zenoh.open(_config(listen=[f"tcp/127.0.0.1:{port}"])) as s:
+    with zenoh.open(loopback_config(listen=[f"tcp/127.0.0.1:{port}"])) as s:
         qs = [s.declare_queryable(k, on_query) for k in ("atp/plan", "atp/instance/bare/plan")]
         token = s.liveliness().declare_token("atp/alive/bare")
         print("ready", flush=True)
@@ -107,7 +93,7 @@ def _pcts(samples_s: list[float]) -> dict:
 def latency(svc_ep: str, bare_ep: str, queries: int) -> dict:
     out = {}
     payload = msgpack.packb(BODY)
-    with zenoh.open(_config(connect=[svc_ep])) as s_svc, zenoh.open(_config(connect=[bare_ep])) as s_bare:
+    with zenoh.open(loopback_config(connect=[svc_ep])) as s_svc, zenoh.open(loopback_config(connect=[bare_ep])) as s_bare:
         cases = {"json_selector": (SELECTOR, None, None), "msgpack_payload": ("atp/plan", payload, "application/msgpack")}
         for name, (sel, pl, enc) in cases.items():
             for _ in range(50):                                   # warm up both
@@ -215,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         bare_server(int(args.bare_server[0]), args.bare_server[1], args.bare_server[2])
         return 0
 
-    svc_port, bare_port = _free_port(), _free_port()
+    svc_port, bare_port = free_loopback_port(), free_loopback_port()
     svc_ep, bare_ep = f"tcp/127.0.0.1:{svc_port}", f"tcp/127.0.0.1:{bare_port}"
     svc = _spawn([sys.executable, "-m", "atp_service.cli", "up", "--listen", svc_ep, "--no-multicast-scouting",
                   "--instance-id", "bench", "--log-level", "WARNING", *args.service_args.split()])
@@ -223,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"atp-bench-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
     try:
-        with zenoh.open(_config(connect=[svc_ep])) as s:
+        with zenoh.open(loopback_config(connect=[svc_ep])) as s:
             _wait(s, "atp/instance/bench/health")
             (tmp / "reply.json").write_bytes(_get(s, SELECTOR))
             (tmp / "reply.msgpack").write_bytes(_get(s, "atp/plan", msgpack.packb(BODY), "application/msgpack"))

@@ -10,7 +10,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,28 +18,15 @@ from pathlib import Path
 
 import zenoh
 
+from atp_client.zconfig import free_loopback_port, loopback_config, loopback_endpoint
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLED_MODEL = ROOT / "model_store" / "lwr4-grasp"
 STARTUP_TIMEOUT_S = 60.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-def zenoh_config(connect: list[str] = (), listen: list[str] = ()) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return conf
+free_port = free_loopback_port
+endpoint = loopback_endpoint
+zenoh_config = loopback_config
 
 
 def newest_version_folder(model_dir: Path = BUNDLED_MODEL) -> Path:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from dataclasses import dataclass
 
 import zenoh
@@ -39,6 +40,29 @@ class ZenohSettings:
         if self.multicast_scouting is not None:
             conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         return conf
+
+
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for tests, benchmarks and launchers on one machine)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def loopback_config(connect=(), listen=()) -> zenoh.Config:
+    """A peer that reaches only the given endpoints: multicast scouting off, connect and listen set
+    explicitly (an empty listen list listens nowhere, where zenoh's default listens on every
+    interface)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:

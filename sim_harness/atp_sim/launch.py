@@ -4,10 +4,8 @@ never see each other. Each process is ended by its own pid."""
 
 from __future__ import annotations
 
-import json
 import os
 import queue
-import socket
 import subprocess
 import sys
 import threading
@@ -16,30 +14,20 @@ from pathlib import Path
 
 import zenoh
 
+from atp_client.zconfig import free_loopback_port, loopback_config, loopback_endpoint
 from atp_sim.cli import READY_LINE
 
 STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 10.0
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+free_port = free_loopback_port
+endpoint = loopback_endpoint
 
 
 def client_config(*endpoints: str) -> zenoh.Config:
-    """A peer that connects to the given endpoints only and listens nowhere reachable from outside."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
-    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
+    """A peer that connects to the given endpoints only and listens on loopback only."""
+    return loopback_config(connect=endpoints, listen=["tcp/127.0.0.1:0"])
 
 
 class Process:
