@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atp.constants import DEFAULT_GOAL_STD_RAD, DEFAULT_NUM_SAMPLES, DEFAULT_STOMP_VARIANCE_RAD2
+from atp.constants import (DEFAULT_GOAL_STD_RAD, DEFAULT_NUM_SAMPLES, DEFAULT_STOMP_VARIANCE_RAD2,
+                           GENERIC_GOAL_STD_RAD)
 from atp.errors import InvalidArgumentError
 from atp.kinematics import Robot
 from atp.metric import metric
@@ -38,6 +39,12 @@ class AugmentationConfig:
             raise InvalidArgumentError("num_samples must be at least 1", field="num_samples")
         if np.any(np.asarray(self.goal_std_rad) < 0) or self.stomp_variance_rad2 < 0:
             raise InvalidArgumentError("goal_std_rad and stomp_variance_rad2 must be >= 0", field="augmentation")
+
+
+def default_goal_std(dof: int) -> tuple[float, ...]:
+    """sqrt(diag(Sigma_g)) for an arm of `dof` joints (rad): the values tuned on the paper's 7-joint arm,
+    GENERIC_GOAL_STD_RAD on every joint of other arms."""
+    return tuple(DEFAULT_GOAL_STD_RAD) if dof == len(DEFAULT_GOAL_STD_RAD) else (GENERIC_GOAL_STD_RAD,) * dof
 
 
 def goal_perturbations(rng: np.random.Generator, count: int, num_waypoints: int, goal_std: np.ndarray) -> np.ndarray:
@@ -63,7 +70,11 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tupl
     if d != robot.dof:
         raise InvalidArgumentError(f"demos: expected (N, T, {robot.dof}), got {demos.shape}", field="demos")
     rng = np.random.default_rng(config.seed)
-    goal_std = np.broadcast_to(np.asarray(config.goal_std_rad, dtype=np.float64), (d,))
+    goal_std = np.asarray(config.goal_std_rad, dtype=np.float64)
+    if goal_std.ndim > 1 or goal_std.size not in (1, d):
+        raise InvalidArgumentError(f"goal_std_rad: one value or one per joint ({d}) expected, got {goal_std.size}",
+                                   field="goal_std_rad")
+    goal_std = np.broadcast_to(goal_std.reshape(-1), (d,))
     out = np.empty((config.num_samples, t, d))
     # The demonstration of each sample is drawn once (U(m)); a sample outside the limits redraws
     # only its noise, so the mixture weights stay uniform.

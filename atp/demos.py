@@ -1,5 +1,7 @@
 """Demonstration files: load and save `.npz`, `.csv` and JSON, refusing bad data with an error that
-names the file, the demonstration and the field.
+names the file, the demonstration and the field. Columns are matched to the robot's chain by joint
+name (other joints, such as fingers, are dropped); demonstrations of any length are resampled to the
+model's T; the demonstrations' common start is the model's home posture.
 
 Formats (all hold N demonstrations of T waypoints of D joints, radians):
 - `.npz`: `positions` (N, T, D) float, `joint_names` (D,) str, optional `labels` (N,) str, `robot` str.
@@ -18,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from atp.constants import DEMO_LIMIT_SLACK_RAD
-from atp.errors import DemonstrationFileError
+from atp.constants import DEMO_LIMIT_SLACK_RAD, DEMO_START_TOLERANCE_RAD, MIN_DEMO_WAYPOINTS
+from atp.errors import DemonstrationFileError, InvalidArgumentError
 from atp.kinematics import Robot
 
 
@@ -31,6 +33,7 @@ class Demonstrations:
     joint_names: tuple[str, ...]
     positions: np.ndarray
     labels: tuple[str, ...]
+    source_lengths: tuple[int, ...] = ()     # the waypoint counts found in the files, before resampling
 
     @property
     def count(self) -> int:
@@ -112,8 +115,55 @@ def _raw_from_csv(path: Path):
     return robot, names, demos, [f"demo_{k}" for k in sorted(rows)]
 
 
+def resample(positions: np.ndarray, num_waypoints: int) -> np.ndarray:
+    """A demonstration (N, D) rad at N waypoints -> (num_waypoints, D), equally spaced in waypoint index.
+
+    Shape-preserving cubic (PCHIP) interpolation: smooth, and never beyond the values of the two
+    waypoints it lies between, so a demonstration within the joint limits stays within them."""
+    from scipy.interpolate import PchipInterpolator
+
+    n = positions.shape[0]
+    if n == num_waypoints:
+        return positions.copy()
+    s_old, s_new = np.linspace(0.0, 1.0, n), np.linspace(0.0, 1.0, num_waypoints)
+    if n == 2:
+        return positions[0] + s_new[:, None] * (positions[1] - positions[0])
+    out = PchipInterpolator(s_old, positions, axis=0)(s_new)
+    out[0], out[-1] = positions[0], positions[-1]
+    return out
+
+
+def _select_joints(path: Path, names, demos: list[np.ndarray], robot: Robot) -> list[np.ndarray]:
+    """Reorder the file's joint columns into the chain's order; columns of other joints (fingers, a
+    second arm) are dropped. The chain's joints must all be there."""
+    if names is None:
+        return demos
+    names = [str(n) for n in names]
+    if tuple(names) == robot.joint_names:
+        return demos
+    missing = [n for n in robot.joint_names if n not in names]
+    if missing:
+        extra = [n for n in names if n not in robot.joint_names]
+        raise DemonstrationFileError(
+            str(path), f"joint names {names} are not the chain's {list(robot.joint_names)} (missing {missing}"
+            + (f"; not in the chain: {extra}" if extra else "") + ")", field="joint_names")
+    if len(set(names)) != len(names):
+        raise DemonstrationFileError(str(path), f"joint names {names} repeat a name", field="joint_names")
+    cols = [names.index(n) for n in robot.joint_names]
+    out = []
+    for i, d in enumerate(demos):
+        if d.ndim != 2 or d.shape[1] != len(names):
+            raise DemonstrationFileError(str(path), f"expected {len(names)} values per waypoint (the file's joint "
+                                         f"names), got shape {d.shape}", demo=i, field="positions")
+        out.append(d[:, cols])
+    return out
+
+
 def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None) -> Demonstrations:
-    """Load and validate one demonstrations file for `robot`. Raises DemonstrationFileError."""
+    """Load and validate one demonstrations file for `robot`. Raises DemonstrationFileError.
+
+    With num_waypoints, demonstrations of any length (each at least MIN_DEMO_WAYPOINTS) are resampled to
+    it; without, they must all have the same length. Columns are matched to the chain by joint name."""
     path = Path(path)
     if not path.is_file():
         raise DemonstrationFileError(str(path), "no such file")
@@ -133,15 +183,16 @@ def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None) ->
         raise DemonstrationFileError(str(path), f"cannot read: {e}") from None
     if robot_name is not None and robot_name != robot.name:
         raise DemonstrationFileError(str(path), f"recorded on robot '{robot_name}', not '{robot.name}'", field="robot")
-    if names is not None and tuple(names) != robot.joint_names:
-        raise DemonstrationFileError(str(path), f"joint names {list(names)} do not match {list(robot.joint_names)}",
-                                     field="joint_names")
     if not demos:
         raise DemonstrationFileError(str(path), "no demonstrations", field="positions")
+    demos = _select_joints(path, names, demos, robot)
     labels = list(labels) if labels is not None else [f"demo_{i}" for i in range(len(demos))]
     for i, d in enumerate(demos):
         if d.ndim != 2 or d.shape[1] != robot.dof:
             raise DemonstrationFileError(str(path), f"expected {robot.dof} joints per waypoint, got shape {d.shape}",
+                                         demo=i, field="positions")
+        if d.shape[0] < MIN_DEMO_WAYPOINTS:
+            raise DemonstrationFileError(str(path), f"{d.shape[0]} waypoints; at least {MIN_DEMO_WAYPOINTS} needed",
                                          demo=i, field="positions")
         bad = ~np.isfinite(d)
         if bad.any():
@@ -155,13 +206,13 @@ def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None) ->
                 str(path), f"waypoint {t}, joint {robot.joint_names[j]} = {d[t, j]:.4f} rad is outside its limits "
                 f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]", demo=i, field="positions")
     lengths = sorted({d.shape[0] for d in demos})
-    if len(lengths) > 1:
-        raise DemonstrationFileError(str(path), f"demonstrations have different lengths {lengths}", field="positions")
-    if num_waypoints is not None and lengths[0] != num_waypoints:
-        raise DemonstrationFileError(str(path), f"expected {num_waypoints} waypoints, got {lengths[0]}",
-                                     field="positions")
+    if num_waypoints is not None:
+        demos = [resample(np.clip(d, robot.lower, robot.upper), num_waypoints) for d in demos]
+    elif len(lengths) > 1:
+        raise DemonstrationFileError(str(path), f"demonstrations have different lengths {lengths} (give the "
+                                     "number of waypoints to resample them to)", field="positions")
     return Demonstrations(robot=robot.name, joint_names=robot.joint_names, positions=np.stack(demos),
-                          labels=tuple(labels))
+                          labels=tuple(labels), source_lengths=tuple(int(l) for l in lengths))
 
 
 def load_many(paths, robot: Robot, num_waypoints: int | None = None) -> Demonstrations:
@@ -173,7 +224,23 @@ def load_many(paths, robot: Robot, num_waypoints: int | None = None) -> Demonstr
                                      field="positions")
     return Demonstrations(robot=robot.name, joint_names=robot.joint_names,
                           positions=np.concatenate([s.positions for s in sets]),
-                          labels=tuple(l for s in sets for l in s.labels))
+                          labels=tuple(l for s in sets for l in s.labels),
+                          source_lengths=tuple(sorted({l for s in sets for l in s.source_lengths})))
+
+
+def common_start(demos: Demonstrations, tolerance_rad: float = DEMO_START_TOLERANCE_RAD) -> np.ndarray:
+    """The demonstrations' shared first waypoint (D,) rad: their mean, when every demonstration starts
+    within tolerance_rad of it on every joint. Raises InvalidArgumentError naming the one farthest off."""
+    starts = demos.positions[:, 0]
+    mean = starts.mean(axis=0)
+    dev = np.abs(starts - mean)
+    if dev.max() > tolerance_rad:
+        i, j = np.unravel_index(np.argmax(dev), dev.shape)
+        raise InvalidArgumentError(
+            f"the demonstrations do not share a start posture: demonstration {i} ('{demos.labels[i]}') starts "
+            f"{dev[i, j]:.3f} rad from their mean start on joint {demos.joint_names[j]} (tolerance "
+            f"{tolerance_rad} rad); give the plans' start posture with --home", field="home")
+    return mean
 
 
 def save_demonstrations(path, demos: Demonstrations) -> None:

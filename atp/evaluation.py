@@ -1,5 +1,6 @@
 """Evaluating a trained model: latent codes of the demonstrations, informative channels, decoder
-goal error over the workspace box, traversals. Pure functions of the model and arrays.
+goal error over a set of goals (the model's goal region: atp/region.py), traversals. Pure functions of
+the model and arrays.
 
 Shapes: demos (N, T, D) rad; goals (G, 3) m; codes (N,) int; z (N, Z).
 """
@@ -9,12 +10,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from atp.constants import WORKSPACE_BOX_M
 from atp.kinematics import Robot
 from atp.model import JointVAE
 
 INFORMATIVE_KL_NATS = 0.5      # a continuous channel with more KL than this carries information
-GOAL_GRID_PER_AXIS = 5
 
 
 def demo_latents(model: JointVAE, demos: np.ndarray) -> dict:
@@ -33,12 +32,6 @@ def paired_grouping(codes) -> bool:
     and the two pairs' codes differ."""
     c = list(codes)
     return len(c) == 4 and c[0] == c[1] and c[2] == c[3] and c[0] != c[2]
-
-
-def workspace_grid(per_axis: int = GOAL_GRID_PER_AXIS, box=WORKSPACE_BOX_M) -> np.ndarray:
-    """A regular grid of goals over the box -> (per_axis^3, 3) m."""
-    axes = [np.linspace(lo, hi, per_axis) for lo, hi in box]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
 def one_hot(codes, k: int) -> torch.Tensor:

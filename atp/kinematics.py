@@ -1,9 +1,9 @@
 """Robot kinematics from URDF: batched end-effector FK, its Jacobian, joint and velocity limits.
 
-The URDF is parsed by pytorch-kinematics, which is also the reference implementation. The hot path
-(planning needs FK and a Jacobian many times per query) runs on a chain compiled once from that parse
-into per-joint static transforms and axes, evaluated in float64 numpy: pytorch-kinematics' per-call
-overhead is ~100x the arithmetic for one 7-joint arm. Tests check both against PyBullet.
+Any arm from its URDF (atp.urdf parses it): the chain root -> tip link is compiled once into per-joint
+static transforms and axes and evaluated in float64 numpy (planning needs FK and a Jacobian many times
+per query; pytorch-kinematics' per-call overhead is ~100x the arithmetic for one 7-joint arm).
+pytorch-kinematics is the reference implementation; tests check both against PyBullet.
 
 Shapes: q (B, D) radians; positions (B, P=3) metres; poses (B, 4, 4); jacobians (B, 6, D), rows
 0-2 linear (m/rad), rows 3-5 angular (rad/rad), base frame.
@@ -11,7 +11,7 @@ Shapes: q (B, D) radians; positions (B, P=3) metres; poses (B, 4, 4); jacobians 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -99,7 +99,8 @@ def _jacobian_from_frames(pose: np.ndarray, origins: np.ndarray, axes: np.ndarra
 class Robot:
     """A robot arm: joints in order, limits, home posture, and its kinematics.
 
-    lower, upper: (D,) radians; velocity_limits: (D,) rad/s; home: (D,) radians.
+    lower, upper: (D,) radians; velocity_limits: (D,) rad/s; home: (D,) radians. The chain runs from
+    `base_link` (the URDF's root link unless chosen) to `ee_link`; positions are in base_link's frame.
     """
 
     name: str
@@ -111,6 +112,7 @@ class Robot:
     velocity_limits: np.ndarray
     home: np.ndarray
     chain: CompiledChain = field(repr=False)
+    base_link: str | None = None
 
     @property
     def dof(self) -> int:
@@ -154,63 +156,62 @@ class Robot:
     # --- reference implementation --------------------------------------------------------------
     def pk_chain(self):
         """The pytorch-kinematics SerialChain (float64) this robot was compiled from."""
-        return _pk_chain(str(self.urdf_path), self.ee_link)
+        return _pk_chain(str(self.urdf_path), self.ee_link, self.base_link or "")
 
 
 @lru_cache(maxsize=None)
-def _pk_chain(urdf_path: str, ee_link: str):
+def _pk_chain(urdf_path: str, ee_link: str, base_link: str = ""):
     import pytorch_kinematics as pk
     import torch
 
-    chain = pk.build_serial_chain_from_urdf(Path(urdf_path).read_bytes(), ee_link)
+    chain = pk.build_serial_chain_from_urdf(Path(urdf_path).read_bytes(), ee_link, base_link)
     return chain.to(dtype=torch.float64)
 
 
-def _compile(chain) -> CompiledChain:
-    """Fold a pytorch-kinematics SerialChain into per-joint static transforms and axes.
-
-    pytorch-kinematics composes each frame as parent @ link_offset @ joint_offset @ motion(q); we
-    fold the fixed frames between joints into the next joint's static transform.
-    """
+def compile_chain(joints) -> CompiledChain:
+    """Fold a path of URDF joints (atp.urdf.Joint, root to tip, fixed ones included) into per-joint
+    static transforms and axes, in float64: the fixed frames between two movable joints go into the
+    next one's static transform, those after the last into the tail."""
     statics, axes = [], []
     acc = np.eye(4)
-    for frame in chain._serial_frames:  # the chain's frames root -> end effector, in order
-        lo = frame.link.offset.get_matrix()[0].cpu().numpy() if frame.link.offset is not None else np.eye(4)
-        jo = frame.joint.offset.get_matrix()[0].cpu().numpy() if frame.joint.offset is not None else np.eye(4)
-        acc = acc @ lo @ jo
-        if frame.joint.joint_type == "revolute":
+    for j in joints:
+        acc = acc @ j.origin
+        if j.movable:
             statics.append(acc)
-            axes.append(frame.joint.axis.detach().cpu().numpy().astype(np.float64))
+            axes.append(np.asarray(j.axis, dtype=np.float64))
             acc = np.eye(4)
-        elif frame.joint.joint_type != "fixed":
-            raise InvalidArgumentError(f"unsupported joint type {frame.joint.joint_type}", field="urdf")
-    axes = np.stack(axes)
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    return CompiledChain(static=np.stack(statics), axes=axes, tail=acc)
+    return CompiledChain(static=np.stack(statics), axes=np.stack(axes), tail=acc)
 
 
-def load_robot(
-    name: str,
-    urdf_path: Path,
-    ee_link: str,
-    home,
-    velocity_limits=None,
-) -> Robot:
-    chain = _pk_chain(str(urdf_path), ee_link)
-    lower, upper = (np.asarray(v, dtype=np.float64) for v in chain.get_joint_limits())
-    vel = velocity_limits
-    if vel is None:
-        vel = np.asarray(chain.get_joint_velocity_limits()[1], dtype=np.float64)
+def robot_from_urdf(urdf_path, ee_link: str | None = None, name: str | None = None, home=None,
+                    base_link: str | None = None, joint_limits: dict | None = None,
+                    velocity_limits: dict | None = None) -> Robot:
+    """The arm of a URDF: the chain from its root (or `base_link`) to `ee_link` (default: the URDF's one
+    obvious tip). joint_limits: name -> (lower, upper) rad and velocity_limits: name -> rad/s override
+    the URDF's. home (D,) rad defaults to the zero posture moved inside the limits. Raises UrdfError."""
+    from atp.urdf import chain_joints, chain_limits, default_tip, read_urdf
+
+    desc = read_urdf(urdf_path)
+    tip = ee_link or default_tip(desc)
+    joints = chain_joints(desc, tip, base_link)
+    names, lower, upper, vel = chain_limits(joints, joint_limits, velocity_limits)
+    if home is None:
+        home = np.clip(np.zeros(len(names)), lower, upper)
+    home = np.asarray(home, dtype=np.float64)
+    if home.shape != (len(names),) or not np.all(np.isfinite(home)):
+        raise InvalidArgumentError(f"home: expected {len(names)} finite joint values for {names}, got shape "
+                                   f"{home.shape}", field="home")
     return Robot(
-        name=name,
-        urdf_path=Path(urdf_path),
-        ee_link=ee_link,
-        joint_names=tuple(chain.get_joint_parameter_names()),
+        name=name or desc.name,
+        urdf_path=desc.path,
+        ee_link=tip,
+        joint_names=tuple(names),
         lower=lower,
         upper=upper,
-        velocity_limits=np.asarray(vel, dtype=np.float64),
-        home=np.asarray(home, dtype=np.float64),
-        chain=_compile(chain),
+        velocity_limits=vel,
+        home=home,
+        chain=compile_chain(joints),
+        base_link=joints[0].parent,
     )
 
 
@@ -220,7 +221,8 @@ def _iiwa_urdf() -> Path:
     return Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
 
 
-# Home postures: the demonstrations' start (hand raised in front of the robot, elbow bent).
+# Home postures of the built-in robots: the paper demonstrations' start (hand raised in front of the
+# robot, elbow bent). A model's own home is its demonstrations' start, kept in its manifest.
 LWR4_HOME = (1.5708, 0.0, 0.0, -1.7, 0.0, -1.0, 0.0)
 IIWA_HOME = (-1.5708, 0.35, 0.0, -1.35, 0.0, 0.9, 0.0)
 # The pybullet_data iiwa URDF says 10 rad/s for every joint; the iiwa 14's data sheet says these.
@@ -231,12 +233,47 @@ ROBOT_NAMES = ("lwr4", "iiwa")
 
 @lru_cache(maxsize=None)
 def get_robot(name: str) -> Robot:
-    """The named robot (`lwr4` or `iiwa`)."""
+    """A built-in robot (`lwr4` or `iiwa`)."""
     if name == "lwr4":
-        return load_robot("lwr4", ROBOTS_DIR / "lwr4.urdf", "lwr4_flange", LWR4_HOME)
+        return robot_from_urdf(ROBOTS_DIR / "lwr4.urdf", "lwr4_flange", name="lwr4", home=LWR4_HOME)
     if name == "iiwa":
-        return load_robot(
-            "iiwa", _iiwa_urdf(), "lbr_iiwa_link_7", IIWA_HOME,
-            velocity_limits=np.radians(IIWA14_VELOCITY_LIMITS_DEG_S),
-        )
-    raise InvalidArgumentError(f"unknown robot '{name}', expected one of {ROBOT_NAMES}", field="robot")
+        names = [f"lbr_iiwa_joint_{i}" for i in range(1, 8)]
+        return robot_from_urdf(_iiwa_urdf(), "lbr_iiwa_link_7", name="iiwa", home=IIWA_HOME,
+                               velocity_limits=dict(zip(names, np.radians(IIWA14_VELOCITY_LIMITS_DEG_S))))
+    raise InvalidArgumentError(f"unknown robot '{name}': a built-in name {ROBOT_NAMES} or a path to a .urdf file",
+                               field="robot")
+
+
+def resolve_robot(spec: str, ee_link: str | None = None, name: str | None = None, home=None,
+                  joint_limits: dict | None = None, velocity_limits: dict | None = None) -> Robot:
+    """A robot from the command line: a built-in name, or a URDF path (with its tip link and overrides)."""
+    if spec in ROBOT_NAMES and not Path(spec).is_file():
+        robot = get_robot(spec)
+        if ee_link not in (None, robot.ee_link) or joint_limits or velocity_limits:
+            robot = robot_from_urdf(robot.urdf_path, ee_link or robot.ee_link, name=name or robot.name,
+                                    home=robot.home if ee_link in (None, robot.ee_link) else None,
+                                    joint_limits=joint_limits,
+                                    velocity_limits=velocity_limits or dict(zip(robot.joint_names, robot.velocity_limits)))
+        elif name:
+            robot = replace(robot, name=name)
+        if home is not None:
+            robot = with_home(robot, home)
+        return robot
+    path = Path(spec)
+    if path.suffix.lower() != ".urdf" and not path.is_file():
+        raise InvalidArgumentError(f"unknown robot '{spec}': a built-in name {ROBOT_NAMES} or a path to a .urdf "
+                                   "file", field="robot")
+    return robot_from_urdf(path, ee_link, name=name, home=home, joint_limits=joint_limits,
+                           velocity_limits=velocity_limits)
+
+
+def with_home(robot: Robot, home) -> Robot:
+    """The same robot with another home posture (D,) rad, checked against its limits."""
+    home = np.asarray(home, dtype=np.float64)
+    if home.shape != (robot.dof,) or not np.all(np.isfinite(home)):
+        raise InvalidArgumentError(f"home: expected {robot.dof} finite joint values for {list(robot.joint_names)}, "
+                                   f"got shape {home.shape}", field="home")
+    if not robot.within_limits(home, slack=1e-9):
+        bad = [n for n, v, lo, hi in zip(robot.joint_names, home, robot.lower, robot.upper) if not lo <= v <= hi]
+        raise InvalidArgumentError(f"home: joints {bad} are outside their limits", field="home")
+    return replace(robot, home=home)

@@ -14,10 +14,11 @@ import torch
 from atp.augmentation import AugmentationConfig, augment
 from atp.demos import Demonstrations
 from atp.errors import InvalidArgumentError
-from atp.evaluation import (decode_per_code, demo_latents, informative_channels, paired_grouping,
-                            raw_goal_errors, workspace_grid)
+from atp.constants import GOAL_REGION_MARGIN_M
+from atp.evaluation import decode_per_code, demo_latents, informative_channels, paired_grouping, raw_goal_errors
 from atp.kinematics import Robot
 from atp.model import JointVAE, ModelConfig, Normalizer
+from atp.region import GoalRegion, region_from_goals
 from atp.store import write_model
 from atp.training import TrainConfig, TrainHistory, train
 
@@ -28,6 +29,7 @@ class FitResult:
     history: TrainHistory
     augmentation: AugmentationConfig
     training: TrainConfig
+    region: GoalRegion                      # where the augmented training goals went
     restarts: list[dict] | None = None      # with fit(restarts > 1): seed and final loss of each
 
 
@@ -38,31 +40,35 @@ def build_model(robot: Robot, num_waypoints: int, goals: np.ndarray, seed: int) 
 
 
 def fit(robot: Robot, demos: Demonstrations, augmentation: AugmentationConfig, training: TrainConfig,
-        progress=None, restarts: int = 1) -> FitResult:
+        progress=None, restarts: int = 1, goal_margin_m: float = GOAL_REGION_MARGIN_M) -> FitResult:
     """Augment once, then train `restarts` times on the same data with training seeds seed, seed+1, ...
     and keep the run with the lowest final loss (the training objective: no labels involved). Measured
-    in bench/grouping_seeds: runs that miss the paper's grouping end with a higher loss."""
+    in bench/grouping_seeds: runs that miss the paper's grouping end with a higher loss. The goal region
+    is read off the augmented goals."""
     if restarts < 1:
         raise InvalidArgumentError("restarts must be at least 1", field="restarts")
     samples, goals, _ = augment(robot, demos.positions, augmentation)
+    region = region_from_goals(goals, margin_m=goal_margin_m, seed=augmentation.seed)
     best, record = None, []
     for i in range(restarts):
         cfg = replace(training, seed=training.seed + i)
         model = build_model(robot, demos.positions.shape[1], goals, cfg.seed)
-        history = train(model, samples, goals, cfg, progress=progress, robot_name=robot.name)
+        history = train(model, samples, goals, cfg, progress=progress, robot=robot)
         record.append({"seed": cfg.seed, "final_loss": round(history.loss[-1], 4)})
         if best is None or history.loss[-1] < best.history.loss[-1]:
-            best = FitResult(model=model, history=history, augmentation=augmentation, training=cfg)
+            best = FitResult(model=model, history=history, augmentation=augmentation, training=cfg, region=region)
     if restarts > 1:
         best.restarts = record
     return best
 
 
-def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
-    """The report's numbers (report.json)."""
+def evaluate(result: FitResult, robot: Robot, demos: Demonstrations, region: GoalRegion | None = None) -> dict:
+    """The report's numbers (report.json). The decoder's goal error is measured on a grid of `region`
+    (default: the model's own goal region)."""
+    region = result.region if region is None else region
     lat = demo_latents(result.model, demos.positions)
     kl = result.history.kl_continuous[-1]
-    grid = workspace_grid()
+    grid = region.grid()
     decodes = decode_per_code(result.model, grid, range(result.model.config.latent_discrete))
     errs = raw_goal_errors(robot, decodes, grid)
     used = sorted(set(int(c) for c in lat["codes"]))
@@ -77,14 +83,17 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations) -> dict:
         "kl_discrete": round(float(result.history.kl_discrete[-1]), 4),
         "informative_channels": informative_channels(kl),
         "raw_goal_error_m": {
-            "over": f"{len(grid)} goals on a grid over the workspace box, z = 0, the codes the "
-                    f"demonstrations use ({used})",
+            "over": f"{len(grid)} goals on a grid over the goal region ({region.source}), z = 0, the codes "
+                    f"the demonstrations use ({used})",
+            "region_box_m": np.round(region.box_m, 4).tolist(),
             "median": float(np.median(used_errs)),
             "max": float(used_errs.max()),
             "all_codes_median": float(np.median(errs)),
             "per_code_median": [float(v) for v in np.median(errs, axis=1)],
+            "grid_m": np.round(grid, 4).tolist(),
+            "per_goal_median_m": np.round(np.median(used_errs, axis=0), 5).tolist(),
         },
-        # Largest joint change between two waypoints of any decode over the box (z = 0, every code):
+        # Largest joint change between two waypoints of any decode over the region (z = 0, every code):
         # a plausibility check (the demonstrations' is ~0.1 rad; a jump to another IK branch is ~3).
         "decoded_max_step_rad": round(float(np.abs(np.diff(decodes, axis=2)).max()), 4),
         "training_seconds": round(result.history.seconds, 2),
@@ -97,13 +106,16 @@ def _sha(paths) -> list[str]:
 
 
 def store_result(store: Path, name: str, result: FitResult, robot: Robot, demos: Demonstrations,
-                 demo_paths, report: dict, report_dir: Path | None = None) -> tuple[int, Path]:
+                 demo_paths, report: dict, report_dir: Path | None = None,
+                 allow_missing_meshes: bool = False) -> tuple[int, Path]:
     """Write the model, its manifest (with metrics) and the report into a new version of `name`."""
     extra = {
         "training": result.training.to_dict(),
         "augmentation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(result.augmentation).items()},
         "demonstrations": {"files": [str(p) for p in demo_paths], "sha256": _sha(demo_paths),
-                           "labels": list(demos.labels), "count": demos.count},
+                           "labels": list(demos.labels), "count": demos.count,
+                           "source_waypoints": list(demos.source_lengths)},
+        "goal_region": result.region.to_dict(),
         "metrics": {k: report[k] for k in ("demo_codes", "kl_per_channel", "informative_channels",
                                            "raw_goal_error_m", "training_seconds")},
         "demo_codes": report["demo_codes"],
@@ -112,7 +124,8 @@ def store_result(store: Path, name: str, result: FitResult, robot: Robot, demos:
     files = {"report.json": json.dumps(report, indent=2).encode(),
              "history.json": json.dumps(result.history.to_dict()).encode()}
     dirs = {"report": report_dir} if report_dir is not None else None
-    return write_model(store, name, result.model, robot, extra, extra_files=files, extra_dirs=dirs)
+    return write_model(store, name, result.model, robot, extra, extra_files=files, extra_dirs=dirs,
+                       allow_missing_meshes=allow_missing_meshes)
 
 
 def report_to_tempdir(result: FitResult, robot: Robot, demos: Demonstrations, report: dict) -> Path:

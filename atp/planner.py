@@ -13,15 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from atp.constants import WORKSPACE_BOX_M
 from atp.errors import AtpError, InvalidArgumentError, UnreachableGoalError
 from atp.projection import Constraints, ProjectionConfig, apply_start, project
+from atp.region import GoalRegion
 from atp.store import LoadedModel
 from atp.timing import parametrize
-
-# Goals farther than this from the workspace box are refused before planning (metres): the model
-# generalises around the demonstrations' goals, not across the room.
-WORKSPACE_MARGIN_M = 0.25
 
 
 @dataclass(frozen=True)
@@ -52,14 +48,15 @@ class PlanResult:
     timing_ms: dict
 
 
-def check_goal_in_workspace(goal: np.ndarray, margin_m: float = WORKSPACE_MARGIN_M) -> None:
-    box = np.array(WORKSPACE_BOX_M)
-    outside = np.maximum(box[:, 0] - goal, 0) + np.maximum(goal - box[:, 1], 0)
-    dist = float(np.linalg.norm(outside))
-    if dist > margin_m:
+def check_goal_in_region(goal: np.ndarray, region: GoalRegion, model: str) -> None:
+    """Goals outside the model's goal region are refused before planning: the model generalises around
+    its training goals, not across the room."""
+    dist = region.distance_m(goal)
+    if dist > region.margin_m:
+        what = "from the nearest training goal" if region.points_m is not None else "outside the workspace box"
         raise UnreachableGoalError(
-            f"goal {np.round(goal, 4).tolist()} is {dist:.3f} m outside the workspace box {list(WORKSPACE_BOX_M)} "
-            f"(allowed margin {margin_m} m)", best_distance_m=None, field="goal")
+            f"goal {np.round(goal, 4).tolist()} is {dist:.3f} m {what} of model {model}, which plans "
+            f"{region.describe()}", best_distance_m=None, field="goal")
 
 
 class NumpyDecoder:
@@ -97,6 +94,7 @@ class Planner:
         self.z_dim = self.model.config.latent_continuous
         self.decoder = NumpyDecoder(self.model)
         self.home = np.asarray(loaded.manifest.get("home", self.robot.home), dtype=np.float64)
+        self.region = GoalRegion.from_manifest(loaded.manifest)
 
     def validate(self, req: PlanRequest) -> None:
         goal = np.asarray(req.goal, dtype=np.float64)
@@ -116,7 +114,7 @@ class Planner:
                                            field="constraints.start")
             if not self.robot.within_limits(s):
                 raise InvalidArgumentError("start is outside the joint limits", field="constraints.start")
-        check_goal_in_workspace(goal)
+        check_goal_in_region(goal, self.region, self.loaded.ident)
 
     def plan_batch(self, requests: list[PlanRequest]) -> list[PlanResult | AtpError]:
         """Plan every request; an item that fails is returned as its error, the others are unaffected."""
@@ -136,8 +134,8 @@ class Planner:
         z = np.array([requests[i].z if requests[i].z is not None else [0.0] * self.z_dim for i in ok],
                      dtype=np.float64)
         xi = self.decoder(goals, codes, z)
-        # Every demonstration starts at the robot's home posture (recorded in the manifest); the
-        # decoder reproduces it only to ~0.05 rad. A projected plan without a start of its own starts
+        # Every demonstration starts at the model's home posture (their common start, in the manifest);
+        # the decoder reproduces it only to ~0.05 rad. A projected plan without a start of its own starts
         # exactly there, the difference spread smoothly like any start constraint.
         to_home = [j for j, i in enumerate(ok) if requests[i].project and requests[i].constraints.start is None]
         if to_home:

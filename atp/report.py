@@ -1,6 +1,6 @@
 """The training report's pictures: KL per latent channel over training, the demonstrations' latent
-table, traversals of z_0 and z_1 for each c (end-effector paths in 3-D, like the paper's figures),
-and the decoder's goal error over the workspace box."""
+table, traversals of z_0 and z_1 for each c at the demonstrations' goal (end-effector paths in 3-D,
+like the paper's figures), and the decoder's goal error over the model's goal region."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from atp.constants import PAPER_GOAL_M  # noqa: E402
 from atp.evaluation import traversal  # noqa: E402
 
 TRAVERSAL_VALUES = np.linspace(-2.0, 2.0, 5)
@@ -35,24 +34,43 @@ def plot_kl(path: Path, history) -> None:
     plt.close(fig)
 
 
-def plot_traversal(path: Path, model, robot, channel: int, goal=PAPER_GOAL_M, demos=None) -> None:
+def demonstrations_goal(robot, demos: np.ndarray) -> np.ndarray:
+    """The goal traversals are drawn at: the mean end-effector position of the demonstrations' last
+    waypoints (N, T, D) -> (3,) m."""
+    return robot.fk(demos[:, -1]).mean(axis=0)
+
+
+def _limits(points: np.ndarray, pad_m: float = 0.05) -> list[tuple[float, float]]:
+    """Equal-length axis ranges (a cube, so that paths are not distorted) around points (P, 3) m."""
+    lo, hi = points.min(axis=0) - pad_m, points.max(axis=0) + pad_m
+    half = (hi - lo).max() / 2
+    mid = (lo + hi) / 2
+    return [(m - half, m + half) for m in mid]
+
+
+def plot_traversal(path: Path, model, robot, channel: int, goal, demos=None, region=None) -> None:
+    """goal (3,) m; demos (N, T, D) rad drawn faint; region (atp.region.GoalRegion) sets the axes with the
+    paths."""
     k = model.config.latent_discrete
+    goal = np.asarray(goal, dtype=np.float64)
+    paths = {code: [robot.fk(xi) for xi in traversal(model, goal, code, channel, TRAVERSAL_VALUES)] for code in range(k)}
+    demo_paths = [robot.fk(d) for d in demos] if demos is not None else []
+    pts = [goal[None]] + [p for ps in paths.values() for p in ps] + demo_paths
+    if region is not None:
+        pts.append(region.box_m.T)
+    lims = _limits(np.concatenate(pts))
     fig = plt.figure(figsize=(3.0 * len(TRAVERSAL_VALUES), 3.0 * k))
     for code in range(k):
-        trajs = traversal(model, goal, code, channel, TRAVERSAL_VALUES)
-        for j, (v, xi) in enumerate(zip(TRAVERSAL_VALUES, trajs)):
+        for j, (v, p) in enumerate(zip(TRAVERSAL_VALUES, paths[code])):
             ax = fig.add_subplot(k, len(TRAVERSAL_VALUES), code * len(TRAVERSAL_VALUES) + j + 1, projection="3d")
-            p = robot.fk(xi)
             ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue")
             ax.scatter(*goal, color="tab:orange", s=20)
-            if demos is not None:
-                for d in demos:
-                    dp = robot.fk(d)
-                    ax.plot(dp[:, 0], dp[:, 1], dp[:, 2], color="0.8", lw=0.6)
+            for dp in demo_paths:
+                ax.plot(dp[:, 0], dp[:, 1], dp[:, 2], color="0.8", lw=0.6)
             ax.set_title(f"c={code} z_{channel}={v:+.1f}", fontsize=8)
-            ax.set_xlim(-0.4, 0.4)
-            ax.set_ylim(-0.9, -0.1)
-            ax.set_zlim(0.0, 0.8)
+            ax.set_xlim(*lims[0])
+            ax.set_ylim(*lims[1])
+            ax.set_zlim(*lims[2])
             ax.tick_params(labelsize=5)
     fig.tight_layout()
     fig.savefig(path, dpi=70)
@@ -74,12 +92,24 @@ def plot_latent_table(path: Path, report: dict) -> None:
 
 
 def plot_goal_errors(path: Path, report: dict) -> None:
-    per = report["raw_goal_error_m"]["per_code_median"]
-    fig, ax = plt.subplots(figsize=(4, 3))
+    """Median raw goal error per code, and over the region's grid (the codes the demonstrations use)."""
+    rep = report["raw_goal_error_m"]
+    per = rep["per_code_median"]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
     ax.bar(range(len(per)), np.array(per) * 100)
     ax.set_xlabel("discrete code c")
     ax.set_ylabel("median raw goal error (cm)")
-    ax.set_title("decoder goal error, workspace box")
+    ax.set_title("decoder goal error, goal region")
+    grid = np.asarray(rep.get("grid_m", []), dtype=float).reshape(-1, 3)
+    if len(grid):
+        err = np.asarray(rep["per_goal_median_m"]) * 100
+        sc = ax2.scatter(grid[:, 0], grid[:, 1], c=err, s=12 + 6 * (grid[:, 2] - grid[:, 2].min()) / max(np.ptp(grid[:, 2]), 1e-9) * 5,
+                         cmap="viridis")
+        fig.colorbar(sc, ax=ax2, label="raw goal error (cm)")
+        ax2.set_xlabel("goal x (m)")
+        ax2.set_ylabel("goal y (m)")
+        ax2.set_title("over the region's grid (marker size: z)", fontsize=9)
+        ax2.set_aspect("equal", adjustable="datalim")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -89,6 +119,8 @@ def write_pictures(out: Path, result, robot, demos, report: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     plot_kl(out / "kl.png", result.history)
     plot_latent_table(out / "latent_table.png", report)
-    for ch in (0, 1):
-        plot_traversal(out / f"traversal_z{ch}.png", result.model, robot, ch, demos=demos.positions)
+    goal = demonstrations_goal(robot, demos.positions)
+    for ch in range(min(2, result.model.config.latent_continuous)):
+        plot_traversal(out / f"traversal_z{ch}.png", result.model, robot, ch, goal, demos=demos.positions,
+                       region=result.region)
     plot_goal_errors(out / "goal_error.png", report)

@@ -3,10 +3,13 @@
     <store>/<name>/v<N>/manifest.json   robot, joint names, dimensions, normalisation, training
                                         config, metrics, sha256 of the weights
     <store>/<name>/v<N>/weights.pt      state dict; loads with torch.load(weights_only=True)
+    <store>/<name>/v<N>/robot/          the robot's URDF and the meshes it references (format 1 models
+                                        written before this have none: they name a built-in robot)
     <store>/<name>/v<N>/report.json     (optional) the training report's numbers, PNGs beside it
 
 A version is written into a hidden temporary folder and renamed into place in one step, so a
-loader never sees half a model; a folder whose weights do not match the manifest's sha256 is refused.
+loader never sees half a model; a folder whose weights or robot files do not match the manifest's
+sha256 is refused. A model is self-contained: loading it needs nothing but its folder.
 """
 
 from __future__ import annotations
@@ -23,13 +26,15 @@ from pathlib import Path
 
 import torch
 
-from atp.errors import ModelStoreError, UnknownModelError
-from atp.kinematics import Robot, get_robot
+from atp.errors import AtpError, ModelStoreError, UnknownModelError
+from atp.kinematics import Robot, get_robot, robot_from_urdf, with_home
 from atp.model import JointVAE, ModelConfig, Normalizer
+from atp.urdf import copy_robot_files, read_urdf
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 WEIGHTS = "weights.pt"
+ROBOT_DIR = "robot"
 VERSION_RE = re.compile(r"^v(\d+)$")
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 REQUIRED_KEYS = ("format", "name", "version", "robot", "joint_names", "model", "normalization", "weights")
@@ -83,9 +88,28 @@ def normalization_dict(norm: Normalizer) -> dict:
     return {k: getattr(norm, k).tolist() for k in ("joint_center", "joint_half_range", "goal_mean", "goal_std")}
 
 
+def robot_manifest(robot: Robot, files: dict[str, str]) -> dict:
+    """The manifest's description of the model's robot: its files (relative to the version folder, with
+    sha256), the chain's ends and the limits the model was trained with."""
+    urdf_rel = next(iter(files))
+    return {
+        "urdf": f"{ROBOT_DIR}/{urdf_rel}",
+        "files": {f"{ROBOT_DIR}/{k}": v for k, v in files.items()},
+        "ee_link": robot.ee_link,
+        "base_link": robot.base_link,
+        "source_urdf": str(robot.urdf_path),
+        "source_sha256": sha256_file(robot.urdf_path),
+        "lower": robot.lower.tolist(),
+        "upper": robot.upper.tolist(),
+        "velocity_limits": robot.velocity_limits.tolist(),
+    }
+
+
 def write_model(store: Path, name: str, model: JointVAE, robot: Robot, manifest_extra: dict,
-                extra_files: dict[str, bytes] | None = None, extra_dirs: dict[str, Path] | None = None) -> tuple[int, Path]:
-    """Write a new version of `name` atomically. Returns (version, folder).
+                extra_files: dict[str, bytes] | None = None, extra_dirs: dict[str, Path] | None = None,
+                allow_missing_meshes: bool = False) -> tuple[int, Path]:
+    """Write a new version of `name` atomically, with a copy of the robot's URDF and meshes. Returns
+    (version, folder).
 
     extra_files: file name -> bytes written beside the manifest; extra_dirs: folder name -> an
     existing folder copied in (the report's pictures).
@@ -97,6 +121,9 @@ def write_model(store: Path, name: str, model: JointVAE, robot: Robot, manifest_
     tmp = Path(tempfile.mkdtemp(prefix=".incoming-", dir=root))
     try:
         torch.save(model.state_dict(), tmp / WEIGHTS)
+        robot_files = copy_robot_files(read_urdf(robot.urdf_path), tmp / ROBOT_DIR,
+                                       urdf_name=f"{_safe_file_name(robot.name)}.urdf",
+                                       allow_missing_meshes=allow_missing_meshes)
         for fname, data in (extra_files or {}).items():
             (tmp / fname).write_bytes(data)
         for dname, src in (extra_dirs or {}).items():
@@ -107,6 +134,7 @@ def write_model(store: Path, name: str, model: JointVAE, robot: Robot, manifest_
             "robot": robot.name,
             "joint_names": list(robot.joint_names),
             "home": robot.home.tolist(),
+            "robot_files": robot_manifest(robot, robot_files),
             "num_waypoints": model.config.num_waypoints,
             "dof": model.config.dof,
             "model": model.config.to_dict(),
@@ -137,6 +165,36 @@ def write_model(store: Path, name: str, model: JointVAE, robot: Robot, manifest_
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _safe_file_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name) or "robot"
+
+
+def _robot_of(folder: Path, manifest: dict) -> Robot:
+    """The model's robot: from its own URDF copy (checked against the manifest's sha256), or for models
+    written before robots were stored, the built-in robot the manifest names."""
+    home = manifest.get("home")
+    spec = manifest.get("robot_files")
+    if spec is None:
+        robot = get_robot(manifest["robot"])
+        if home is not None:
+            robot = with_home(robot, home)
+        return robot
+    for rel, digest in spec["files"].items():
+        path = (folder / rel).resolve()
+        if not path.is_relative_to(folder.resolve()):
+            raise ModelStoreError(f"{folder}: robot file {rel} lies outside the version folder")
+        if not path.is_file():
+            raise ModelStoreError(f"{folder}: robot file {rel} missing")
+        if sha256_file(path) != digest:
+            raise ModelStoreError(f"{folder}: robot file {rel} does not match the manifest's sha256")
+    names = manifest["joint_names"]
+    robot = robot_from_urdf(folder / spec["urdf"], spec["ee_link"], name=manifest["robot"], home=home,
+                            base_link=spec.get("base_link"),
+                            joint_limits={n: (lo, hi) for n, lo, hi in zip(names, spec["lower"], spec["upper"])},
+                            velocity_limits=dict(zip(names, spec["velocity_limits"])))
+    return robot
+
+
 def read_manifest(folder: Path) -> dict:
     try:
         manifest = json.loads((folder / MANIFEST).read_text())
@@ -165,7 +223,7 @@ def load_version(folder: Path) -> LoadedModel:
     if digest != manifest["weights"].get("sha256"):
         raise ModelStoreError(f"{folder}: weights sha256 {digest[:12]}... does not match the manifest")
     try:
-        robot = get_robot(manifest["robot"])
+        robot = _robot_of(folder, manifest)
         if tuple(manifest["joint_names"]) != robot.joint_names:
             raise ModelStoreError(f"{folder}: joint names do not match robot {robot.name}")
         config = ModelConfig.from_dict(manifest["model"])
@@ -173,6 +231,8 @@ def load_version(folder: Path) -> LoadedModel:
         model = JointVAE(config, Normalizer(n["joint_center"], n["joint_half_range"], n["goal_mean"], n["goal_std"]))
     except ModelStoreError:
         raise
+    except AtpError as e:
+        raise ModelStoreError(f"{folder}: cannot build the model's robot ({e.message})") from None
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise ModelStoreError(f"{folder}: cannot build the model ({type(e).__name__}: {e})") from None
     try:
@@ -188,12 +248,30 @@ def load_version(folder: Path) -> LoadedModel:
                        model=model, robot=robot)
 
 
-def load_model(store: Path, name: str, version: int | None = None) -> LoadedModel:
-    """The given version of `name` (default: the newest)."""
+def _version_folder(store: Path, name: str, version: int | None) -> Path:
     versions = list_versions(store, name)
     if not versions:
         raise UnknownModelError(f"no model '{name}' in {store}", field="model")
     v = versions[-1] if version is None else version
     if v not in versions:
         raise UnknownModelError(f"model '{name}' has no version {v} (has {versions})", field="model")
-    return load_version(Path(store) / name / f"v{v}")
+    return Path(store) / name / f"v{v}"
+
+
+def model_robot(store: Path, name: str, version: int | None = None) -> Robot:
+    """The robot of a stored model (its URDF copy, limits and home) without loading the network."""
+    folder = _version_folder(store, name, version)
+    manifest = read_manifest(folder)
+    try:
+        return _robot_of(folder, manifest)
+    except ModelStoreError:
+        raise
+    except AtpError as e:
+        raise ModelStoreError(f"{folder}: cannot build the model's robot ({e.message})") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelStoreError(f"{folder}: cannot build the model's robot ({type(e).__name__}: {e})") from None
+
+
+def load_model(store: Path, name: str, version: int | None = None) -> LoadedModel:
+    """The given version of `name` (default: the newest)."""
+    return load_version(_version_folder(store, name, version))

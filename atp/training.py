@@ -122,8 +122,9 @@ def kl_discrete(log_probs: torch.Tensor) -> torch.Tensor:
 
 
 def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None,
-          robot_name: str = "lwr4") -> TrainHistory:
-    """Train `model` in place. progress(epoch, epochs, stats dict) is called once per epoch."""
+          robot=None) -> TrainHistory:
+    """Train `model` in place. progress(epoch, epochs, stats dict) is called once per epoch. `robot`
+    (atp.kinematics.Robot) is needed by the goal term only (config.goal_fk_std_m)."""
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     prev_threads = torch.get_num_threads()
@@ -132,13 +133,13 @@ def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: Train
     # nothing measurable in the result.
     torch.set_flush_denormal(True)
     try:
-        return _train(model, samples, goals, config, progress, gen, robot_name)
+        return _train(model, samples, goals, config, progress, gen, robot)
     finally:
         torch.set_flush_denormal(False)
         torch.set_num_threads(prev_threads)
 
 
-def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHistory:
+def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
     norm = model.normalizer
     with torch.no_grad():
         x_all = norm.joints(torch.as_tensor(samples, dtype=torch.float32)).reshape(len(samples), -1)
@@ -160,10 +161,11 @@ def _train(model, samples, goals, config, progress, gen, robot_name) -> TrainHis
     mi_max = config.capacity_discrete_mi_max_nats
     fk = None
     if config.goal_fk_std_m is not None:
-        from atp.kinematics import get_robot
         from atp.torch_kinematics import TorchChainFK
 
-        fk = TorchChainFK(get_robot(robot_name).chain)
+        if robot is None:
+            raise InvalidArgumentError("the goal term (goal_fk_std_m) needs the robot", field="robot")
+        fk = TorchChainFK(robot.chain)
         fk_scale = 0.5 / config.goal_fk_std_m**2
         smooth_scale = 0.5 / config.goal_fk_prior_smooth_std**2
         g_phys_all = torch.as_tensor(goals, dtype=torch.float32)

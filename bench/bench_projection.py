@@ -22,7 +22,7 @@ import torch
 from scipy.optimize import minimize
 
 from bench.common import emit
-from atp.constants import WORKSPACE_BOX_M
+from atp.constants import PAPER_WORKSPACE_BOX_M
 from atp.metric import chomp_metric
 from atp.projection import project
 from atp.store import load_model
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     loaded = load_model(STORE, "lwr4-grasp")
     robot = loaded.robot
     rng = np.random.default_rng(0)
-    box = np.array(WORKSPACE_BOX_M)
+    box = np.array(PAPER_WORKSPACE_BOX_M)
     goals = rng.uniform(box[:, 0], box[:, 1], size=(64, 3))
     codes = np.array(sorted(set(loaded.manifest.get("demo_codes", [0]))) * 64)[:64]
     xi = decoded(loaded, goals, codes)

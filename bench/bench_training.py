@@ -77,7 +77,7 @@ def main(argv=None) -> int:
         g = model.normalizer.goal(torch.as_tensor(goals, dtype=torch.float32))
     bare = bare_loop(x, g, args.epochs, cfg.batch_size, 0)
     t0 = time.perf_counter()
-    hist = train(model, samples, goals, cfg)
+    hist = train(model, samples, goals, cfg, robot=robot)
     ours = time.perf_counter() - t0
     report = {
         "config": cfg.to_dict(), "epochs": args.epochs, "samples": len(samples), "batch": cfg.batch_size, "threads": args.threads,

@@ -11,6 +11,9 @@ from atp.kinematics import get_robot
 from atp.robots.lwr4_urdf import URDF_PATH, make_urdf
 
 ROBOTS = ["lwr4", "iiwa"]
+# pytorch-kinematics turns a URDF's rpy into a quaternion in float32 (up to ~3e-7 m, rad on the iiwa,
+# whose rpy are pi/2 to 9 digits); our chain is compiled from the URDF in float64.
+PK_AGREEMENT_TOL = FK_AGREEMENT_TOL_M
 
 
 def _bullet(robot):
@@ -58,8 +61,8 @@ def test_compiled_chain_matches_pytorch_kinematics(name, rng):
     chain = robot.pk_chain()
     ref_pose = chain.forward_kinematics(torch.tensor(qs)).get_matrix().numpy()
     ref_jac = chain.jacobian(torch.tensor(qs)).numpy()
-    np.testing.assert_allclose(robot.fk_pose(qs), ref_pose, atol=1e-12)
-    np.testing.assert_allclose(robot.jacobian(qs), ref_jac, atol=1e-12)
+    np.testing.assert_allclose(robot.fk_pose(qs), ref_pose, atol=PK_AGREEMENT_TOL)
+    np.testing.assert_allclose(robot.jacobian(qs), ref_jac, atol=PK_AGREEMENT_TOL)
 
 
 @pytest.mark.parametrize("name", ROBOTS)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M, WORKSPACE_BOX_M
+from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M, PAPER_WORKSPACE_BOX_M
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.metric import smoothness_cost
 from atp.metric import metric
@@ -36,7 +36,7 @@ def _decode(model, goals, code, z):
 def test_goal_within_tolerance_over_workspace_every_code(bundled):
     robot, model = bundled.robot, bundled.model
     rng = np.random.default_rng(7)
-    box = np.array(WORKSPACE_BOX_M)
+    box = np.array(PAPER_WORKSPACE_BOX_M)
     total, ok = 0, 0
     for code in range(model.config.latent_discrete):
         goals = rng.uniform(box[:, 0], box[:, 1], size=(GOALS_PER_CODE, 3))
@@ -134,7 +134,7 @@ def test_contradictory_constraints_are_infeasible(lwr4):
 def test_batch_equals_loop(bundled):
     robot, model = bundled.robot, bundled.model
     rng = np.random.default_rng(3)
-    box = np.array(WORKSPACE_BOX_M)
+    box = np.array(PAPER_WORKSPACE_BOX_M)
     goals = rng.uniform(box[:, 0], box[:, 1], size=(12, 3))
     xi = _decode(model, goals, 1, rng.standard_normal((12, 5)))
     cons = [Constraints() if i % 3 else Constraints(via_points=(ViaPoint(index=25, joints=tuple(xi[i, 25] + 0.02)),))

@@ -1,6 +1,12 @@
 """atp-train: demonstrations in, a new model version in the store, with a report beside it.
 
-    atp-train DEMOS... --store DIR --name NAME --seed N [--epochs N] [--robot lwr4]
+    atp-train DEMOS... --store DIR --name NAME [--seed N] [--epochs N]
+              [--robot lwr4 | iiwa | PATH.urdf] [--ee-link LINK] [--home Q1,...,QD] [--waypoints 50]
+
+The robot is a built-in name or any arm's URDF: the chain runs from the URDF's root link to --ee-link
+(left out: the URDF's one obvious tip); joints off that chain (fingers, mimic joints) are ignored.
+The model version holds a copy of the URDF and its meshes, its home posture (the demonstrations'
+common start, or --home) and its goal region (where the augmented training goals went).
 """
 
 from __future__ import annotations
@@ -13,11 +19,12 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from atp.augmentation import AugmentationConfig
-from atp.constants import DEFAULT_NUM_SAMPLES, PAPER_EPOCHS
-from atp.demos import load_many
-from atp.errors import AtpError
-from atp.kinematics import ROBOT_NAMES, get_robot
+from atp.augmentation import AugmentationConfig, default_goal_std
+from atp.constants import (DEFAULT_NUM_SAMPLES, DEMO_START_TOLERANCE_RAD, GOAL_REGION_MARGIN_M, MAX_WAYPOINTS,
+                           NUM_WAYPOINTS, PAPER_EPOCHS)
+from atp.demos import common_start, load_many
+from atp.errors import AtpError, InvalidArgumentError
+from atp.kinematics import ROBOT_NAMES, resolve_robot, with_home
 from atp.pipeline import evaluate, fit, report_to_tempdir, store_result
 from atp.training import TrainConfig, motion_types_overrides
 
@@ -32,7 +39,26 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--epochs", type=int, default=PAPER_EPOCHS)
     ap.add_argument("--samples", type=int, default=DEFAULT_NUM_SAMPLES, help="augmented trajectories")
-    ap.add_argument("--robot", default="lwr4", choices=ROBOT_NAMES)
+    ap.add_argument("--robot", default="lwr4", metavar="NAME|PATH.urdf",
+                    help=f"a built-in robot {ROBOT_NAMES} or a URDF file (default lwr4)")
+    ap.add_argument("--ee-link", help="the chain's tip link in the URDF (default: its one obvious tip)")
+    ap.add_argument("--robot-name", help="the robot's name in the model (default: the URDF's robot name)")
+    ap.add_argument("--joint-limit", action="append", default=[], metavar="JOINT=LOWER:UPPER",
+                    help="position limits (rad) for a joint whose URDF has none (continuous) or to narrow them")
+    ap.add_argument("--velocity-limit", action="append", default=[], metavar="JOINT=RAD_PER_S",
+                    help="velocity limit (rad/s) for a joint whose URDF has none")
+    ap.add_argument("--home", help="the plans' start posture, D comma-separated radians (default: the "
+                                   f"demonstrations' common start, within {DEMO_START_TOLERANCE_RAD} rad)")
+    ap.add_argument("--waypoints", type=int, default=NUM_WAYPOINTS, metavar="T",
+                    help=f"waypoints of the model's trajectories; demonstrations are resampled to it (default "
+                         f"{NUM_WAYPOINTS}, the paper's)")
+    ap.add_argument("--goal-margin-m", type=float, default=GOAL_REGION_MARGIN_M,
+                    help=f"plan for goals this far from the nearest training goal (default {GOAL_REGION_MARGIN_M} m)")
+    ap.add_argument("--goal-std-rad", help="sqrt of diag(Sigma_g): one value or D comma-separated (default: "
+                                           "the paper's tuning for 7 joints, 0.15 on every joint otherwise)")
+    ap.add_argument("--allow-missing-meshes", action="store_true",
+                    help="store the model even if meshes the URDF names cannot be found (the simulator then "
+                         "lacks them)")
     ap.add_argument("--motion-types", type=int, default=None, metavar="N",
                     help="how many kinds of motion the demonstrations show (not in the paper): a capacity of "
                          "ln N on the mutual information of c, with c learnt first; default: the paper's objective")
@@ -46,12 +72,47 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(v) for v in text.replace(" ", "").split(",")]
+    except ValueError:
+        raise InvalidArgumentError(f"--{what}: '{text}' is not comma-separated numbers", field=what) from None
+
+
+def _named(entries: list[str], what: str, pair: bool) -> dict:
+    """["JOINT=LO:HI", ...] or ["JOINT=V", ...] -> {joint: (lo, hi)} / {joint: v}."""
+    out = {}
+    for e in entries:
+        name, sep, value = e.partition("=")
+        try:
+            if not sep or not name:
+                raise ValueError
+            if pair:
+                lo, hi = value.split(":")
+                out[name] = (float(lo), float(hi))
+            else:
+                out[name] = float(value)
+        except ValueError:
+            form = "JOINT=LOWER:UPPER" if pair else "JOINT=RAD_PER_S"
+            raise InvalidArgumentError(f"--{what}: '{e}' is not {form}", field=what) from None
+    return out
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        robot = get_robot(args.robot)
-        demos = load_many(args.demos, robot)
-        aug = AugmentationConfig(num_samples=args.samples, seed=args.seed)
+        if not 2 <= args.waypoints <= MAX_WAYPOINTS:
+            raise InvalidArgumentError(f"--waypoints must be in 2..{MAX_WAYPOINTS}, got {args.waypoints}",
+                                       field="waypoints")
+        robot = resolve_robot(args.robot, ee_link=args.ee_link, name=args.robot_name,
+                              joint_limits=_named(args.joint_limit, "joint-limit", True),
+                              velocity_limits=_named(args.velocity_limit, "velocity-limit", False))
+        demos = load_many(args.demos, robot, num_waypoints=args.waypoints)
+        home = _floats(args.home, "home") if args.home else common_start(demos)
+        robot = with_home(robot, home)
+        goal_std = _floats(args.goal_std_rad, "goal-std-rad") if args.goal_std_rad else default_goal_std(robot.dof)
+        aug = AugmentationConfig(num_samples=args.samples, seed=args.seed,
+                                 goal_std_rad=goal_std[0] if len(goal_std) == 1 else tuple(goal_std))
         extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
         if args.motion_types is not None:
             extra.update(motion_types_overrides(args.motion_types))
@@ -63,19 +124,24 @@ def main(argv=None) -> int:
             bar.set_postfix_str(f"loss {stats['loss']:.1f} KL_c {stats['kl_c']:.2f} KL_z "
                                 + " ".join(f"{v:.2f}" for v in stats["kl_z"]))
 
-        result = fit(robot, demos, aug, cfg, progress=progress, restarts=args.restarts)
+        result = fit(robot, demos, aug, cfg, progress=progress, restarts=args.restarts,
+                     goal_margin_m=args.goal_margin_m)
         bar.close()
         report = evaluate(result, robot, demos)
         pictures = None if args.no_pictures else report_to_tempdir(result, robot, demos, report)
         try:
-            version, folder = store_result(args.store, args.name, result, robot, demos, args.demos, report, pictures)
+            version, folder = store_result(args.store, args.name, result, robot, demos, args.demos, report, pictures,
+                                           allow_missing_meshes=args.allow_missing_meshes)
         finally:
             if pictures is not None:
                 shutil.rmtree(pictures, ignore_errors=True)
     except AtpError as e:
         print(f"atp-train: error: {e.message}", file=sys.stderr)
         return 2
-    print(json.dumps({"model": f"{args.name}/v{version}", "path": str(folder),
+    print(json.dumps({"model": f"{args.name}/v{version}", "path": str(folder), "robot": robot.name,
+                      "ee_link": robot.ee_link, "joint_names": list(robot.joint_names),
+                      "home": [round(float(v), 4) for v in robot.home],
+                      "goal_region_box_m": report["raw_goal_error_m"]["region_box_m"],
                       "demo_codes": report["demo_codes"], "kl_per_channel": report["kl_per_channel"],
                       "informative_channels": report["informative_channels"],
                       "raw_goal_error_m": {k: report["raw_goal_error_m"][k] for k in ("median", "max")},

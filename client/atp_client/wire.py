@@ -195,6 +195,11 @@ class ModelInfo(BaseModel):
     latent_continuous: int        # Z
     num_waypoints: int            # T
     joint_names: list[str]
+    robot: str                    # the model's robot (its URDF's name)
+    ee_link: str                  # the chain's tip link: goals are its frame's origin
+    home: list[float]             # (D,) rad: where plans start unless a request gives a start
+    goal_region: dict             # box_m (3 x [lower, upper]) m, margin_m, source, points_m (training goals):
+                                  # goals within margin_m of a training goal are planned, others refused
     manifest: dict
 
 

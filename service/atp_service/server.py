@@ -229,7 +229,9 @@ class PlanningService:
             models.append(ModelInfo(name=e.name, version=e.version, versions=self.registry.versions(e.name),
                                     default=e.name == default, latent_discrete=cfg.latent_discrete,
                                     latent_continuous=cfg.latent_continuous, num_waypoints=cfg.num_waypoints,
-                                    joint_names=list(e.loaded.robot.joint_names), manifest=e.loaded.manifest))
+                                    joint_names=list(e.loaded.robot.joint_names), robot=e.loaded.robot.name,
+                                    ee_link=e.loaded.robot.ee_link, home=e.planner.home.tolist(),
+                                    goal_region=e.planner.region.to_dict(), manifest=e.loaded.manifest))
         refused = [RefusedModel(path=p, reason=r) for p, r in self.registry.refused()]
         body = ModelsReply(instance=self.instance_id, models=models, refused=refused).model_dump()
         data, enc = encode_payload(body, self._reply_format(query))

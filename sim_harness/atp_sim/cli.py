@@ -1,6 +1,8 @@
 """`atp-sim`: the PyBullet simulated arm.
 
     atp-sim up --robot lwr4 [--fast | --realtime] [--gui] [--state-rate-hz 100] [zenoh flags]
+    atp-sim up --robot PATH.urdf [--ee-link LINK] [--name NAME] [--home Q1,...,QD]
+    atp-sim up --model-store DIR --model NAME                          (the robot and home a model carries)
     atp-sim teach --robot lwr4 --keys keys.json --out demos.npz       (Cartesian key poses through IK)
     atp-sim teach --robot lwr4 --replay states.json --out demos.npz   (replay recorded joint states)
     atp-sim render --plan plan.json [--report report.json] --out plan.png
@@ -22,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from atp.constants import NUM_WAYPOINTS
-from atp.errors import AtpError
-from atp.kinematics import ROBOT_NAMES, get_robot
+from atp.errors import AtpError, InvalidArgumentError
+from atp.kinematics import ROBOT_NAMES
 from atp_sim.config import DEFAULT_STATE_RATE_HZ, SETTLE_S, START_TOLERANCE_RAD, SimConfig
 from atp_client.zconfig import add_zenoh_arguments, settings_from_args
 
@@ -49,18 +51,40 @@ def serve(conf, cfg: SimConfig, prefix: str, stop: threading.Event) -> None:
         with Controller(cfg, on_state=on_state) as controller:
             node = SimNode(session, controller, prefix)
             try:
-                print(f"{READY_LINE} robot={cfg.robot} prefix={prefix} realtime={cfg.realtime} "
-                      f"state_rate_hz={cfg.state_rate_hz} keys={prefix}/sim/{cfg.robot}/*", flush=True)
+                name = controller.robot.name
+                print(f"{READY_LINE} robot={name} prefix={prefix} realtime={cfg.realtime} "
+                      f"state_rate_hz={cfg.state_rate_hz} keys={prefix}/sim/{name}/*", flush=True)
                 stop.wait()
             finally:
                 n, node = node, None
                 n.close()
 
 
+def _home(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(float(v) for v in text.replace(" ", "").split(","))
+    except ValueError:
+        raise InvalidArgumentError(f"--home: '{text}' is not comma-separated radians", field="home") from None
+
+
+def _robot(args):
+    """The robot named by --robot/--ee-link/--name/--home, or by --model-store/--model."""
+    from atp_sim.controller import sim_robot
+
+    return sim_robot(_sim_config(args))
+
+
+def _sim_config(args, **kw) -> SimConfig:
+    return SimConfig(robot=args.robot, ee_link=args.ee_link, name=args.name, home=_home(args.home),
+                     model_store=str(args.model_store) if args.model_store else None, model=args.model, **kw)
+
+
 def _up(args) -> int:
-    cfg = SimConfig(robot=args.robot, realtime=not args.fast, state_rate_hz=args.state_rate_hz,
-                    settle_s=args.settle_s, start_tolerance_rad=args.start_tolerance_rad, gui=args.gui,
-                    with_objects=not args.no_objects)
+    objects = True if args.objects else (False if args.no_objects else None)
+    cfg = _sim_config(args, realtime=not args.fast, state_rate_hz=args.state_rate_hz, settle_s=args.settle_s,
+                      start_tolerance_rad=args.start_tolerance_rad, gui=args.gui, with_objects=objects)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -73,7 +97,7 @@ def _teach(args) -> int:
     from atp_sim.teach import key_poses_from_doc, record, record_key_poses
     from atp_sim.world import world
 
-    robot = get_robot(args.robot)
+    robot = _robot(args)
     src = Path(args.keys or args.replay)
     try:
         doc = json.loads(src.read_text())
@@ -105,7 +129,7 @@ def _teach(args) -> int:
 def _render(args) -> int:
     from atp_sim.render import render_png_from_docs, save_png
 
-    robot = get_robot(args.robot)
+    robot = _robot(args)
     plan = json.loads(Path(args.plan).read_text())
     report = json.loads(Path(args.report).read_text()) if args.report else None
     save_png(args.out, render_png_from_docs(robot, plan, report, args.title))
@@ -113,12 +137,24 @@ def _render(args) -> int:
     return 0
 
 
+def _robot_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--robot", default="lwr4", metavar="NAME|PATH.urdf",
+                    help=f"a built-in robot {ROBOT_NAMES} or a URDF file (default lwr4)")
+    ap.add_argument("--ee-link", help="the chain's tip link in the URDF (default: its one obvious tip)")
+    ap.add_argument("--name", help="the robot's name on the keys atp/sim/<name>/ (default: the robot's own: "
+                                   "the URDF's robot name)")
+    ap.add_argument("--home", help="home posture, D comma-separated radians (default: the model's, the built-in "
+                                   "robot's, or the zero posture moved inside the limits)")
+    ap.add_argument("--model-store", type=Path, help="take the robot and home from a stored model (with --model)")
+    ap.add_argument("--model", help="the stored model's name (its newest version)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="atp-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
 
     up = sub.add_parser("up", help="run the simulated arm as a Zenoh controller")
-    up.add_argument("--robot", choices=ROBOT_NAMES, default="lwr4")
+    _robot_arguments(up)
     speed = up.add_mutually_exclusive_group()
     speed.add_argument("--realtime", action="store_true", help="execute motions in real time (default)")
     speed.add_argument("--fast", action="store_true", help="execute motions as fast as possible")
@@ -129,13 +165,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"hold the final waypoint this long after a trajectory (default {SETTLE_S} s)")
     up.add_argument("--start-tolerance-rad", type=float, default=START_TOLERANCE_RAD,
                     help=f"refuse trajectories starting farther from the arm (default {START_TOLERANCE_RAD} rad)")
-    up.add_argument("--no-objects", action="store_true", help="no table, bottle or bag")
+    objects = up.add_mutually_exclusive_group()
+    objects.add_argument("--objects", action="store_true", help="the paper's table, bottle and bag (default for "
+                                                                 f"the built-in arms {ROBOT_NAMES})")
+    objects.add_argument("--no-objects", action="store_true", help="no table, bottle or bag")
     add_zenoh_arguments(up)
     up.add_argument("--prefix", default="atp", help="key-expression prefix (default: atp)")
     up.set_defaults(func=_up)
 
     teach = sub.add_parser("teach", help="record demonstrations on the simulated arm into a demonstrations file")
-    teach.add_argument("--robot", choices=ROBOT_NAMES, default="lwr4")
+    _robot_arguments(teach)
     src = teach.add_mutually_exclusive_group(required=True)
     src.add_argument("--keys", help="JSON {'demonstrations': [{'label', 'keys': [{position, rpy_deg|rotation, "
                                     "duration_s}]}]}")
@@ -146,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     teach.set_defaults(func=_teach)
 
     render = sub.add_parser("render", help="draw a plan (and an execution report) as a PNG")
-    render.add_argument("--robot", choices=ROBOT_NAMES, default="lwr4")
+    _robot_arguments(render)
     render.add_argument("--plan", required=True, help="a plan reply or trajectory, JSON")
     render.add_argument("--report", help="an execution report, JSON")
     render.add_argument("--title")

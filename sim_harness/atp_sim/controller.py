@@ -10,17 +10,19 @@ in real time (`realtime=True`) or as fast as the CPU allows. The state callback 
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 import pybullet
 
 from atp.errors import AtpError, InvalidArgumentError
-from atp.kinematics import Robot, get_robot
-from atp_sim.config import EXECUTION_GOAL_TOLERANCE_M, REALTIME_LAG_RESET_S, REPORT_SAMPLE_HZ, SimConfig
+from atp.kinematics import ROBOT_NAMES, Robot, resolve_robot, with_home
+from atp_sim.config import (EXECUTION_GOAL_TOLERANCE_M, NAME_PATTERN, REALTIME_LAG_RESET_S, REPORT_SAMPLE_HZ,
+                            SimConfig)
 from atp_sim.trajectory import Reference, Trajectory, check_limits, check_start, parse_trajectory
 from atp_sim.world import SIM_TIMESTEP_S, World
 
@@ -60,12 +62,36 @@ class Motion:
     sim_start: float = 0.0
 
 
+def sim_robot(cfg: SimConfig) -> Robot:
+    """The arm a simulator runs: a stored model's robot, or the one named by cfg.robot (built-in name
+    or URDF path), under cfg.name when given. Raises AtpError subclasses naming what is wrong."""
+    if cfg.model_store is not None:
+        from atp.store import model_robot     # torch, for the store's weights format: only when asked
+
+        robot = model_robot(cfg.model_store, cfg.model)
+        if cfg.home is not None:
+            robot = with_home(robot, cfg.home)
+        if cfg.name:
+            robot = replace(robot, name=cfg.name)
+    else:
+        robot = resolve_robot(cfg.robot, ee_link=cfg.ee_link, name=cfg.name, home=cfg.home)
+    if not re.fullmatch(NAME_PATTERN, robot.name):
+        raise InvalidArgumentError(f"the robot's name '{robot.name}' cannot be a key chunk; give --name",
+                                   field="name")
+    return robot
+
+
+def shows_objects(cfg: SimConfig, robot: Robot) -> bool:
+    """The paper's table, bottle and bag stand in the scene of its arms only, unless asked otherwise."""
+    return cfg.with_objects if cfg.with_objects is not None else robot.name in ROBOT_NAMES
+
+
 class Controller:
     """Owns the physics thread. Use as a context manager, or start() / close()."""
 
     def __init__(self, cfg: SimConfig, on_state: Callable[[dict], None] | None = None):
         self.cfg = cfg
-        self.robot: Robot = get_robot(cfg.robot)
+        self.robot: Robot = sim_robot(cfg)
         self.on_state = on_state
         self._lock = threading.Lock()
         self._pending: Motion | None = None
@@ -174,7 +200,7 @@ class Controller:
     # --- physics thread ---------------------------------------------------------------------------
     def _run(self) -> None:
         try:
-            world = World(self.robot, gui=self.cfg.gui, with_objects=self.cfg.with_objects)
+            world = World(self.robot, gui=self.cfg.gui, with_objects=shows_objects(self.cfg, self.robot))
         except pybullet.error as e:
             self._failure = e
             self._ready.set()

@@ -87,9 +87,10 @@ def _bin(name: str) -> str:
     return str(exe) if exe.exists() else name
 
 
-def sim_process(port: int, robot: str = "lwr4", fast: bool = True, prefix: str = "atp",
+def sim_process(port: int, robot: str | None = "lwr4", fast: bool = True, prefix: str = "atp",
                 extra: list[str] | None = None) -> Process:
-    argv = [_bin("atp-sim"), "up", "--robot", robot, "--fast" if fast else "--realtime",
+    """robot: a built-in name or URDF path; None leaves it to `extra` (e.g. --model-store DIR --model NAME)."""
+    argv = [_bin("atp-sim"), "up", *(["--robot", robot] if robot else []), "--fast" if fast else "--realtime",
             "--listen", endpoint(port), "--no-multicast-scouting", "--prefix", prefix, *(extra or [])]
     return Process(argv, READY_LINE, f"atp-sim ({robot}, port {port})")
 

@@ -1,4 +1,5 @@
-"""PyBullet world: the robot on a table with stand-ins for the paper's objects. All PyBullet calls of
+"""PyBullet world: any arm from its URDF (its own collision geometry), for the paper's arms on a table
+with stand-ins for the paper's objects. All PyBullet calls of
 the harness go through here; PyBullet's quaternions (x, y, z, w) never leave this module."""
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import pybullet as p
 import pybullet_data
 
 from atp.kinematics import Robot
-from atp_sim.config import DEFAULT_FORCE_NM, FORCE_SCALE, POSITION_GAIN, VELOCITY_GAIN
+from atp_sim.config import DEFAULT_FORCE_NM, FORCE_SCALE, MIN_FORCE_NM, POSITION_GAIN, VELOCITY_GAIN
 
 SIM_TIMESTEP_S = 1.0 / 240.0
 TABLE_TOP_Z_M = 0.0
@@ -41,13 +42,20 @@ class World:
             if info[12].decode() == robot.ee_link:
                 self.ee_index = j
         self.joint_indices = [names[n] for n in robot.joint_names]
+        # Movable joints off the arm's chain (fingers, passive joints) are held where they are.
+        self.other_joints = [j for n, j in names.items() if n not in robot.joint_names and
+                             p.getJointInfo(self.body, j, physicsClientId=self.client)[2] != p.JOINT_FIXED]
         efforts = [p.getJointInfo(self.body, j, physicsClientId=self.client)[10] for j in self.joint_indices]
         self.effort_limits_nm = np.array([e if e > 0 else DEFAULT_FORCE_NM for e in efforts], dtype=np.float64)
         d = len(self.joint_indices)
         self._gains = ([POSITION_GAIN] * d, [VELOCITY_GAIN] * d)
-        self._forces = (self.effort_limits_nm * FORCE_SCALE).tolist()
+        self._forces = np.maximum(self.effort_limits_nm * FORCE_SCALE, MIN_FORCE_NM).tolist()
         if with_objects:
             self._add_objects()
+        if self.other_joints:
+            rest = [p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in self.other_joints]
+            p.setJointMotorControlArray(self.body, self.other_joints, p.POSITION_CONTROL, targetPositions=rest,
+                                        physicsClientId=self.client)
         self.reset(robot.home)
 
     def _add_objects(self) -> None:
