@@ -110,7 +110,8 @@ def test_typed_errors(client):
 def test_no_service_is_a_clear_error(tmp_path):
     with Client(connect=[endpoint(free_port())], multicast_scouting=False, timeout_s=1.0) as c:
         t0 = time.monotonic()
-        with pytest.raises(ServiceUnavailable, match="no atp service answered"):
+        with pytest.raises(ServiceUnavailable, match="no answer on atp/plan: no instance is reachable, or access control "
+                                                      "denies this key to you"):
             c.plan(GOAL)
         assert time.monotonic() - t0 < 5.0
 

@@ -6,11 +6,11 @@
 """
 
 from atp_client.client import Client
-from atp_client.errors import (AtpClientError, InfeasibleConstraints, InternalError, InvalidArgument, ProtocolError,
+from atp_client.errors import (AtpClientError, ConnectError, InfeasibleConstraints, InternalError, InvalidArgument, ProtocolError,
                                ServiceError, ServiceTimeout, ServiceUnavailable, UnknownModel, UnreachableGoal)
 from atp_client.plan import Encoding, Plan
 from atp_client.zconfig import ZenohSettings
 
 __all__ = ["Client", "Plan", "Encoding", "ZenohSettings", "AtpClientError", "ServiceError", "InvalidArgument",
            "UnknownModel", "UnreachableGoal", "InfeasibleConstraints", "InternalError", "ServiceTimeout",
-           "ServiceUnavailable", "ProtocolError"]
+           "ServiceUnavailable", "ProtocolError", "ConnectError"]

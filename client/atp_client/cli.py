@@ -2,7 +2,7 @@
 
     atp plan --goal 0,-0.7,0.2 --c 1 --z 0,1.2,0,0,0          a readable summary
     atp plan --goal 0,-0.7,0.2 --codes all --json              one JSON object per line
-    atp models | atp health
+    atp models | atp health [--robot lwr4]      health also lists which keys this session reaches
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sys
 from atp_client import sim
 from atp_client.client import Client
 from atp_client.codec import split_list
-from atp_client.errors import AtpClientError, ServiceError
+from atp_client.errors import NO_ANSWER_HINT, AtpClientError, ServiceError, ServiceTimeout, ServiceUnavailable
 from atp_client.wire import DEFAULT_PREFIX
 from atp_client.zconfig import add_zenoh_arguments, settings_from_args
 
@@ -54,8 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--robot", default="lwr4", help="the simulated arm for --execute / --png (default lwr4)")
     plan.add_argument("--png", metavar="FILE", help="draw the plan (and its execution) as a PNG, by the simulator")
 
-    for name in ("models", "health"):
-        common(sub.add_parser(name, help=f"the service's {name}"))
+    common(sub.add_parser("models", help="the service's models"))
+    health = sub.add_parser("health", help="the service's health, and which keys this session reaches")
+    common(health)
+    health.add_argument("--robot", default="lwr4", help="the arm whose keys to check (default lwr4); '' for none")
     return parser
 
 
@@ -65,9 +67,11 @@ def main(argv: list[str] | None = None) -> int:
         with Client(settings=settings_from_args(args), prefix=args.prefix, timeout_s=args.timeout) as client:
             if args.command == "plan":
                 return _plan(client, args)
-            reply = client.models() if args.command == "models" else client.health()
-            if args.json or args.command == "health":
-                print(json.dumps(reply, indent=None if args.json else 2))
+            if args.command == "health":
+                return _health(client, args)
+            reply = client.models()
+            if args.json:
+                print(json.dumps(reply))
             else:
                 for m in reply["models"]:
                     print(f"{m['name']}/v{m['version']}{' (default)' if m['default'] else ''}: robot "
@@ -82,6 +86,29 @@ def main(argv: list[str] | None = None) -> int:
     except AtpClientError as e:
         print(f"atp: {type(e).__name__}: {e}", file=sys.stderr)
         return 4
+    except ValueError as e:     # the zenoh settings (a config file, a --cfg value)
+        print(f"atp: {e}", file=sys.stderr)
+        return 2
+
+
+def _health(client: Client, args) -> int:
+    """The health of one instance, then every key this session reaches (exit 4 when health got no answer)."""
+    try:
+        health, error = client.health(), None
+    except (ServiceUnavailable, ServiceTimeout) as e:
+        health, error = None, f"{type(e).__name__}: {e}"
+    reachable = client.reachable(robot=args.robot or None)
+    if args.json:
+        print(json.dumps({"health": health, "error": error, "reachable": reachable}))
+    else:
+        print(json.dumps(health, indent=2) if health is not None else f"health: {error}")
+        print("keys this session reaches:")
+        width = max(len(k) for k in reachable)
+        for k, ok in reachable.items():
+            print(f"  {k:<{width}}  {'yes' if ok else 'no'}")
+        if not all(reachable.values()):
+            print(f"(no: {NO_ANSWER_HINT})")
+    return 0 if health is not None else 4
 
 
 def _plan(client: Client, args) -> int:

@@ -17,7 +17,9 @@ from collections.abc import Iterator, Sequence
 import zenoh
 
 from atp_client import codec
-from atp_client.errors import ProtocolError, ServiceError, ServiceTimeout, ServiceUnavailable, service_error
+from atp_client import reach
+from atp_client.errors import (CONNECT_HINT, ConnectError, ProtocolError, ServiceError, ServiceTimeout, ServiceUnavailable,
+                               no_answer_message, service_error)
 from atp_client.plan import Encoding, Plan
 from atp_client.wire import DEFAULT_PREFIX, alive_key, instance_key, key
 from atp_client.zconfig import ZenohSettings
@@ -55,7 +57,10 @@ class Client:
         self._suspect: dict[str, float] = {}
         self._rr = itertools.count()
         self._opened_s = time.monotonic()
-        self.session = zenoh.open(self.settings.to_config())
+        try:
+            self.session = zenoh.open(self.settings.to_config())
+        except zenoh.ZError as e:
+            raise ConnectError(f"cannot open a zenoh session: {e}; {CONNECT_HINT} (settings: {self.settings})") from None
         self._alive_sub = self.session.liveliness().declare_subscriber(alive_key(prefix), self._on_alive, history=True)
 
     # --- lifecycle -------------------------------------------------------------------------------------
@@ -160,8 +165,8 @@ class Client:
             self._mark_suspect(instance)
         if timed_out:
             raise ServiceTimeout(f"no answer to {name!r} within {timeout} s from {tried}")
-        raise ServiceUnavailable(f"no atp service answered {tried} (is atp-service up, with matching zenoh settings "
-                                 f"and prefix {self.prefix!r}?)")
+        raise ServiceUnavailable(no_answer_message(key(self.prefix, name), f"tried {tried}; is atp-service up, with "
+                                                   f"matching zenoh settings and prefix {self.prefix!r}?"))
 
     def _one(self, name: str, body: dict | None, timeout_s: float | None):
         for _, obj in self._replies(name, body, timeout_s):
@@ -233,6 +238,16 @@ class Client:
 
     def health(self, timeout_s: float | None = None) -> dict:
         return self._one("health", None, timeout_s)
+
+    def reachable(self, robot: str | None = "lwr4", keys: Sequence[str] | None = None,
+                  wait_s: float = reach.REACH_WAIT_S) -> dict[str, bool]:
+        """Which keys this session reaches: {key: True when a queryable answers it for this session}.
+        Default keys: the service's plan, encode, models, health and, with a robot, its arm's state,
+        stop, render, execute, reset. In a secured cell a key the router denies you reads False
+        (docs/deploy.md); nothing is sent to the key itself."""
+        if keys is None:
+            keys = reach.service_keys(self.prefix) + (reach.sim_keys(self.prefix, robot) if robot else [])
+        return reach.reachable(self.session, keys, wait_s)
 
     # --- the simulated arm (atp_client.sim; `atp-sim up --robot ...` must be reachable) ----------------
     def execute(self, plan, robot: str = "lwr4", timeout_s: float | None = None):

@@ -2,6 +2,18 @@
 
 from __future__ import annotations
 
+# zenoh drops a query that access control denies without a word, exactly as when nothing answers the
+# key: the client cannot tell the two apart, so it names both (docs/deploy.md).
+NO_ANSWER_HINT = "no instance is reachable, or access control denies this key to you"
+CONNECT_HINT = ("is a router or peer up at the connect endpoints? A secured cell's router refuses a link "
+                "without a certificate signed by the cell's CA, or without a user and password it knows "
+                "(docs/deploy.md)")
+
+
+def no_answer_message(key: str, detail: str = "") -> str:
+    """'no answer on <key>: no instance is reachable, or access control denies this key to you' (+ detail)."""
+    return f"no answer on {key}: {NO_ANSWER_HINT}" + (f" ({detail})" if detail else "")
+
 
 class AtpClientError(Exception):
     """Base of every error the client raises."""
@@ -53,7 +65,13 @@ def service_error(payload: dict, instance: str | None = None) -> ServiceError:
 
 
 class ServiceUnavailable(AtpClientError):
-    """No service instance answered (none running, or none reachable with these zenoh settings)."""
+    """No service instance answered (none running, none reachable with these zenoh settings, or access
+    control denies the key to this session)."""
+
+
+class ConnectError(AtpClientError):
+    """The zenoh session could not be opened (no router at the endpoints, or a secured router refused
+    the link: no or a foreign certificate, an unknown user or a wrong password)."""
 
 
 class ServiceTimeout(AtpClientError, TimeoutError):

@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from atp_client.errors import ProtocolError, ServiceTimeout, ServiceUnavailable, service_error
+from atp_client.errors import ProtocolError, ServiceTimeout, ServiceUnavailable, no_answer_message, service_error
 
 JSON_ENCODING = "application/json"
 DEFAULT_TIMEOUT_S = 5.0
@@ -123,7 +123,7 @@ def _query(session: zenoh.Session, key: str, payload: bytes | None, timeout: flo
         raise service_error(err if isinstance(err, dict) else {"message": str(err)})
     if time.monotonic() - t0 >= timeout * 0.99:
         raise ServiceTimeout(f"{key}: no answer within {timeout} s")
-    raise ServiceUnavailable(f"{key}: no simulator answered (is `atp-sim up --robot ...` running, reachable?)")
+    raise ServiceUnavailable(no_answer_message(key, "is `atp-sim up --robot ...` running, with matching zenoh settings?"))
 
 
 def _json(raw: bytes, key: str) -> dict:
