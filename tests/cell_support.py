@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import secrets
 import sys
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,3 +128,21 @@ def arm_process(cell: CellSecrets, router_port: int, robot: str = "lwr4", fast: 
 
 def free_port() -> int:
     return free_loopback_port()
+
+
+@contextmanager
+def running(*stages: list[Process]):
+    """Start each stage's processes at once (a service takes seconds to load its models), a stage
+    after the previous one is ready (routers before their clients); end them all, last first."""
+    started: list[Process] = []
+    try:
+        for stage in stages:
+            with ThreadPoolExecutor(max_workers=len(stage)) as pool:
+                futures = [pool.submit(p.start) for p in stage]
+            for f in futures:
+                f.result()            # the first start that failed raises here, with that process's output
+            started += stage
+        yield started
+    finally:
+        for p in reversed([p for stage in stages for p in stage]):
+            p.close()

@@ -23,7 +23,8 @@ from atp_client import Client, ConnectError, ServiceUnavailable, sim
 from atp_client.errors import NO_ANSWER_HINT
 from atp_client.zconfig import ZenohSettings
 from atp_service import certs
-from cell_support import DEPLOY, CellSecrets, arm_process, cfg_args, free_port, router_process, service_process, tls_endpoint
+from cell_support import (DEPLOY, CellSecrets, arm_process, cfg_args, free_port, router_process, running, service_process,
+                          tls_endpoint)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -40,8 +41,8 @@ CLIENT_TIMEOUT_S = 20.0
 def cell(tmp_path_factory):
     secrets = CellSecrets.make(tmp_path_factory.mktemp("cell") / "secrets")
     port = free_port()
-    with router_process(secrets, port) as router, service_process(secrets, port, "cell-svc"), \
-            arm_process(secrets, port, ROBOT, fast=False):
+    router = router_process(secrets, port)
+    with running([router], [service_process(secrets, port, "cell-svc"), arm_process(secrets, port, ROBOT, fast=False)]):
         yield secrets, port, router
 
 

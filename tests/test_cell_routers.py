@@ -20,7 +20,7 @@ import pytest
 
 from atp_client import Client, ServiceUnavailable, sim
 from atp_client.errors import NO_ANSWER_HINT
-from cell_support import CellSecrets, arm_process, free_port, router_process, service_process, tls_endpoint
+from cell_support import CellSecrets, arm_process, free_port, router_process, running, service_process, tls_endpoint
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -36,10 +36,11 @@ CLIENT_TIMEOUT_S = 20.0
 def cell(tmp_path_factory):
     secrets = CellSecrets.make(tmp_path_factory.mktemp("cell2") / "secrets")
     port_a, port_b = free_port(), free_port()
-    with router_process(secrets, port_a, "router-a") as router_a, \
-            router_process(secrets, port_b, "router-b", connect=(tls_endpoint(port_a),)) as router_b, \
-            service_process(secrets, port_a, "alpha") as alpha, service_process(secrets, port_b, "beta"), \
-            arm_process(secrets, port_b, ROBOT, fast=True):
+    router_a = router_process(secrets, port_a, "router-a")
+    router_b = router_process(secrets, port_b, "router-b", connect=(tls_endpoint(port_a),))
+    alpha = service_process(secrets, port_a, "alpha")
+    with running([router_a], [router_b],
+                 [alpha, service_process(secrets, port_b, "beta"), arm_process(secrets, port_b, ROBOT, fast=True)]):
         yield {"secrets": secrets, "port_a": port_a, "port_b": port_b, "alpha": alpha,
                "routers": (router_a, router_b)}
 
