@@ -42,3 +42,43 @@ services:
     <<: *atp-image
     command: ["atp-sim", "up", "--mode", "client", "--connect", "tcp/zenohd:7447",
               "--no-multicast-scouting", "--robot", "lwr4"]
+
+  # --- The secured cell of docs/deploy.md, with zenohd as its router: ----------------------------------
+  #   docker compose --profile cell up router-a service-cell sim-cell
+  # (name the services: the plain ones above also publish port 7447). Needs ./deploy/zenoh/secrets/
+  # (gitignored; it becomes /etc/atp/zenoh in the containers) with ca.pem, router.pem/.key (issued
+  # with --host router-a and the host name stations use), service.pem/.key, arm.pem/.key and users.txt,
+  # made as docs/deploy.md shows, readable by the containers' user; and the passwords in .env:
+  # ATP_ROUTER_PASSWORD, ATP_SERVICE_PASSWORD, ATP_ARM_PASSWORD. Not run by the tests (no Docker on the
+  # machine that wrote it); tests/test_cell.py runs the same configs with atp-router.
+  router-a:
+    profiles: ["cell"]
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/atp/deploy/zenoh/router.json5",
+              "--cfg", "transport/auth/usrpwd/password:\"${ATP_ROUTER_PASSWORD:?set it in .env}\""]
+    volumes:
+      - ./deploy/zenoh:/atp/deploy/zenoh:ro
+      - ./deploy/zenoh/secrets:/etc/atp/zenoh:ro
+    ports:
+      - "7447:7447"     # zenoh over TLS only; no REST plugin on a secured router (docs/deploy.md)
+
+  service-cell:
+    <<: *atp-image
+    profiles: ["cell"]
+    depends_on: [router-a]
+    command: ["atp-service", "up", "--config", "/atp/deploy/zenoh/service.json5", "--connect", "tls/router-a:7447",
+              "--cfg", "transport/auth/usrpwd/password:\"${ATP_SERVICE_PASSWORD:?set it in .env}\"",
+              "--model-store", "/atp/model_store"]
+    volumes:
+      - ./deploy/zenoh/secrets:/etc/atp/zenoh:ro
+    stop_signal: SIGTERM
+    stop_grace_period: 15s
+
+  sim-cell:
+    <<: *atp-image
+    profiles: ["cell"]
+    depends_on: [router-a]
+    command: ["atp-sim", "up", "--robot", "lwr4", "--config", "/atp/deploy/zenoh/arm.json5", "--connect", "tls/router-a:7447",
+              "--cfg", "transport/auth/usrpwd/password:\"${ATP_ARM_PASSWORD:?set it in .env}\""]
+    volumes:
+      - ./deploy/zenoh/secrets:/etc/atp/zenoh:ro

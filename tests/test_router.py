@@ -109,6 +109,8 @@ def test_certificates_are_never_overwritten_and_bad_input_is_refused(tmp_path):
         certs.issue(tmp_path, "x", hosts=("tls/1.2.3.4:7447",))
     with pytest.raises(certs.CertificateError, match="plain file name"):
         certs.issue(tmp_path, "../escape")
+    with pytest.raises(certs.CertificateError, match="CA's own file name"):
+        certs.issue(tmp_path, "router-a", file_name="ca")
     with pytest.raises(certs.CertificateError, match="cannot read the CA"):
         certs.issue(tmp_path / "no-ca-here", "x")
     with pytest.raises(certs.CertificateError, match="days must be"):
@@ -121,6 +123,10 @@ def test_certs_cli(tmp_path):
     assert made.returncode == 0 and json.loads(made.stdout)["certificate"] == str(tmp_path / "ca.pem")
     issued = run("issue", "--ca", str(tmp_path), "--name", "alice", "--out", str(tmp_path / "alice"))
     assert issued.returncode == 0 and (tmp_path / "alice" / "alice.key").exists()
+    router = run("issue", "--ca", str(tmp_path), "--name", "router-a", "--file-name", "router", "--host", "10.0.0.5")
+    assert router.returncode == 0
+    cert = x509.load_pem_x509_certificate((tmp_path / "router.pem").read_bytes())
+    assert cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value == "router-a"
     again = run("issue", "--ca", str(tmp_path), "--name", "alice", "--out", str(tmp_path / "alice"))
     assert again.returncode == 2 and "exists already" in again.stderr
 

@@ -57,15 +57,20 @@ def make_ca(out_dir: Path | str, common_name: str = "atp cell CA", days: int = D
 
 
 def issue(ca_dir: Path | str, name: str, out_dir: Path | str | None = None, hosts: tuple[str, ...] = (),
-          days: int = DEFAULT_VALIDITY_DAYS) -> CertFiles:
-    """A certificate with common name `name`, signed by the CA in ca_dir: out_dir/<name>.pem, <name>.key.
+          days: int = DEFAULT_VALIDITY_DAYS, file_name: str | None = None) -> CertFiles:
+    """A certificate with common name `name`, signed by the CA in ca_dir: out_dir/<file_name>.pem and
+    <file_name>.key (file_name default: name; e.g. name "router-a", file_name "router", the file the
+    deploy configs read).
 
     hosts: the DNS names and IP addresses the holder is reached at, when it listens (a router); a client
     connecting to `tls/<host>:7447` checks that the router's certificate names <host>. Good for both
     ends of a link (server and client authentication)."""
-    if not name or "/" in name or name.startswith("."):
-        raise CertificateError(f"certificate name must be a plain file name, got {name!r}")
-    if name == CA_NAME:
+    file_name = name if file_name is None else file_name
+    if not name.strip():
+        raise CertificateError("a certificate needs a common name")
+    if not file_name or "/" in file_name or file_name.startswith("."):
+        raise CertificateError(f"certificate file name must be a plain file name, got {file_name!r}")
+    if file_name == CA_NAME:
         raise CertificateError(f"'{CA_NAME}' is the CA's own file name; pick another name")
     ca_files = Path(ca_dir) / f"{CA_NAME}.pem", Path(ca_dir) / f"{CA_NAME}.key"
     try:
@@ -73,7 +78,7 @@ def issue(ca_dir: Path | str, name: str, out_dir: Path | str | None = None, host
         ca_key = serialization.load_pem_private_key(ca_files[1].read_bytes(), password=None)
     except (OSError, ValueError) as e:
         raise CertificateError(f"cannot read the CA in {ca_dir} ({CA_NAME}.pem, {CA_NAME}.key): {e}") from None
-    files = _files(Path(out_dir) if out_dir is not None else Path(ca_dir), name)
+    files = _files(Path(out_dir) if out_dir is not None else Path(ca_dir), file_name)
     key = ec.generate_private_key(ec.SECP256R1())
     not_before, not_after = _validity(days)
     builder = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))

@@ -3,7 +3,7 @@ certificates of a secured cell.
 
     atp-router up [--config deploy/zenoh/router.json5] [--listen tls/0.0.0.0:7447] [--connect ...] [--cfg KEY:VALUE]
     atp-router certs ca --out DIR
-    atp-router certs issue --ca DIR --name planner [--host router.cell.example --host 10.0.0.5] [--out DIR]
+    atp-router certs issue --ca DIR --name router-a --file-name router [--host router-a.cell.example] [--out DIR]
 
 `up` reads the same JSON5 config zenohd reads (`zenohd -c FILE`), so deploy/zenoh/router.json5 serves
 both; it prints one line starting with READY_LINE when the router listens, and ends cleanly on SIGINT
@@ -86,7 +86,7 @@ def _certs_ca(args) -> int:
 
 
 def _certs_issue(args) -> int:
-    files = certs.issue(args.ca, args.name, args.out, hosts=tuple(args.host), days=args.days)
+    files = certs.issue(args.ca, args.name, args.out, hosts=tuple(args.host), days=args.days, file_name=args.file_name)
     print(json.dumps({"certificate": str(files.certificate), "private_key": str(files.private_key)}))
     return 0
 
@@ -120,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     iss.add_argument("--host", action="append", default=[],
                      help="a DNS name or IP address the holder listens at (routers; repeatable)")
     iss.add_argument("--out", type=Path, help="output folder (default: the CA's)")
+    iss.add_argument("--file-name", help="write FILE_NAME.pem / FILE_NAME.key (default: NAME), e.g. router, station")
     iss.add_argument("--days", type=int, default=certs.DEFAULT_VALIDITY_DAYS)
     iss.set_defaults(func=_certs_issue)
     return ap
