@@ -33,6 +33,7 @@ bench: venv
 	$(BIN)/python -m bench.bench_projection --out bench/results/projection.json
 	$(BIN)/python -m bench.bench_service --out bench/results/service.json
 	$(BIN)/python -m bench.bench_sim --out bench/results/sim.json
+	$(BIN)/python -m bench.bench_cell --out bench/results/cell.json
 
 clean-venv:
 	rm -rf $(VENV)

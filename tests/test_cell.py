@@ -51,20 +51,21 @@ def station(cell, user: str, **kw) -> Client:
     return Client(settings=secrets.settings(user, port, **kw), timeout_s=CLIENT_TIMEOUT_S)
 
 
-@pytest.fixture(scope="module")
-def planner(cell):
-    with station(cell, "planner") as c:
+def _ready_station(cell, user: str):
+    with station(cell, user) as c:
         c.wait_for_service(timeout_s=60)
         sim.wait_for_sim(c.session, PREFIX, ROBOT)
         yield c
+
+
+@pytest.fixture(scope="module")
+def planner(cell):
+    yield from _ready_station(cell, "planner")
 
 
 @pytest.fixture(scope="module")
 def operator(cell):
-    with station(cell, "operator") as c:
-        c.wait_for_service(timeout_s=60)
-        sim.wait_for_sim(c.session, PREFIX, ROBOT)
-        yield c
+    yield from _ready_station(cell, "operator")
 
 
 def test_the_router_says_what_it_enforces(cell):

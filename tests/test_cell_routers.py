@@ -20,6 +20,7 @@ import pytest
 
 from atp_client import Client, ServiceUnavailable, sim
 from atp_client.errors import NO_ANSWER_HINT
+from test_service_support import plan_load
 from cell_support import CellSecrets, arm_process, free_port, router_process, running, service_process, tls_endpoint
 
 pytestmark = pytest.mark.timeout(300)
@@ -117,26 +118,10 @@ def test_the_arm_across_the_link(operator, planner):
 def test_failover_when_the_instance_behind_the_other_router_dies(cell, operator):
     """Last in this module: it kills alpha."""
     stop, results, errors = threading.Event(), [], []
-
-    def work(t):
-        i = 0
-        while not stop.is_set():
-            z = [0.0, (t * 1000 + i) / 1e4, 0.0, 0.0, 0.0]
-            try:
-                p = operator.plan(GOAL, c=1, z=z)
-                if not np.allclose(p.z, z):
-                    errors.append(f"mixed-up reply on thread {t}")
-                results.append(p.instance)
-            except Exception as e:  # noqa: BLE001 - collected and asserted below
-                errors.append(f"{type(e).__name__}: {e}")
-            i += 1
-
-    threads = [threading.Thread(target=work, args=(t,)) for t in range(LOAD_THREADS)]
-    for th in threads:
-        th.start()
+    threads = plan_load(operator, stop, results, errors, threads=LOAD_THREADS, goal=GOAL)
     try:
         time.sleep(1.5)
-        served_before = set(results)
+        served_before = {i for i, _ in results}
         alpha = cell["alpha"].proc
         alpha.send_signal(signal.SIGKILL)
         alpha.wait(timeout=10)
@@ -148,6 +133,6 @@ def test_failover_when_the_instance_behind_the_other_router_dies(cell, operator)
             th.join(timeout=60)
     assert not errors, errors[:5]
     assert served_before == {"alpha", "beta"}
-    after = results[n_at_kill + 20:]
+    after = [i for i, _ in results[n_at_kill + 20:]]
     assert after and set(after) == {"beta"}
     assert operator.instances == ["beta"]

@@ -9,34 +9,15 @@ import signal
 import threading
 import time
 
-import numpy as np
 import pytest
 import zenoh
 
 from atp_client import Client, ServiceError
 from test_service_support import (copy_model_version, endpoint, free_port, running_service, start_service,
                                   zenoh_config)
+from test_service_support import plan_load as _load
 
 GOAL = [0.0, -0.7, 0.2]
-
-
-def _load(client: Client, stop: threading.Event, results: list, errors: list, threads: int = 4):
-    def work(t):
-        i = 0
-        while not stop.is_set():
-            z = [0.0, (t * 1000 + i) / 1e4, 0.0, 0.0, 0.0]
-            try:
-                p = client.plan(GOAL, c=1, z=z)
-                if not np.allclose(p.z, z):
-                    errors.append(f"mixed-up reply on thread {t}")
-                results.append((p.instance, p.model_version))
-            except Exception as e:  # noqa: BLE001 - collected and asserted by the test
-                errors.append(f"{type(e).__name__}: {e}")
-            i += 1
-    ts = [threading.Thread(target=work, args=(t,)) for t in range(threads)]
-    for th in ts:
-        th.start()
-    return ts
 
 
 def test_new_version_is_served_without_restart_and_corrupt_one_refused(tmp_path):

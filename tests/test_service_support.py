@@ -1,7 +1,7 @@
 """Helpers for the service tests (no tests here): start real `atp-service` processes on loopback.
 
 Every process gets explicit tcp/127.0.0.1:<free port> endpoints with multicast scouting off, so tests
-running in parallel never see each other. Only zenoh and the standard library are used here.
+running in parallel never see each other. Only zenoh, numpy and the standard library are used here.
 """
 
 from __future__ import annotations
@@ -12,10 +12,12 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from atp_client.zconfig import free_loopback_port, loopback_config, loopback_endpoint
@@ -114,3 +116,24 @@ def running_service(tmp_path: Path, **kw):
         yield svc
     finally:
         svc.stop()
+
+
+def plan_load(client, stop: threading.Event, results: list, errors: list, threads: int = 4, goal=(0.0, -0.7, 0.2)):
+    """Threads planning in a loop until `stop`, each with its own z; appends (instance, model version)
+    to results, and the text of every failure (or a reply that answers another query) to errors."""
+    def work(t):
+        i = 0
+        while not stop.is_set():
+            z = [0.0, (t * 1000 + i) / 1e4, 0.0, 0.0, 0.0]
+            try:
+                p = client.plan(list(goal), c=1, z=z)
+                if not np.allclose(p.z, z):
+                    errors.append(f"mixed-up reply on thread {t}")
+                results.append((p.instance, p.model_version))
+            except Exception as e:  # noqa: BLE001 - collected and asserted by the test
+                errors.append(f"{type(e).__name__}: {e}")
+            i += 1
+    ts = [threading.Thread(target=work, args=(t,)) for t in range(threads)]
+    for th in ts:
+        th.start()
+    return ts
