@@ -1,6 +1,7 @@
 """Unsupervised grouping across seeds (issue 2, "Must show"): train the paper configuration with
 several seeds and count how many put the two bottle demonstrations on one discrete code and the two
-bag demonstrations on another; report informative continuous channels and the decoder goal error.
+bag demonstrations on another; report informative continuous channels and the decoder goal error
+(over the paper's workspace box, as before goal regions, and over each model's own goal region).
 
     python -m bench.grouping_seeds [--seeds 0 1 2 3 4] [--demos FILE] [--epochs 250] [--out FILE.json]
 """
@@ -19,6 +20,7 @@ from atp.augmentation import AugmentationConfig
 from atp.demos import load_demonstrations
 from atp.kinematics import get_robot
 from atp.pipeline import evaluate, fit
+from atp.region import legacy_region
 from atp.cli.train import GOAL_FK_STD_M
 from atp.training import TrainConfig, motion_types_overrides
 
@@ -32,11 +34,15 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1
     for seed in seeds:
         result = fit(robot, demos, AugmentationConfig(seed=seed), TrainConfig(epochs=epochs, seed=seed, **overrides),
                      restarts=restarts)
-        rep = evaluate(result, robot, demos)
+        # Over the paper's workspace box, as the figures before goal regions were measured; and over the
+        # model's own goal region (what its report now says).
+        rep = evaluate(result, robot, demos, region=legacy_region())
+        own = evaluate(result, robot, demos)["raw_goal_error_m"]
         row = {"seed": seed, "demo_codes": rep["demo_codes"], "paired_grouping": rep["paired_grouping"],
                "informative_channels": rep["informative_channels"], "kl_per_channel": rep["kl_per_channel"],
                "raw_goal_error_median_m": rep["raw_goal_error_m"]["median"],
                "raw_goal_error_max_m": rep["raw_goal_error_m"]["max"],
+               "raw_goal_error_own_region_median_m": own["median"], "raw_goal_error_own_region_max_m": own["max"],
                "decoded_max_step_rad": rep["decoded_max_step_rad"], "final_loss": result.history.loss[-1],
                "final_recon": result.history.recon[-1], "restarts": result.restarts,
                "seconds": rep["training_seconds"]}
@@ -49,6 +55,7 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1
         "bags_share_code": f"{sum(r['demo_codes'][2] == r['demo_codes'][3] for r in rows)} of {len(rows)}",
         "informative_channels": [r["informative_channels"] for r in rows],
         "raw_goal_error_median_m": float(np.median([r["raw_goal_error_median_m"] for r in rows])),
+        "raw_goal_error_own_region_median_m": float(np.median([r["raw_goal_error_own_region_median_m"] for r in rows])),
     }
 
 

@@ -7,31 +7,46 @@ import torch
 
 from atp.constants import FK_AGREEMENT_TOL_M, PAPER_GOAL_M
 from atp.ik import solve_ik
-from atp.kinematics import get_robot
+from atp.kinematics import get_robot, resolve_robot
+from atp_sim.tasks import EXAMPLE_ARMS
 from atp.robots.lwr4_urdf import URDF_PATH, make_urdf
 
 ROBOTS = ["lwr4", "iiwa"]
+ARMS = sorted(EXAMPLE_ARMS)          # arms the project does not ship, from pybullet_data URDFs
 # pytorch-kinematics turns a URDF's rpy into a quaternion in float32 (up to ~3e-7 m, rad on the iiwa,
 # whose rpy are pi/2 to 9 digits); our chain is compiled from the URDF in float64.
 PK_AGREEMENT_TOL = FK_AGREEMENT_TOL_M
 
 
+def robot_named(name: str):
+    """A built-in robot, or one of the example arms the project does not ship (from its URDF)."""
+    if name in EXAMPLE_ARMS:
+        spec = EXAMPLE_ARMS[name]
+        return resolve_robot(str(spec.urdf_path()), ee_link=spec.ee_link, home=spec.home)
+    return get_robot(name)
+
+
 def _bullet(robot):
+    """PyBullet's body of the robot's URDF: (client, body, the chain's joint indices, ee link index, every
+    movable joint's index in PyBullet's order of degrees of freedom)."""
     cid = p.connect(p.DIRECT)
     body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, physicsClientId=cid)
-    idx, ee = {}, None
+    idx, ee, movable = {}, None, []
     for j in range(p.getNumJoints(body, physicsClientId=cid)):
         info = p.getJointInfo(body, j, physicsClientId=cid)
         idx[info[1].decode()] = j
         if info[12].decode() == robot.ee_link:
             ee = j
-    return cid, body, [idx[n] for n in robot.joint_names], ee
+        if info[2] != p.JOINT_FIXED:
+            movable.append(j)
+    return cid, body, [idx[n] for n in robot.joint_names], ee, movable
 
 
-@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("name", ROBOTS + ARMS)
 def test_fk_and_jacobian_match_pybullet(name, rng):
-    robot = get_robot(name)
-    cid, body, joints, ee = _bullet(robot)
+    robot = robot_named(name)
+    cid, body, joints, ee, movable = _bullet(robot)
+    cols = [movable.index(j) for j in joints]
     try:
         qs = rng.uniform(robot.lower, robot.upper, size=(20, robot.dof))
         ours_pose = robot.fk_pose(qs)
@@ -46,28 +61,37 @@ def test_fk_and_jacobian_match_pybullet(name, rng):
             # The point is given in the link's URDF frame: [0, 0, 0] is the link frame origin (checked
             # on the iiwa, whose link 7 has its COM 2 cm off the frame).
             local = [0.0, 0.0, 0.0]
-            zeros = [0.0] * robot.dof
-            lin, ang = p.calculateJacobian(body, ee, local, list(map(float, q)), zeros, zeros, physicsClientId=cid)
-            np.testing.assert_allclose(jac[:3], np.array(lin), atol=FK_AGREEMENT_TOL_M)
-            np.testing.assert_allclose(jac[3:], np.array(ang), atol=1e-6)
+            all_q = [float(p.getJointState(body, j, physicsClientId=cid)[0]) for j in movable]
+            zeros = [0.0] * len(movable)
+            lin, ang = p.calculateJacobian(body, ee, local, all_q, zeros, zeros, physicsClientId=cid)
+            # PyBullet's columns are every movable joint (a hand's fingers too): take the chain's.
+            np.testing.assert_allclose(jac[:3], np.array(lin)[:, cols], atol=FK_AGREEMENT_TOL_M)
+            np.testing.assert_allclose(jac[3:], np.array(ang)[:, cols], atol=1e-6)
     finally:
         p.disconnect(cid)
 
 
-@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("name", ROBOTS + ARMS)
 def test_compiled_chain_matches_pytorch_kinematics(name, rng):
-    robot = get_robot(name)
+    import re
+
+    import pytorch_kinematics as pk
+
+    robot = robot_named(name)
     qs = rng.uniform(robot.lower, robot.upper, size=(16, robot.dof))
-    chain = robot.pk_chain()
+    # pytorch-kinematics' parser refuses the xArm's <transmission> elements ('reduction' is not a
+    # float), which is why atp parses URDFs itself; it gets the file without them.
+    text = re.sub(r"<transmission.*?</transmission>", "", robot.urdf_path.read_text(), flags=re.S)
+    chain = pk.build_serial_chain_from_urdf(text.encode(), robot.ee_link).to(dtype=torch.float64)
     ref_pose = chain.forward_kinematics(torch.tensor(qs)).get_matrix().numpy()
     ref_jac = chain.jacobian(torch.tensor(qs)).numpy()
     np.testing.assert_allclose(robot.fk_pose(qs), ref_pose, atol=PK_AGREEMENT_TOL)
     np.testing.assert_allclose(robot.jacobian(qs), ref_jac, atol=PK_AGREEMENT_TOL)
 
 
-@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("name", ROBOTS + ARMS)
 def test_jacobian_matches_finite_differences(name, rng):
-    robot = get_robot(name)
+    robot = robot_named(name)
     q = rng.uniform(robot.lower * 0.8, robot.upper * 0.8, size=robot.dof)
     h = 1e-6
     jac = robot.jacobian(q)[:3]

@@ -76,3 +76,20 @@ def test_time_parametrization_respects_velocity_limits(lwr4):
     np.testing.assert_array_equal(slow.velocities[[0, -1]], 0.0)
     with pytest.raises(InvalidArgumentError, match="duration_s"):
         parametrize(demo, lwr4.velocity_limits, duration_s=-1.0)
+
+
+def test_velocities_stay_within_limits_between_waypoints_on_the_hermite_curve(lwr4):
+    """Executors follow the cubic Hermite curve through the waypoints and their velocities; on a jagged
+    trajectory it moves faster between waypoints than any chord: the duration accounts for that."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    rng = np.random.default_rng(3)
+    jagged = lwr4.home + np.cumsum(rng.normal(0, 0.05, size=(50, 7)) * (rng.random((50, 1)) < 0.2), axis=0)
+    jagged[10:14, 3] += [0.2, -0.2, 0.2, -0.2]
+    timing = parametrize(jagged, lwr4.velocity_limits, duration_s=0.5)
+    curve = CubicHermiteSpline(timing.time_from_start, jagged, timing.velocities)
+    t = np.linspace(0, timing.duration_s, 20001)
+    peak = np.abs(curve(t, 1)).max(axis=0)
+    assert np.all(peak <= VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits * (1 + 1e-6))
+    # ... and is tight: the binding joint reaches the limit fraction (to the sampling's resolution).
+    assert np.max(peak / (VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits)) > 0.999

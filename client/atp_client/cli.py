@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--sweep-values", type=_floats, help="stream: the values of the swept channel")
     plan.add_argument("--execute", action="store_true",
                       help="execute on the simulated arm (atp-sim up); without --start, plan from its current joints")
-    plan.add_argument("--robot", default="lwr4", help="the simulated arm for --execute / --png (default lwr4)")
+    plan.add_argument("--robot", default=None, help="the simulated arm for --execute / --png (default: the model's "
+                                                   "robot, as atp/models names it)")
     plan.add_argument("--png", metavar="FILE", help="draw the plan (and its execution) as a PNG, by the simulator")
 
     common(sub.add_parser("models", help="the service's models"))
@@ -112,6 +113,8 @@ def _health(client: Client, args) -> int:
 
 
 def _plan(client: Client, args) -> int:
+    if (args.execute or args.png) and not args.robot:
+        args.robot = client.robot_of(args.model)
     constraints = {"start": args.start} if args.start else {}
     if args.execute and not args.start:
         constraints = {"start": sim.state(client.session, client.prefix, args.robot).positions}

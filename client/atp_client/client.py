@@ -19,7 +19,7 @@ import zenoh
 from atp_client import codec
 from atp_client import reach
 from atp_client.errors import (CONNECT_HINT, ConnectError, ProtocolError, ServiceError, ServiceTimeout, ServiceUnavailable,
-                               no_answer_message, service_error)
+                               UnknownModel, no_answer_message, service_error)
 from atp_client.plan import Encoding, Plan
 from atp_client.wire import DEFAULT_PREFIX, alive_key, instance_key, key
 from atp_client.zconfig import ZenohSettings
@@ -239,6 +239,16 @@ class Client:
     def health(self, timeout_s: float | None = None) -> dict:
         return self._one("health", None, timeout_s)
 
+    def robot_of(self, model: str | None = None, timeout_s: float | None = None) -> str:
+        """The name of a loaded model's robot (default: the service's default model), from atp/models:
+        the simulator or arm driver of that robot listens on atp/sim/<name>/."""
+        models = self.models(timeout_s)["models"]
+        for m in models:
+            if (m["name"] == model) if model else m["default"]:
+                return m.get("robot") or m["manifest"]["robot"]
+        raise UnknownModel(f"no model {model!r} is loaded (models: {sorted({m['name'] for m in models})})",
+                           field="model")
+
     def reachable(self, robot: str | None = "lwr4", keys: Sequence[str] | None = None,
                   wait_s: float = reach.REACH_WAIT_S) -> dict[str, bool]:
         """Which keys this session reaches: {key: True when a queryable answers it for this session}.
@@ -250,17 +260,23 @@ class Client:
         return reach.reachable(self.session, keys, wait_s)
 
     # --- the simulated arm (atp_client.sim; `atp-sim up --robot ...` must be reachable) ----------------
-    def execute(self, plan, robot: str = "lwr4", timeout_s: float | None = None):
-        """Execute a plan (or {"positions", "time_from_start"}) on the simulated arm -> ExecutionReport."""
+    def execute(self, plan, robot: str | None = None, timeout_s: float | None = None):
+        """Execute a plan (or {"positions", "time_from_start"}) on the simulated arm -> ExecutionReport.
+        robot: the arm's name (default: the robot of the plan's model)."""
         from atp_client import sim  # sim imports nothing of Client's; imported late to keep the modules apart
 
+        if robot is None:
+            robot = self.robot_of(plan.model if isinstance(plan, Plan) else None)
         return sim.execute(self.session, self.prefix, robot, plan, timeout_s)
 
     def plan_and_execute(self, goal: Sequence[float], c: int | Sequence[float] = 0, z: Sequence[float] | None = None,
-                         *, robot: str = "lwr4", timeout_s: float | None = None, **plan_options):
-        """Plan from the arm's current joints (the start constraint) and execute -> (Plan, ExecutionReport)."""
+                         *, robot: str | None = None, timeout_s: float | None = None, **plan_options):
+        """Plan from the arm's current joints (the start constraint) and execute -> (Plan, ExecutionReport).
+        robot: the arm's name (default: the robot of the model planned with)."""
         from atp_client import sim
 
+        if robot is None:
+            robot = self.robot_of(plan_options.get("model"))
         return sim.plan_and_execute(self, goal, c, z, robot=robot, timeout=timeout_s, **plan_options)
 
 

@@ -208,7 +208,7 @@ def subscribe_state(session: zenoh.Session, prefix: str, robot: str, callback: C
 
 
 # --- used by Client and the `atp` CLI ----------------------------------------------------------------
-def plan_and_execute(client, goal, c=0, z=None, *, robot: str = "lwr4", timeout: float | None = None,
+def plan_and_execute(client, goal, c=0, z=None, *, robot: str, timeout: float | None = None,
                      **plan_options):
     """Plan from where the arm is (its current joints as the start constraint) and execute it.
     client: an atp_client Client (its `session`, `prefix` and `plan`). Returns (Plan, ExecutionReport)."""

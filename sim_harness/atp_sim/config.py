@@ -27,11 +27,6 @@ POSITION_GAIN = 1.0
 VELOCITY_GAIN = 1.0
 FORCE_SCALE = 1.0                    # x each joint's URDF effort limit (N m)
 DEFAULT_FORCE_NM = 200.0             # for joints whose URDF has no effort limit
-# Effort limits below this are raised to it: URDFs found in the wild carry placeholder inertias
-# (pybullet_data's Panda: 0.1 kg m^2 on every link) that the real wrist torques (12 N m) cannot move at
-# the arm's own velocity limits (tracking errors of 0.3 rad were measured); the simulator checks plans,
-# it is not a torque-limit study.
-MIN_FORCE_NM = 50.0
 SETTLE_S = 0.25                      # hold the final waypoint this long after the trajectory ends
 EXECUTION_GOAL_TOLERANCE_M = 1e-3    # a completed execution ends this close to the planned goal
 REPORT_SAMPLE_HZ = 25.0              # the executed motion is sampled at this rate in the report

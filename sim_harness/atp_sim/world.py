@@ -11,7 +11,7 @@ import pybullet as p
 import pybullet_data
 
 from atp.kinematics import Robot
-from atp_sim.config import DEFAULT_FORCE_NM, FORCE_SCALE, MIN_FORCE_NM, POSITION_GAIN, VELOCITY_GAIN
+from atp_sim.config import DEFAULT_FORCE_NM, FORCE_SCALE, POSITION_GAIN, VELOCITY_GAIN
 
 SIM_TIMESTEP_S = 1.0 / 240.0
 TABLE_TOP_Z_M = 0.0
@@ -33,7 +33,11 @@ class World:
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         p.setTimeStep(SIM_TIMESTEP_S, physicsClientId=self.client)
         p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE,
+        # Link inertias from the collision geometry and the URDF's masses, not from its <inertia>: URDFs
+        # in the wild carry placeholders (pybullet_data's Panda: 0.1 kg m^2 on every link) under which
+        # its motors, capped at the URDF's efforts, lost joints by up to 0.3 rad; measured, the lwr4 tracks
+        # as before (1e-4 rad) and the Panda to 5e-4 rad instead.
+        self.body = p.loadURDF(str(robot.urdf_path), useFixedBase=True,
                                physicsClientId=self.client)
         names = {}
         for j in range(p.getNumJoints(self.body, physicsClientId=self.client)):
@@ -49,7 +53,7 @@ class World:
         self.effort_limits_nm = np.array([e if e > 0 else DEFAULT_FORCE_NM for e in efforts], dtype=np.float64)
         d = len(self.joint_indices)
         self._gains = ([POSITION_GAIN] * d, [VELOCITY_GAIN] * d)
-        self._forces = np.maximum(self.effort_limits_nm * FORCE_SCALE, MIN_FORCE_NM).tolist()
+        self._forces = (self.effort_limits_nm * FORCE_SCALE).tolist()
         if with_objects:
             self._add_objects()
         if self.other_joints:
