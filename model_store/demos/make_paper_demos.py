@@ -24,7 +24,7 @@ import numpy as np
 from atp.constants import NUM_WAYPOINTS, PAPER_GOAL_M
 from atp.demos import Demonstrations, save_demonstrations
 from atp.kinematics import get_robot
-from atp_sim.teach import KeyPose, drive, teach_by_key_poses
+from atp_sim.teach import KeyPose, drive, frame_from_axes, teach_by_key_poses
 from atp_sim.world import world
 
 BOTTLE_APPROACH_ELEVATION_DEG = (0.0, 30.0)    # downward from horizontal
@@ -34,18 +34,10 @@ BAG_APPROACH_HEIGHT_M = 0.20
 TRANSFER_S, APPROACH_S = 2.0, 1.0
 
 
-def _frame(z_axis, x_axis) -> np.ndarray:
-    z = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
-    x = np.asarray(x_axis, float)
-    x = x - z * (x @ z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
-
-
 def bottle_keys(goal: np.ndarray, angle_deg: float) -> list[KeyPose]:
     e = np.radians(angle_deg)
     d = np.array([0.0, -np.cos(e), -np.sin(e)])      # approach direction, away from the robot and down
-    rot = _frame(d, [0.0, 0.0, 1.0])
+    rot = frame_from_axes(d, [0.0, 0.0, 1.0])
     return [KeyPose(goal - BOTTLE_APPROACH_LENGTH_M * d, rot, TRANSFER_S), KeyPose(goal, rot, APPROACH_S)]
 
 
@@ -54,7 +46,7 @@ def bag_keys(goal: np.ndarray, home_rot: np.ndarray, yaw_deg: float) -> list[Key
     y = np.radians(yaw_deg)
     c, s = np.cos(y), np.sin(y)
     x = np.array([c * home_x[0] - s * home_x[1], s * home_x[0] + c * home_x[1], 0.0])
-    rot = _frame([0.0, 0.0, -1.0], x)
+    rot = frame_from_axes([0.0, 0.0, -1.0], x)
     above = goal + np.array([0.0, 0.0, BAG_APPROACH_HEIGHT_M])
     return [KeyPose(above, rot, TRANSFER_S), KeyPose(goal, rot, APPROACH_S)]
 

@@ -98,20 +98,27 @@ def _teach(args) -> int:
     from atp_sim.world import world
 
     robot = _robot(args)
-    src = Path(args.keys or args.replay)
-    try:
-        doc = json.loads(src.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise AtpError(f"{src}: cannot read: {e}") from None
-    entries = doc.get("demonstrations") if isinstance(doc, dict) else None
-    if not isinstance(entries, list) or not entries:
-        raise AtpError(f"{src}: expected {{'demonstrations': [...]}}")
+    if args.task:
+        from atp_sim.tasks import DENSE_IK_ITERATIONS, grasp_key_poses, task_goal
+
+        entries = [{"label": label, "task_keys": keys} for label, keys in grasp_key_poses(robot, task_goal(robot))]
+    else:
+        src = Path(args.keys or args.replay)
+        try:
+            doc = json.loads(src.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise AtpError(f"{src}: cannot read: {e}") from None
+        entries = doc.get("demonstrations") if isinstance(doc, dict) else None
+        if not isinstance(entries, list) or not entries:
+            raise AtpError(f"{src}: expected {{'demonstrations': [...]}}")
     home_rot = robot.fk_pose(robot.home)[:3, :3]
     trajs, labels, report = [], [], {}
-    with world(robot) as w:
+    with world(robot, with_objects=robot.name in ROBOT_NAMES) as w:
         for i, entry in enumerate(entries):
             label = str(entry.get("label", f"demo_{i}"))
-            if args.keys:
+            if args.task:
+                rec, figures = record_key_poses(w, robot, entry["task_keys"], args.num_waypoints, DENSE_IK_ITERATIONS)
+            elif args.keys:
                 rec, figures = record_key_poses(w, robot, key_poses_from_doc(entry.get("keys"), home_rot),
                                                 args.num_waypoints)
             else:
@@ -180,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "duration_s}]}]}")
     src.add_argument("--replay", help="JSON {'demonstrations': [{'label', 'time_from_start': [N], "
                                       "'positions': [N x D]}]}")
+    src.add_argument("--task", choices=["grasps"], help="a built-in teaching script for any arm: the paper's four "
+                     "grasps (two side grasps, two top grasps) placed forward of and below the hand at home")
     teach.add_argument("--num-waypoints", type=int, default=NUM_WAYPOINTS)
     teach.add_argument("--out", type=Path, required=True, help=".npz, .csv or .json (atp-train reads all three)")
     teach.set_defaults(func=_teach)

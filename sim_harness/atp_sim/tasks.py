@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atp.kinematics import Robot
-from atp_sim.teach import KeyPose, teach_by_key_poses
+from atp_sim.teach import KeyPose, frame_from_axes, teach_by_key_poses
 
 SIDE_ELEVATION_DEG = (30.0, 60.0)       # approach direction, downward from horizontal
 TOP_YAW_DEG = (-45.0, 45.0)             # hand turned about the vertical from the home orientation
@@ -33,14 +33,6 @@ class GraspTask:
     down_m: float = 0.25
     side_elevation_deg: tuple[float, float] = SIDE_ELEVATION_DEG
     top_yaw_deg: tuple[float, float] = TOP_YAW_DEG
-
-
-def _frame(z_axis, x_axis) -> np.ndarray:
-    z = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
-    x = np.asarray(x_axis, float)
-    x = x - z * (x @ z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
 
 
 def _tilt(rot: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
@@ -86,7 +78,7 @@ def grasp_key_poses(robot: Robot, goal: np.ndarray, task: GraspTask = GraspTask(
         yr = np.radians(y)
         c, s = np.cos(yr), np.sin(yr)
         x = np.array([c * home_x[0] - s * home_x[1], s * home_x[0] + c * home_x[1], 0.0])
-        rot = _frame([0.0, 0.0, -1.0], x)
+        rot = frame_from_axes([0.0, 0.0, -1.0], x)
         out.append((f"top_yaw_{y:+.0f}deg", [KeyPose(goal + np.array([0.0, 0.0, TOP_APPROACH_M]), rot, TRANSFER_S),
                                              KeyPose(goal, rot, APPROACH_S)]))
     return out

@@ -31,6 +31,15 @@ class KeyPose:
     duration_s: float
 
 
+def frame_from_axes(z_axis, x_axis) -> np.ndarray:
+    """Rotation (3, 3) whose z axis is z_axis (3,) and whose x axis is x_axis (3,) made orthogonal to it."""
+    z = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
+    x = np.asarray(x_axis, float)
+    x = x - z * (x @ z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
 def minimum_jerk(s: np.ndarray) -> np.ndarray:
     """Minimum-jerk phase 10s^3 - 15s^4 + 6s^5 for s in [0, 1]."""
     return s**3 * (10 - 15 * s + 6 * s**2)
@@ -147,10 +156,11 @@ def record(world, positions: np.ndarray, times: np.ndarray, num_waypoints: int,
                  "final_ee_position_m": world.ee_pose()[0].tolist()}
 
 
-def record_key_poses(world, robot: Robot, keys: list[KeyPose], num_waypoints: int) -> tuple[np.ndarray, dict]:
+def record_key_poses(world, robot: Robot, keys: list[KeyPose], num_waypoints: int,
+                     dense_iterations: int = 300) -> tuple[np.ndarray, dict]:
     """Teach by Cartesian key poses (IK along a minimum-jerk path from home) and record the arm driving
-    it -> (recording (T, D) rad, tracking figures)."""
-    traj, times = teach_by_key_poses(robot, keys, max(num_waypoints, _dense_waypoints(keys)))
+    it -> (recording (T, D) rad, tracking figures). dense_iterations: as teach_by_key_poses."""
+    traj, times = teach_by_key_poses(robot, keys, max(num_waypoints, _dense_waypoints(keys)), dense_iterations)
     return record(world, traj, times, num_waypoints)
 
 
