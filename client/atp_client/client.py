@@ -130,9 +130,10 @@ class Client:
     def _encode_request(self, body: dict) -> tuple[bytes, str]:
         return codec.encode_payload(body, self.fmt)
 
-    def _replies(self, name: str, body: dict | None, timeout_s: float | None) -> Iterator[tuple[str | None, object]]:
-        """Send one query with failover; yield (instance, reply object | ServiceError) as replies arrive.
-        Fails over only while nothing has arrived yet."""
+    def _replies(self, name: str, body: dict | None, timeout_s: float | None,
+                 raw: bool = False) -> Iterator[tuple[str | None, object]]:
+        """Send one query with failover; yield (instance, reply object | ServiceError) as replies arrive
+        (raw=True: ok replies as their bytes). Fails over only while nothing has arrived yet."""
         timeout = self.timeout_s if timeout_s is None else timeout_s
         payload, encoding = self._encode_request(body) if body is not None else (None, None)
         tried, timed_out = [], False
@@ -145,7 +146,8 @@ class Client:
             for reply in replies:
                 if reply.ok is not None:
                     got += 1
-                    yield instance, codec.decode_reply(reply.ok.payload.to_bytes(), str(reply.ok.encoding))
+                    data = reply.ok.payload.to_bytes()
+                    yield instance, data if raw else codec.decode_reply(data, str(reply.ok.encoding))
                     continue
                 data = reply.err.payload.to_bytes()
                 if data == ZENOH_TIMEOUT_PAYLOAD:
@@ -258,6 +260,23 @@ class Client:
         if keys is None:
             keys = reach.service_keys(self.prefix) + (reach.sim_keys(self.prefix, robot) if robot else [])
         return reach.reachable(self.session, keys, wait_s)
+
+    def model_detail(self, model: str | None = None, version: int | None = None,
+                     timeout_s: float | None = None) -> dict:
+        """What drawing a model version needs (`<prefix>/model`, wire.ModelDetailReply): its manifest,
+        its robot's files (URDF, meshes) and its demonstrations with their hand paths."""
+        body = {**({"model": model} if model else {}), **({"version": int(version)} if version else {})}
+        return self._one("model", body, timeout_s)
+
+    def model_file(self, path: str, model: str | None = None, version: int | None = None,
+                   timeout_s: float | None = None) -> bytes:
+        """The bytes of one robot file listed in model_detail()["robot"]["files"]."""
+        body = {"path": path, **({"model": model} if model else {}), **({"version": int(version)} if version else {})}
+        for _, obj in self._replies("model/file", body, timeout_s, raw=True):
+            if isinstance(obj, ServiceError):
+                raise obj
+            return obj
+        raise ProtocolError("the query 'model/file' ended without a reply")
 
     # --- the simulated arm (atp_client.sim; `atp-sim up --robot ...` must be reachable) ----------------
     def execute(self, plan, robot: str | None = None, timeout_s: float | None = None):

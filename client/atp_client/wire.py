@@ -226,6 +226,69 @@ class HealthReply(BaseModel):
     errors_replied: int
 
 
+class ModelDetailQuery(_Strict):
+    """`<prefix>/model`: what a remote client needs to draw one model version (default: the default
+    model, its newest loaded version). Selector parameters `model`, `version`, `format`."""
+
+    model: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    version: Annotated[int, Field(ge=1)] | None = None
+    format: Literal["json", "msgpack"] | None = None
+
+
+class ModelFileQuery(_Strict):
+    """`<prefix>/model/file`: the bytes of one of a version's robot files, by its `path` as listed in
+    `robot.files` of the model reply (relative, POSIX separators)."""
+
+    model: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    version: Annotated[int, Field(ge=1)] | None = None
+    path: Annotated[str, Field(min_length=1, max_length=512)]
+
+
+class RobotFile(BaseModel):
+    path: str                     # relative to the robot folder, POSIX separators
+    bytes: int
+    sha256: str
+
+
+class RobotFiles(BaseModel):
+    """The model's robot as files: `urdf` is one of `files`; `mesh_files` maps each mesh filename
+    written in the URDF to the listed file it resolves to (meshes that resolve outside the robot folder
+    or do not exist are in `missing`)."""
+
+    name: str
+    ee_link: str
+    base_link: str | None = None
+    joint_names: list[str]
+    urdf: str
+    files: list[RobotFile]
+    mesh_files: dict[str, str]
+    missing: list[str]
+
+
+class Demonstration(BaseModel):
+    """One demonstration: positions (T, D) rad; ee_positions_m (T, 3) its hand path (the model's FK);
+    c, z its code in the model's latent table (null when the manifest has none)."""
+
+    label: str
+    c: int | None
+    z: list[float] | None
+    positions: list[list[float]]
+    ee_positions_m: list[list[float]]
+
+
+class ModelDetailReply(BaseModel):
+    """`<prefix>/model` reply. `demonstrations` is null when the files the manifest names cannot be
+    found (or their sha256 does not match); `demonstrations_note` says why."""
+
+    wire_version: int = WIRE_VERSION
+    instance: str
+    model: ModelRef
+    manifest: dict
+    robot: RobotFiles
+    demonstrations: list[Demonstration] | None
+    demonstrations_note: str | None = None
+
+
 class ErrorReply(BaseModel):
     """The payload of every `reply_err`, JSON always. `index`: the failed plan's place in a stream;
     `retryable`: another instance may answer (this one is shutting down)."""
@@ -240,5 +303,6 @@ class ErrorReply(BaseModel):
 SCHEMA_MODELS = {
     "plan_query": PlanQuery, "plan_reply": PlanReply, "encode_query": EncodeQuery, "encode_reply": EncodeReply,
     "models_reply": ModelsReply, "health_reply": HealthReply, "error_reply": ErrorReply,
+    "model_detail_query": ModelDetailQuery, "model_file_query": ModelFileQuery, "model_detail_reply": ModelDetailReply,
 }
 

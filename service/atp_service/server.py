@@ -22,10 +22,12 @@ from pydantic import ValidationError
 from atp.errors import AtpError, InvalidArgumentError
 from atp_client import codec
 from atp_client.codec import WireFormatError
-from atp_client.wire import (DEFAULT_PREFIX, EncodeQuery, HealthReply, ModelInfo, ModelsReply, PlanQuery,
-                             RefusedModel, alive_key, instance_key, key)
+from atp_client.wire import (DEFAULT_PREFIX, EncodeQuery, HealthReply, ModelDetailQuery, ModelDetailReply,
+                             ModelFileQuery, ModelInfo, ModelsReply, PlanQuery, RefusedModel, alive_key,
+                             instance_key, key)
 from atp_client.zconfig import ZenohSettings
 
+from atp_service import assets
 from atp_service.batcher import Batcher, Job, ServiceStopping
 from atp_service.encoding import encode_payload
 from atp_service.registry import ModelRegistry
@@ -33,7 +35,11 @@ from atp_service.translate import encode_reply, expand, plan_reply
 
 log = logging.getLogger("atp_service.server")
 
-ENDPOINTS = ("plan", "encode", "models", "health")
+ENDPOINTS = ("plan", "encode", "models", "health", "model", "model/file")
+# Selector parameters of `model` and `model/file` (codec.parse_parameters' table format).
+_MODEL_PARAMS = {"model": ("str", ("model",)), "version": ("int", ("version",)), "format": ("str", ("format",)),
+                 "path": ("str", ("path",))}
+OCTET_STREAM = "application/octet-stream"
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,10 @@ class PlanningService:
         self._stop_lock = threading.Lock()
         self.plans_served = 0
         self.errors_replied = 0
+        # (name, version) -> (entry, robot folder, model reply without `instance`); an entry is
+        # replaced when its version is reloaded, so the cache is checked by identity.
+        self._detail_cache: dict[tuple[str, int], tuple] = {}
+        self._detail_lock = threading.Lock()
 
     # --- lifecycle -------------------------------------------------------------------------------------
     def start(self) -> "PlanningService":
@@ -104,7 +114,7 @@ class PlanningService:
         self.session = zenoh.open(self.zenoh_settings.to_config())
         p, iid = self.config.prefix, self.instance_id
         handlers = {"plan": self._on_plan, "encode": self._on_encode, "models": self._on_models,
-                    "health": self._on_health}
+                    "health": self._on_health, "model": self._on_model, "model/file": self._on_model_file}
         for name in ENDPOINTS:
             for k in (key(p, name), instance_key(p, iid, name)):
                 self._queryables.append(self.session.declare_queryable(k, self._guard(handlers[name], k), complete=True))
@@ -247,6 +257,39 @@ class PlanningService:
                            plans_served=self.plans_served, errors_replied=self.errors_replied).model_dump()
         data, enc = encode_payload(body, self._reply_format(query))
         self._reply(query, reply_key, data, enc)
+        return False
+
+    def _detail(self, name: str | None, version: int | None):
+        """(robot folder, model reply body) of a loaded version, built once per loaded entry."""
+        entry = self.registry.resolve(name, version)
+        k = (entry.name, entry.version)
+        with self._detail_lock:
+            cached = self._detail_cache.get(k)
+        if cached is not None and cached[0] is entry:
+            return cached[1], cached[2]
+        folder = assets.robot_folder(entry.loaded)
+        demos, note = assets.demonstrations_doc(entry.loaded, self.config.store)
+        body = {"model": {"name": entry.name, "version": entry.version}, "manifest": entry.loaded.manifest,
+                "robot": assets.robot_files_doc(entry.loaded, folder), "demonstrations": demos,
+                "demonstrations_note": note}
+        with self._detail_lock:
+            self._detail_cache[k] = (entry, folder, body)
+        return folder, body
+
+    def _on_model(self, query: zenoh.Query, reply_key: str) -> bool:
+        obj, fmt = self._read(query, lambda p: codec.parse_parameters(p, _MODEL_PARAMS))
+        q = ModelDetailQuery.model_validate(obj)
+        _, body = self._detail(q.model, q.version)
+        reply = ModelDetailReply.model_validate({**body, "instance": self.instance_id}).model_dump()
+        data, enc = encode_payload(reply, fmt)
+        self._reply(query, reply_key, data, enc)
+        return False
+
+    def _on_model_file(self, query: zenoh.Query, reply_key: str) -> bool:
+        obj, _ = self._read(query, lambda p: codec.parse_parameters(p, _MODEL_PARAMS))
+        q = ModelFileQuery.model_validate(obj)
+        folder, _ = self._detail(q.model, q.version)
+        self._reply(query, reply_key, assets.robot_file_bytes(folder, q.path), OCTET_STREAM)
         return False
 
     @staticmethod
