@@ -26,6 +26,17 @@ READY_TEXT = "atp-ui ready"
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 
 
+def up_argv(http_port: int, connect=(), listen=(), prefix: str = DEFAULT_PREFIX, exe: str = "atp-ui") -> list[str]:
+    """The command line of `atp-ui up` on loopback with explicit zenoh endpoints, multicast scouting off
+    (what tests and benchmarks start)."""
+    argv = [exe, "up", "--port", str(http_port), "--no-multicast-scouting", "--prefix", prefix]
+    for e in connect:
+        argv += ["--connect", e]
+    for e in listen:
+        argv += ["--listen", e]
+    return argv
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="atp-ui", description="The latent tuning page of the atp planning service.")
     sub = parser.add_subparsers(dest="command", required=True)
