@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test demo serve bench clean-venv
+.PHONY: venv browser test demo serve ui bench clean-venv
 
 venv: $(STAMP)
 
@@ -15,7 +15,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
-test: venv
+# The page's tests drive Debian's Chromium headless through chromedriver (no browser download of its
+# own); installed here when missing (CI runs as root with apt reachable).
+browser:
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+		echo "installing chromium and chromium-driver (the page's browser tests)"; \
+		apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver; \
+	fi
+
+test: venv browser
 	$(BIN)/python -m pytest -q
 
 # The main job, end to end: starts the service with the bundled model (embedded, peer mode, loopback)
@@ -28,12 +36,17 @@ demo: venv
 serve: venv
 	$(BIN)/atp-service up
 
-bench: venv
+# The latent tuning page, in the foreground: http://localhost:8080/ (needs the service, e.g. `make serve`).
+ui: venv
+	$(BIN)/atp-ui up
+
+bench: venv browser
 	$(BIN)/python -m bench.bench_training --out bench/results/training.json
 	$(BIN)/python -m bench.bench_projection --out bench/results/projection.json
 	$(BIN)/python -m bench.bench_service --out bench/results/service.json
 	$(BIN)/python -m bench.bench_sim --out bench/results/sim.json
 	$(BIN)/python -m bench.bench_cell --out bench/results/cell.json
+	$(BIN)/python -m bench.bench_ui --out bench/results/ui.json
 
 clean-venv:
 	rm -rf $(VENV)

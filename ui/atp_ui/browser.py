@@ -23,13 +23,14 @@ CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-
 WINDOW = (1400, 900)
 POLL_S = 0.005
 
-# Records, in the page's own clock (performance.now(), ms): every keydown (capture phase, before the
+# Records, in the page's own clock (performance.now(), ms): every keydown and pointerdown (capture phase, before the
 # widget sees it) and, for every change of #atp-status's data-seq, the moment the page showed it (a
 # MutationObserver) and the start of the next animation frame after that.
 TIMING_PROBE_JS = """
 if (!window.__atpProbe) {
   const probe = window.__atpProbe = {inputs: [], shown: []};
   document.addEventListener('keydown', () => probe.inputs.push(performance.now()), true);
+  document.addEventListener('pointerdown', () => probe.inputs.push(performance.now()), true);
   let last = null;
   const check = () => {
     const el = document.getElementById('atp-status');
@@ -154,6 +155,18 @@ class PageDriver:
         thumb = self.slider_thumb(label)
         for _ in range(times):
             thumb.send_keys(key)
+
+    def click_slider(self, label: str, fraction: float) -> None:
+        """Click a slider's track at `fraction` (0 = left end, 1 = right end) of its width, as a mouse
+        does. (Arrow keys on a focused thumb also turn viser's camera: its key handler ignores only form
+        fields.)"""
+        from selenium.webdriver.common.action_chains import ActionChains
+
+        from selenium.webdriver.common.by import By
+
+        track = self.control(label).find_element(By.CSS_SELECTOR, ".mantine-Slider-trackContainer")
+        width = track.rect["width"]
+        ActionChains(self.d).move_to_element_with_offset(track, int((fraction - 0.5) * width), 0).click().perform()
 
     def type_number(self, label: str, value: float | str) -> None:
         """Replace a number field's text, as typed."""

@@ -13,6 +13,7 @@ import html
 import logging
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,6 +142,9 @@ class TuningPage:
     def _build_static(self) -> None:
         s, g = self.server.scene, self.server.gui
         s.set_up_direction("+z")
+        # Shadows render the scene again per light cascade every frame: on a machine without a GPU
+        # (software WebGL) that was most of a frame's time. The hand paths carry the depth cues instead.
+        s.configure_default_lights(enabled=True, cast_shadow=False)
         self.server.initial_camera.position = CAMERA_POSITION_M
         self.server.initial_camera.look_at = CAMERA_LOOK_AT_M
         s.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5)
@@ -231,7 +235,9 @@ class TuningPage:
     def _draw_model(self, view: ModelView) -> None:
         s = self.server.scene
         if self._urdf is not None:
-            self._urdf.remove()
+            with warnings.catch_warnings():     # ViserUrdf removes frames, then the meshes they took along
+                warnings.simplefilter("ignore", UserWarning)
+                self._urdf.remove()
         self._urdf = ViserUrdf(self.server, view.robot.urdf, root_node_name="/robot")
         home = view.detail["manifest"].get("home")
         if home is not None:
@@ -384,16 +390,20 @@ class TuningPage:
             msg = out.message if isinstance(out, ServiceError) else str(out)
             shown = f"still showing plan #{self.plan_seq}" if self.plan is not None else "no plan shown"
             self._set_status(seq, "error", f"{msg} ({shown})", code=code)
+            self.server.flush()
             return
         plan = out.plan
         path = view.robot.hand_path(plan.positions)
         with self._lock:
             self.plan, self.plan_seq = plan, seq
-        self._path.points = segments(path)
-        self._path.visible = True
-        self._show_arm()
-        self._set_status(seq, "ok", self._plan_text(seq, plan, out.round_trip_ms), plan=plan,
-                         round_trip_ms=out.round_trip_ms)
+        # One message window, status last, sent now (viser otherwise holds outgoing messages up to 1/60 s).
+        with self.server.atomic():
+            self._path.points = segments(path)
+            self._path.visible = True
+            self._show_arm()
+            self._set_status(seq, "ok", self._plan_text(seq, plan, out.round_trip_ms), plan=plan,
+                             round_trip_ms=out.round_trip_ms)
+        self.server.flush()
 
     def _plan_text(self, seq: int, plan: Plan, round_trip_ms: float) -> str:
         t = plan.timing_ms

@@ -1,0 +1,189 @@
+"""The tuning page: from a slider change to the new plan drawn in the browser, against the plan's round
+trip through zenoh, measured in one run.
+
+Processes on loopback, explicit endpoints: `atp-service up` (bundled store), `atp-ui up` connected to it,
+Debian's headless Chromium (selenium) on the page. Each change is one mouse click on the z1 slider's track
+(a drag sends the same update message per step).
+
+Timestamps are the page's own clock (performance.now()), taken by a script the bench installs
+(atp_ui.browser.TIMING_PROBE_JS):
+  input  the pointerdown event, capture phase, before the slider sees it;
+  shown  a MutationObserver sees #atp-status get the new plan's number. The page server sends that
+         status after the plan's scene updates (hand path, arm) on the same websocket, and viser's client
+         applies queued messages in order at the start of an animation frame, so when the status shows,
+         the scene update is in the frame being drawn;
+  drawn  the next requestAnimationFrame callback after `shown`: it runs once the frame that carries the
+         update has been rendered (WebGL calls of that frame done). This is the figure compared with the
+         target. drawn - shown is the frame's render time (software WebGL here: tens of ms).
+A script hooked in before the page's own (CDP) also stamps the messages the page posts to viser's
+websocket worker and receives from it, splitting `shown` into: input -> sent (the widget; Mantine's
+slider applies a pointer move in an animation frame), sent -> received (viser's server, the page's
+plan query through zenoh, the scene updates, back), received -> shown (waiting for a frame to apply it).
+The round trip is the page server's own Client.plan() time for the same plans (shown on the page,
+read from its data-round-trip-ms), and, as a cross-check, this process's Client.plan() for the same
+requests. Frame time: the median rAF interval of the page, measured in the run.
+viser's client sends a control's changes at most every 50 ms and keeps rendering for 250 ms after each
+scene change; clicks here are 400 ms apart, so each starts from an idle page and is sent at once.
+
+Target: drawn p50 <= 2 x round-trip p50 + one frame.
+
+    python -m bench.bench_ui [--changes 50] [--out bench/results/ui.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from atp_client import Client
+from atp_client.zconfig import ZenohSettings
+from atp_sim.launch import Process, endpoint, free_port, service_process
+from atp_ui.browser import PageDriver, chromium
+from atp_ui.cli import READY_TEXT, up_argv
+from bench.common import emit
+
+ROOT = Path(__file__).resolve().parents[1]
+SLIDER = "z1 ★"
+# viser's page renders continuously for 250 ms after each scene change (its "settle window"); changes are
+# made from an idle page, as a person pausing between adjustments (a drag streams them, see README).
+PRESS_GAP_S = 0.4
+FRACTIONS = (0.6, 0.7, 0.55, 0.65)       # where on the z1 track each click lands: z1 ~ +0.6, +1.2, +0.3, +0.9
+WARMUP = 5
+# Installed before the page's scripts (CDP): viser talks to its websocket from a Worker; timestamps of
+# every message the page posts to it (outgoing) and receives from it (incoming), for the breakdown.
+WORKER_HOOK_JS = """
+(() => {
+  const W = window.Worker;
+  const ws = window.__atpWs = {sent: [], recv: []};
+  function Hooked(...args) {
+    const w = new W(...args);
+    const post = w.postMessage.bind(w);
+    w.postMessage = (...a) => { ws.sent.push(performance.now()); return post(...a); };
+    w.addEventListener('message', () => ws.recv.push(performance.now()));
+    return w;
+  }
+  Hooked.prototype = W.prototype;
+  window.Worker = Hooked;
+})();
+"""
+FRAME_SAMPLES_JS = """
+const done = arguments[arguments.length - 1];
+const t = [];
+function step(now) { t.push(now); if (t.length < 61) requestAnimationFrame(step); else done(t); }
+requestAnimationFrame(step);
+"""
+
+
+def _bin(name: str) -> str:
+    exe = Path(sys.executable).with_name(name)
+    return str(exe) if exe.exists() else name
+
+
+def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: float = 20.0) -> dict:
+    """Click the slider's track at fraction of its width; wait until the next plan is drawn; its
+    timings (ms)."""
+    n_inputs = len(page.probe()["inputs"])
+    page.click_slider(SLIDER, fraction)
+
+    def drawn():
+        probe = page.probe()
+        recs = [r for r in probe["shown"] if r["seq"] > last_seq and r["tFrame"] is not None]
+        return (probe, recs[-1]) if recs and len(probe["inputs"]) > n_inputs else None
+
+    probe, rec = page.wait_for(drawn, timeout_s, "the plan of a slider change")
+    if rec["state"] != "ok":
+        raise RuntimeError(f"the page showed an error for a slider change: {page.status()}")
+    t_in = probe["inputs"][n_inputs]
+    ws = page.d.execute_script("return window.__atpWs || null;")
+    out = {"seq": rec["seq"], "shown_ms": rec["tShown"] - t_in, "drawn_ms": rec["tFrame"] - t_in,
+           "round_trip_ms": rec["roundTripMs"]}
+    if ws:
+        sent = [t for t in ws["sent"] if t >= t_in]
+        recv = [t for t in ws["recv"] if sent and sent[0] <= t <= rec["tShown"]]
+        if sent and recv:
+            out.update(input_to_sent_ms=sent[0] - t_in, sent_to_received_ms=recv[0] - sent[0],
+                       received_to_shown_ms=rec["tShown"] - recv[-1])
+    return out
+
+
+def run(changes: int) -> dict:
+    svc_port, http = free_port(), free_port()
+    with service_process(svc_port, ROOT / "model_store"):
+        argv = up_argv(http, connect=[endpoint(svc_port)], exe=_bin("atp-ui"))
+        with Process(argv, READY_TEXT, "atp-ui"), chromium() as driver:
+            driver.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": WORKER_HOOK_JS})
+            page = PageDriver(driver, f"http://127.0.0.1:{http}/")
+            page.open()
+            page.install_probe()
+            frames = np.diff(driver.execute_async_script(FRAME_SAMPLES_JS))
+            seq = int(page.status()["seq"])
+            rows = []
+            for i in range(WARMUP + changes):
+                r = one_change(page, FRACTIONS[i % len(FRACTIONS)], seq)
+                seq = r["seq"]
+                if i >= WARMUP:
+                    rows.append(r)
+                time.sleep(PRESS_GAP_S)
+            z_last = page.status()["z"]
+            errors = page.console_errors()
+        # the same requests from this process, straight through zenoh (the cross-check)
+        settings = ZenohSettings(mode="peer", connect=(endpoint(svc_port),), multicast_scouting=False)
+        direct = []
+        with Client(settings=settings) as client:
+            client.wait_for_service(10)
+            for i in range(WARMUP + changes):
+                z = [0.0, 0.05 * (i % 10), 0.0, 0.0, 0.0]
+                t0 = time.perf_counter()
+                client.plan([0.0, -0.7, 0.2], c=0, z=z)
+                if i >= WARMUP:
+                    direct.append((time.perf_counter() - t0) * 1e3)
+    drawn = np.array([r["drawn_ms"] for r in rows])
+    shown = np.array([r["shown_ms"] for r in rows])
+    rt = np.array([r["round_trip_ms"] for r in rows])
+    frame_ms = float(np.median(frames))
+    target = 2.0 * float(np.median(rt)) + frame_ms
+    p50 = float(np.median(drawn))
+    return {
+        "benchmark": "ui: slider change to the new plan drawn in the browser vs the plan's zenoh round trip",
+        "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
+        "changes": changes,
+        "drawn_ms": {"p50": p50, "p90": float(np.percentile(drawn, 90)), "min": float(drawn.min()),
+                     "max": float(drawn.max())},
+        "shown_ms": {"p50": float(np.median(shown)), "p90": float(np.percentile(shown, 90))},
+        "round_trip_ms_page_client": {"p50": float(np.median(rt)), "p90": float(np.percentile(rt, 90))},
+        "round_trip_ms_bench_client": {"p50": float(np.median(direct)), "p90": float(np.percentile(direct, 90))},
+        "breakdown_p50_ms": {k: float(np.median([r[k] for r in rows if k in r])) for k in
+                             ("input_to_sent_ms", "sent_to_received_ms", "received_to_shown_ms")
+                             if any(k in r for r in rows)},
+        "render_ms_p50": float(np.median(drawn - shown)),
+        "frame_ms": {"median": frame_ms, "min": float(frames.min()), "max": float(frames.max())},
+        "target_ms": target,
+        "target": "drawn p50 <= 2 x round-trip p50 (the page's client) + one frame (median rAF interval)",
+        "met": p50 <= target,
+        "drawn_over_round_trip": p50 / float(np.median(rt)),
+        "browser": "Debian chromium, headless, software WebGL (SwiftShader), 1400x900",
+        "console_errors": len(errors),
+        "load_average_1min": __import__("os").getloadavg()[0],
+        "last_z_shown": z_last,
+        "how_drawn_is_detected": "page clock: pointerdown (capture) -> first requestAnimationFrame after a "
+                                 "MutationObserver sees #atp-status carry the plan's number; the page "
+                                 "server sends that status after the plan's scene updates",
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--changes", type=int, default=50)
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args(argv)
+    emit(run(args.changes), args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""The page object in this process against a real service (no browser): a burst of slider changes ends on
+the last one (latest wins), the goal handle and the number fields follow each other, and a robot with
+meshes is fetched from the service and drawn."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from atp.pipeline import build_model
+from atp.store import write_model
+from atp_client import Client
+from atp_client.zconfig import ZenohSettings, free_loopback_port
+from test_service_support import running_service
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory, iiwa):
+    root = tmp_path_factory.mktemp("store")
+    shutil.copytree(ROOT / "model_store" / "lwr4-grasp", root / "lwr4-grasp")
+    shutil.copytree(ROOT / "model_store" / "demos", root / "demos")
+    write_model(root, "iiwa-untrained", build_model(iiwa, 50, np.array([[0, -0.7, 0.2], [0.1, -0.6, 0.3]]), seed=0),
+                iiwa, {})
+    return root
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory, store):
+    import viser
+    from atp_ui.config import UiConfig
+    from atp_ui.page import TuningPage
+
+    with running_service(tmp_path_factory.mktemp("svc"), store=store, instance_id="page") as svc:
+        settings = ZenohSettings(mode="peer", connect=(svc.endpoint,), multicast_scouting=False)
+        with Client(settings=settings, attempts=1) as client:
+            server = viser.ViserServer(host="127.0.0.1", port=free_loopback_port(), verbose=False)
+            p = TuningPage(server, client, UiConfig())
+            try:
+                wait(lambda: p.plan is not None, 30.0)
+                yield p
+            finally:
+                p.close()
+                server.stop()
+
+
+def wait(pred, timeout_s: float):
+    end = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > end:
+            raise TimeoutError("condition not met")
+        time.sleep(0.01)
+
+
+def test_models_and_versions_are_offered(page):
+    assert set(page.model_dd.options) == {"lwr4-grasp/v1", "iiwa-untrained/v1"}
+    assert page.model_dd.value == "lwr4-grasp/v1"
+
+
+def test_a_burst_of_changes_ends_on_the_last_and_never_goes_back(page):
+    seen = []
+    orig = page.status.content
+
+    values = [round(0.1 * i, 2) for i in range(1, 21)]
+    for v in values:                               # as fast as a drag can go: each assignment plans
+        page._z_sliders[1].value = v
+        seen.append(page.plan_seq)
+    wait(lambda: page.plan is not None and page.plan.z[1] == pytest.approx(values[-1]), 20.0)
+    assert page.plan_seq == page._plans.last_submitted     # the last request is the one shown
+    assert seen == sorted(seen)                             # what was shown only ever moved forward
+    assert page._plans.dropped > 0                          # some were overtaken before they ran
+    assert page.status.content != orig
+
+
+def test_goal_handle_and_fields_follow_each_other(page):
+    page.goal_handle.position = (0.05, -0.65, 0.25)
+    page._on_goal_drag()                                    # what a drag in the browser calls
+    assert [f.value for f in page.goal_fields] == pytest.approx([0.05, -0.65, 0.25])
+    wait(lambda: np.allclose(page.plan.goal, [0.05, -0.65, 0.25]), 20.0)
+    page.goal_fields[2].value = 0.3                         # a typed number moves the handle
+    assert np.allclose(page.goal_handle.position, (0.05, -0.65, 0.3))
+    wait(lambda: np.allclose(page.plan.goal, [0.05, -0.65, 0.3]), 20.0)
+
+
+def test_a_robot_with_meshes_comes_from_the_service(page, iiwa):
+    page.model_dd.value = "iiwa-untrained/v1"
+    wait(lambda: page.view.name == "iiwa-untrained", 30.0)
+    robot = page.view.robot
+    assert robot.name == "iiwa" and len(robot.urdf.scene.geometry) >= 7     # link meshes loaded
+    assert any(Path(robot.folder.name, "meshes").glob("*.obj"))
+    q = np.asarray(page.view.detail["manifest"]["home"])
+    np.testing.assert_allclose(robot.hand_path(q[None]), iiwa.fk(q[None]), atol=1e-6)
+    assert "demonstrations not drawn" in page.model_info.content
+    page.model_dd.value = "lwr4-grasp/v1"
+    wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)
