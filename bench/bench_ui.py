@@ -21,7 +21,8 @@ slider applies a pointer move in an animation frame), sent -> received (viser's 
 plan query through zenoh, the scene updates, back), received -> shown (waiting for a frame to apply it).
 The round trip is the page server's own Client.plan() time for the same plans (shown on the page,
 read from its data-round-trip-ms), and, as a cross-check, this process's Client.plan() for the same
-requests. Frame time: the median rAF interval of the page, measured in the run.
+requests with the same idle gaps between them (on a loaded machine a query after a pause costs more than
+back to back). Frame time: the median rAF interval of the page, measured in the run.
 viser's client sends a control's changes at most every 50 ms and keeps rendering for 250 ms after each
 scene change; clicks here are 400 ms apart, so each starts from an idle page and is sent at once.
 
@@ -142,6 +143,7 @@ def run(changes: int) -> dict:
                 client.plan([0.0, -0.7, 0.2], c=0, z=z)
                 if i >= WARMUP:
                     direct.append((time.perf_counter() - t0) * 1e3)
+                time.sleep(PRESS_GAP_S)          # the same idle gaps as the page's changes
     drawn = np.array([r["drawn_ms"] for r in rows])
     shown = np.array([r["shown_ms"] for r in rows])
     rt = np.array([r["round_trip_ms"] for r in rows])

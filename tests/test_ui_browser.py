@@ -25,6 +25,7 @@ from test_service_support import zenoh_config
 ROOT = Path(__file__).resolve().parents[1]
 SHOTS = ROOT / "test_output" / "ui"
 Z_STEP = 0.05           # atp_ui.config.Z_SLIDER_STEP
+SHOT_WINDOW = (1500, 1250)      # tall enough for the whole control panel in the screenshots
 
 
 def _bin(name: str) -> str:
@@ -53,7 +54,7 @@ def ui(ports, service):
 
 @pytest.fixture(scope="module")
 def page(ui, ports):
-    with chromium() as driver:
+    with chromium(window=SHOT_WINDOW) as driver:
         p = PageDriver(driver, f"http://127.0.0.1:{ports['http']}/")
         p.open()
         yield p
@@ -138,6 +139,16 @@ def test_an_unreachable_goal_shows_the_error_and_the_page_recovers(page):
     assert page.console_errors() == []
 
 
+def test_a_sweep_is_one_stream_query_of_seven_plans(page, health):
+    served = health()["plans_served"]
+    seq = int(page.status()["seq"])
+    page.choose("sweep channel", "z1 ★".split()[0])
+    page.wait_status(lambda s: int(s["seq"]) > seq and s["state"] == "ok", 20.0, "the plan with the sweep")
+    page.wait_for(lambda: health()["plans_served"] >= served + 8, 20.0, "the plan and the 7 swept plans served")
+    assert page.control("sweep channel").get_attribute("value") == "z1"
+    assert page.console_errors() == []
+
+
 def test_execute_on_the_simulator(page, ports):
     btn = page.button(EXECUTE_LABEL)
     assert btn.get_attribute("disabled") is not None
@@ -154,6 +165,7 @@ def test_execute_on_the_simulator(page, ports):
         final = float(html.split('data-final-goal-error-m="')[1].split('"')[0])
         assert final < 0.005                                  # the arm ended within 5 mm of the goal
         page.dismiss_notifications()
+        page.scroll_panel_to_top()
         page.screenshot(SHOTS / "executed.png")
     page.wait_for(lambda: page.dataset(SIM_STATUS_ID).get("alive") == "false", 30.0, "the simulator gone")
     assert page.button(EXECUTE_LABEL).get_attribute("disabled") is not None

@@ -168,6 +168,18 @@ class PageDriver:
         width = track.rect["width"]
         ActionChains(self.d).move_to_element_with_offset(track, int((fraction - 0.5) * width), 0).click().perform()
 
+    def choose(self, label: str, option: str) -> None:
+        """Open a dropdown and click one of its options (Mantine renders them with role=option)."""
+        from selenium.webdriver.common.by import By
+
+        self.control(label).click()
+        opt = self.wait_for(lambda: [o for o in self.d.find_elements(By.CSS_SELECTOR, "[role=option]")
+                                     if o.text.strip() == option and o.is_displayed()], 10.0, f"option {option!r}")
+        opt[0].click()
+
+    def scroll_panel_to_top(self) -> None:
+        self.d.execute_script("document.querySelectorAll('*').forEach(e => { if (e.scrollTop > 0) e.scrollTop = 0; });")
+
     def type_number(self, label: str, value: float | str) -> None:
         """Replace a number field's text, as typed."""
         from selenium.webdriver.common.keys import Keys

@@ -37,8 +37,8 @@ SIM_STATUS_ID = "atp-sim-status"
 MODEL_INFO_ID = "atp-model-info"
 EXECUTE_LABEL = "Execute on simulator"
 MODEL_RETRY_S = 1.0
-CAMERA_POSITION_M = (1.5, 0.55, 1.05)       # looking at the arm and the paper's workspace from the side
-CAMERA_LOOK_AT_M = (0.0, -0.4, 0.25)
+CAMERA_POSITION_M = (1.05, 0.25, 0.8)       # looking at the arm and the paper's workspace from the side
+CAMERA_LOOK_AT_M = (0.0, -0.35, 0.3)
 
 
 @dataclass(frozen=True)
