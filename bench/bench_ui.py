@@ -28,7 +28,7 @@ scene change; clicks here are 400 ms apart, so each starts from an idle page and
 
 Target: drawn p50 <= 2 x round-trip p50 + one frame.
 
-    python -m bench.bench_ui [--changes 50] [--out bench/results/ui.json]
+    python -m bench.bench_ui [--changes 50] [--window 1400x900] [--out bench/results/ui.json]
 """
 
 from __future__ import annotations
@@ -112,11 +112,11 @@ def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: floa
     return out
 
 
-def run(changes: int) -> dict:
+def run(changes: int, window=(1400, 900)) -> dict:
     svc_port, http = free_port(), free_port()
     with service_process(svc_port, ROOT / "model_store"):
         argv = up_argv(http, connect=[endpoint(svc_port)], exe=_bin("atp-ui"))
-        with Process(argv, READY_TEXT, "atp-ui"), chromium() as driver:
+        with Process(argv, READY_TEXT, "atp-ui"), chromium(window=window) as driver:
             driver.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": WORKER_HOOK_JS})
             page = PageDriver(driver, f"http://127.0.0.1:{http}/")
             page.open()
@@ -168,7 +168,7 @@ def run(changes: int) -> dict:
         "target": "drawn p50 <= 2 x round-trip p50 (the page's client) + one frame (median rAF interval)",
         "met": p50 <= target,
         "drawn_over_round_trip": p50 / float(np.median(rt)),
-        "browser": "Debian chromium, headless, software WebGL (SwiftShader), 1400x900",
+        "browser": f"Debian chromium, headless, software WebGL (SwiftShader), window {window[0]}x{window[1]}",
         "console_errors": len(errors),
         "load_average_1min": __import__("os").getloadavg()[0],
         "last_z_shown": z_last,
@@ -181,9 +181,11 @@ def run(changes: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--changes", type=int, default=50)
+    ap.add_argument("--window", default="1400x900", help="browser window WIDTHxHEIGHT (default 1400x900)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    emit(run(args.changes), args.out)
+    w, h = (int(v) for v in args.window.lower().split("x"))
+    emit(run(args.changes, (w, h)), args.out)
     return 0
 
 

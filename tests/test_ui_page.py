@@ -15,7 +15,7 @@ from atp.pipeline import build_model
 from atp.store import write_model
 from atp_client import Client
 from atp_client.zconfig import ZenohSettings, free_loopback_port
-from test_service_support import running_service
+from test_service_support import copy_model_version, running_service
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -98,3 +98,28 @@ def test_a_robot_with_meshes_comes_from_the_service(page, iiwa):
     assert "demonstrations not drawn" in page.model_info.content
     page.model_dd.value = "lwr4-grasp/v1"
     wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)
+
+
+def test_a_version_the_service_loads_later_appears_in_the_selector(page, store):
+    shown = page.model_dd.value
+    copy_model_version(store, 2)                     # the service rescans its store every second
+    wait(lambda: "lwr4-grasp/v2" in page.model_dd.options, 20.0)
+    assert page.model_dd.value == shown              # what the user looks at stays
+
+
+def test_without_a_service_the_page_says_so_and_keeps_trying():
+    import viser
+    from atp_ui.config import UiConfig
+    from atp_ui.page import TuningPage
+
+    nowhere = f"tcp/127.0.0.1:{free_loopback_port()}"
+    settings = ZenohSettings(mode="peer", connect=(nowhere,), multicast_scouting=False)
+    with Client(settings=settings, attempts=1, timeout_s=0.5) as client:
+        server = viser.ViserServer(host="127.0.0.1", port=free_loopback_port(), verbose=False)
+        p = TuningPage(server, client, UiConfig(plan_timeout_s=0.5))
+        try:
+            wait(lambda: "waiting for the planning service" in p.status.content, 20.0)
+            assert 'data-state="waiting"' in p.status.content and p.view is None
+        finally:
+            p.close()
+            server.stop()

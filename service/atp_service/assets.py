@@ -9,7 +9,6 @@ version folder when the URDF was copied into it, else the folder of the built-in
 
 from __future__ import annotations
 
-import hashlib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -18,7 +17,7 @@ import numpy as np
 
 from atp.demos import load_many
 from atp.errors import AtpError, InvalidArgumentError
-from atp.store import LoadedModel
+from atp.store import LoadedModel, sha256_file
 
 MAX_ROBOT_FILE_BYTES = 64 * 1024 * 1024      # a mesh larger than this is listed as missing, never sent
 URI_PREFIXES = ("file://", "package://")
@@ -114,21 +113,13 @@ def robot_folder(loaded: LoadedModel) -> RobotFolder:
     return RobotFolder(root=root, urdf=urdf_rel, files=files, mesh_files=mesh_files, missing=tuple(missing))
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def robot_files_doc(loaded: LoadedModel, folder: RobotFolder) -> dict:
     """The `robot` object of the model reply (wire.RobotFiles)."""
     urdf_text = Path(loaded.robot.urdf_path).read_text()
     return {
         "name": loaded.robot.name, "ee_link": loaded.robot.ee_link, "base_link": urdf_base_link(urdf_text),
         "joint_names": list(loaded.robot.joint_names), "urdf": folder.urdf,
-        "files": [{"path": rel, "bytes": p.stat().st_size, "sha256": _sha256(p)} for rel, p in folder.files.items()],
+        "files": [{"path": rel, "bytes": p.stat().st_size, "sha256": sha256_file(p)} for rel, p in folder.files.items()],
         "mesh_files": folder.mesh_files, "missing": list(folder.missing),
     }
 
@@ -155,7 +146,7 @@ def demonstration_paths(loaded: LoadedModel, store: Path) -> tuple[list[Path] | 
         p = Path(name)
         cands = [p] if p.is_absolute() else [Path(loaded.path) / p, Path(store) / p, Path(store).parent / p, p]
         want = digests[i] if i < len(digests) else None
-        hit = next((c for c in cands if c.is_file() and (want is None or _sha256(c) == want)), None)
+        hit = next((c for c in cands if c.is_file() and (want is None or sha256_file(c) == want)), None)
         if hit is None:
             return None, f"demonstration file {name!r} not found (or its sha256 differs) near the model store"
         found.append(hit)

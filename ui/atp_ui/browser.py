@@ -165,6 +165,7 @@ class PageDriver:
         from selenium.webdriver.common.by import By
 
         track = self.control(label).find_element(By.CSS_SELECTOR, ".mantine-Slider-trackContainer")
+        self.d.execute_script("arguments[0].scrollIntoView({block: 'center'});", track)
         width = track.rect["width"]
         ActionChains(self.d).move_to_element_with_offset(track, int((fraction - 0.5) * width), 0).click().perform()
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import viser
+import zenoh
 from viser.extras import ViserUrdf
 
 from atp_client import Client, sim
@@ -36,7 +37,8 @@ STATUS_ID = "atp-status"
 SIM_STATUS_ID = "atp-sim-status"
 MODEL_INFO_ID = "atp-model-info"
 EXECUTE_LABEL = "Execute on simulator"
-MODEL_RETRY_S = 1.0
+MODEL_RETRY_S = 1.0             # until the first model list arrives
+MODELS_REFRESH_S = 5.0          # then: new versions the service loaded appear in the model selector
 CAMERA_POSITION_M = (1.05, 0.25, 0.8)       # looking at the arm and the paper's workspace from the side
 CAMERA_LOOK_AT_M = (0.0, -0.35, 0.3)
 
@@ -127,7 +129,6 @@ class TuningPage:
         self._sims: set[str] = set()
         self._executing = False
         self._sim_result: tuple[str, str] | None = None      # (state, html) of the last execution
-        self._models_reply: dict | None = None
         self.obstacles: list[dict] = []         # the obstacles of the request's scene (hook: none yet)
         self._plans = LatestWins(self._run_plan, self._show_plan, name="atp-ui-plan")
         self._sweeps = LatestWins(self._run_sweep, self._show_sweep, name="atp-ui-sweep")
@@ -178,33 +179,39 @@ class TuningPage:
                                          thickness=C.PATH_THICKNESS_M, visible=False)
 
     def _connect_loop(self) -> None:
-        """List the service's models (retrying until one answers), then show the default one."""
+        """List the service's models (retrying until one answers) and show the default one; then keep
+        the model list current (the service loads new versions while it runs)."""
         while not self._closed.is_set():
             try:
                 reply = self.client.models(timeout_s=self.cfg.plan_timeout_s)
                 if reply.get("models"):
                     self._set_models(reply)
-                    return
-                self._set_status(0, "waiting", "the service has no model loaded yet")
+                elif self.view is None:
+                    self._set_status(0, "waiting", "the service has no model loaded yet")
             except AtpClientError as e:
-                self._set_status(0, "waiting", f"waiting for the planning service: {e}")
-            self._closed.wait(MODEL_RETRY_S)
+                if self.view is None:
+                    self._set_status(0, "waiting", f"waiting for the planning service: {e}")
+            self._closed.wait(MODEL_RETRY_S if self.view is None else MODELS_REFRESH_S)
 
     def _set_models(self, reply: dict) -> None:
-        self._models_reply = reply
         options, default = [], None
         for m in reply["models"]:
             for v in sorted(m["versions"], reverse=True):
                 options.append(f"{m['name']}/v{v}")
             if m.get("default"):
                 default = f"{m['name']}/v{max(m['versions'])}"
+        first = self.view is None
+        if not first and tuple(options) == tuple(self.model_dd.options):
+            return
         self._quiet.on = True
         try:
+            current = self.model_dd.value
             self.model_dd.options = options
-            self.model_dd.value = default or options[0]
+            self.model_dd.value = (default or options[0]) if first or current not in options else current
         finally:
             self._quiet.on = False
-        self.select_model(self.model_dd.value)
+        if first or self.model_dd.value != current:
+            self.select_model(self.model_dd.value)
 
     # --- model -------------------------------------------------------------------------------------
     def _on_model_choice(self) -> None:
@@ -495,7 +502,7 @@ class TuningPage:
     def _on_sim_alive(self, sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         with self._lock:
-            if str(sample.kind).endswith("PUT"):
+            if sample.kind == zenoh.SampleKind.PUT:
                 self._sims.add(name)
             else:
                 self._sims.discard(name)
