@@ -137,7 +137,8 @@ class TuningPage:
             f"{client.prefix}/alive/sim/*", self._on_sim_alive, history=True)
         self._player = threading.Thread(target=self._play_loop, name="atp-ui-play", daemon=True)
         self._player.start()
-        threading.Thread(target=self._connect_loop, name="atp-ui-connect", daemon=True).start()
+        self._connector = threading.Thread(target=self._connect_loop, name="atp-ui-connect", daemon=True)
+        self._connector.start()
 
     # --- set-up ------------------------------------------------------------------------------------
     def _build_static(self) -> None:
@@ -568,7 +569,10 @@ class TuningPage:
 
     # --- lifecycle ---------------------------------------------------------------------------------
     def close(self) -> None:
+        """Stop the page's threads; call before closing the client's session."""
         self._closed.set()
+        self._connector.join(self.cfg.plan_timeout_s + 1.0)
+        self._player.join(1.0)
         self._plans.close()
         self._sweeps.close()
         self._sim_sub.undeclare()
