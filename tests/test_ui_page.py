@@ -87,6 +87,27 @@ def test_goal_handle_and_fields_follow_each_other(page):
     wait(lambda: np.allclose(page.plan.goal, [0.05, -0.65, 0.3]), 20.0)
 
 
+def test_from_demo_sets_its_code_and_plans_it(page):
+    page.demo_dd.value = page.demo_dd.options[2]              # "1: bottle_down_30deg"
+    demo = page.view.demos[1]
+    wait(lambda: page.plan is not None and page.plan.c == demo["c"]
+         and np.allclose(page.plan.z, demo["z"], atol=0.03), 20.0)   # z on the sliders' 0.05 grid
+    assert page.c_dd.value.startswith(f"{demo['c']}: ")
+
+
+def test_play_moves_the_arm_through_the_plan(page):
+    page.phase.value = 0.0
+    page.play.value = True
+    try:
+        wait(lambda: 0.2 < page.phase.value < 1.0, 10.0)
+    finally:
+        page.play.value = False
+    seen = page.phase.value
+    time.sleep(0.3)
+    assert page.phase.value == seen                           # stopped
+    page.phase.value = 1.0
+
+
 def test_a_robot_with_meshes_comes_from_the_service(page, iiwa):
     page.model_dd.value = "iiwa-untrained/v1"
     wait(lambda: page.view.name == "iiwa-untrained", 30.0)

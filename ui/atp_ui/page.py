@@ -143,6 +143,8 @@ class TuningPage:
     # --- set-up ------------------------------------------------------------------------------------
     def _build_static(self) -> None:
         s, g = self.server.scene, self.server.gui
+        # No share button: it opens a public tunnel through viser's servers; the page stays where --host puts it.
+        g.configure_theme(control_width="large", show_share_button=False)
         s.set_up_direction("+z")
         # Shadows render the scene again per light cascade every frame: on a machine without a GPU
         # (software WebGL) that was most of a frame's time. The hand paths carry the depth cues instead.
