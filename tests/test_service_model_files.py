@@ -192,3 +192,33 @@ def test_the_python_client(service):
                                                        if f["path"] == "model.urdf")
         with pytest.raises(InvalidArgument, match="is not one of this model's robot files"):
             c.model_file("../secret", model="iiwa-untrained")
+
+
+def test_the_page_loads_what_the_service_lists_for_urdfs_from_the_wild(tmp_path):
+    """The files the service would send (URDF and meshes at their listed paths) load on the page's side
+    with their meshes: the iiwa (relative mesh paths) and the Panda (package:// paths, fingers off the
+    chain to its hand)."""
+    import tempfile
+    from atp_ui.robot import PageRobot
+
+    for name, urdf_name, tip, joints in (
+            ("kuka_iiwa", "model.urdf", "lbr_iiwa_link_7", [f"lbr_iiwa_joint_{i}" for i in range(1, 8)]),
+            ("franka_panda", "panda.urdf", "panda_hand", [f"panda_joint{i}" for i in range(1, 8)])):
+        version = tmp_path / name / "v1"
+        shutil.copytree(_pybullet_data() / name, version / "robot")
+        folder = assets.robot_folder(_Loaded(version, _Robot(version / "robot" / urdf_name)))
+        assert folder.missing == ()
+        page_side = tempfile.TemporaryDirectory()
+        for rel in folder.files:                                   # what fetch_robot_files writes
+            dst = Path(page_side.name, rel)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(assets.robot_file_bytes(folder, rel))
+        robot = {"name": name, "urdf": folder.urdf, "mesh_files": folder.mesh_files, "ee_link": tip,
+                 "joint_names": joints}
+        pr = PageRobot.from_folder(robot, page_side)
+        try:
+            assert len(pr.urdf.scene.geometry) >= 7, name           # the link meshes were found and loaded
+            assert pr.cfg(np.zeros(7)).shape == (len(pr.actuated),)   # fingers held at 0
+            assert pr.hand_path(np.zeros((2, 7))).shape == (2, 3)
+        finally:
+            pr.close()

@@ -56,7 +56,11 @@ class ChainFK:
         for j in chain:
             kind = "revolute" if j.type in REVOLUTE else "prismatic" if j.type in PRISMATIC else "fixed"
             axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
-            axis = axis / np.linalg.norm(axis)
+            if kind != "fixed":
+                norm = float(np.linalg.norm(axis))
+                if norm == 0.0:
+                    raise ValueError(f"joint {j.name!r}: a {j.type} joint with a zero axis")
+                axis = axis / norm
             origin = np.asarray(j.origin if j.origin is not None else np.eye(4), dtype=np.float64)
             steps.append(ChainStep(origin=origin, axis=axis, kind=kind,
                                    index=index.get(j.name) if kind != "fixed" else None))

@@ -46,6 +46,19 @@ def fetch_robot_files(client: Client, detail: dict, folder: Path) -> Path:
     return _safe_local(folder, robot["urdf"])
 
 
+def load_urdf(root: Path, urdf_rel: str, mesh_files: dict[str, str]) -> yourdfpy.URDF:
+    """The URDF at root/urdf_rel with its visual meshes; mesh_files maps each mesh filename written in
+    the URDF to its listed path under root (the service resolved package:// and relative names)."""
+    mesh_map = {k: str(_safe_local(root, v)) for k, v in mesh_files.items()}
+
+    def resolve(fname: str) -> str:
+        return mesh_map.get(fname, fname)
+
+    return yourdfpy.URDF.load(str(_safe_local(root, urdf_rel)), build_scene_graph=True, load_meshes=True,
+                              build_collision_scene_graph=False, load_collision_meshes=False,
+                              filename_handler=resolve)
+
+
 @dataclass
 class PageRobot:
     """urdf: the yourdfpy model (meshes loaded) ViserUrdf draws; fk: the hand path of plans;
@@ -60,19 +73,20 @@ class PageRobot:
 
     @classmethod
     def load(cls, client: Client, detail: dict) -> "PageRobot":
-        robot = detail["robot"]
+        """Fetch the version's robot files from the service and load them."""
         folder = tempfile.TemporaryDirectory(prefix="atp-ui-robot-")
+        try:
+            fetch_robot_files(client, detail, Path(folder.name))
+            return cls.from_folder(detail["robot"], folder)
+        except BaseException:
+            folder.cleanup()
+            raise
+
+    @classmethod
+    def from_folder(cls, robot: dict, folder: tempfile.TemporaryDirectory) -> "PageRobot":
+        """robot: the model reply's `robot` object; folder holds its files at their listed paths."""
         root = Path(folder.name)
-        urdf_path = fetch_robot_files(client, detail, root)
-        mesh_map = {k: str(_safe_local(root, v)) for k, v in robot["mesh_files"].items()}
-
-        def resolve(fname: str) -> str:
-            # The service says which listed file each mesh filename of the URDF is.
-            return mesh_map.get(fname, fname)
-
-        urdf = yourdfpy.URDF.load(str(urdf_path), build_scene_graph=True, load_meshes=True,
-                                  build_collision_scene_graph=False, load_collision_meshes=False,
-                                  filename_handler=resolve)
+        urdf = load_urdf(root, robot["urdf"], robot["mesh_files"])
         names = tuple(robot["joint_names"])
         fk = ChainFK.from_urdf(urdf, robot["ee_link"], names)
         return cls(name=robot["name"], urdf=urdf, fk=fk, joint_names=names,
