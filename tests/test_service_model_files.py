@@ -8,7 +8,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgpack
@@ -45,6 +45,7 @@ class _Loaded:
 
     path: Path
     robot: _Robot
+    manifest: dict = field(default_factory=dict)
 
 
 def test_a_urdf_copied_into_the_version_folder_serves_its_meshes_and_nothing_else(tmp_path):

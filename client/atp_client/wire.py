@@ -284,6 +284,8 @@ class ModelDetailReply(BaseModel):
     instance: str
     model: ModelRef
     manifest: dict
+    home: list[float]             # (D,) rad: where this version's plans start
+    goal_region: dict             # as in the models reply: box_m, margin_m, source, points_m
     robot: RobotFiles
     demonstrations: list[Demonstration] | None
     demonstrations_note: str | None = None

@@ -110,7 +110,38 @@ def robot_folder(loaded: LoadedModel) -> RobotFolder:
         rel = found.relative_to(root.resolve()).as_posix()
         files[rel] = found
         mesh_files[filename] = rel
+        for extra in _material_files(found):
+            if _inside(extra, root) and extra.stat().st_size <= MAX_ROBOT_FILE_BYTES:
+                files.setdefault(extra.resolve().relative_to(root.resolve()).as_posix(), extra.resolve())
+    # A model that carries its robot lists every file it copied (materials included), sha256-checked on load.
+    for rel in ((loaded.manifest.get("robot_files") or {}).get("files") or {}):
+        p = Path(loaded.path) / rel
+        if p.is_file() and _inside(p, root) and p.stat().st_size <= MAX_ROBOT_FILE_BYTES:
+            files.setdefault(p.resolve().relative_to(root.resolve()).as_posix(), p.resolve())
     return RobotFolder(root=root, urdf=urdf_rel, files=files, mesh_files=mesh_files, missing=tuple(missing))
+
+
+def _material_files(mesh: Path) -> list[Path]:
+    """The files an .obj mesh pulls in beside itself: its `mtllib` material files and their texture maps
+    (`map_Kd` ...), so the page draws the mesh in its colours."""
+    if mesh.suffix.lower() != ".obj":
+        return []
+    out = []
+    try:
+        libs = [line.split(None, 1)[1].strip() for line in mesh.read_text(errors="replace").splitlines()
+                if line.startswith("mtllib ") and len(line.split(None, 1)) == 2]
+        for lib in libs:
+            mtl = mesh.parent / lib
+            if not mtl.is_file():
+                continue
+            out.append(mtl)
+            for line in mtl.read_text(errors="replace").splitlines():
+                parts = line.strip().split()
+                if len(parts) >= 2 and parts[0].lower().startswith("map_") and (mtl.parent / parts[-1]).is_file():
+                    out.append(mtl.parent / parts[-1])
+    except OSError:
+        return out
+    return out
 
 
 def robot_files_doc(loaded: LoadedModel, folder: RobotFolder) -> dict:

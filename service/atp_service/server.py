@@ -270,6 +270,7 @@ class PlanningService:
         folder = assets.robot_folder(entry.loaded)
         demos, note = assets.demonstrations_doc(entry.loaded, self.config.store)
         body = {"model": {"name": entry.name, "version": entry.version}, "manifest": entry.loaded.manifest,
+                "home": entry.planner.home.tolist(), "goal_region": entry.planner.region.to_dict(),
                 "robot": assets.robot_files_doc(entry.loaded, folder), "demonstrations": demos,
                 "demonstrations_note": note}
         with self._detail_lock:

@@ -80,8 +80,15 @@ class ModelView:
     demos: list[dict] = field(default_factory=list)
 
 
+def region_of(detail: dict) -> dict:
+    """The version's goal region: the service's (it includes the fallback for old models), else the
+    manifest's, else {} (drawn as the paper's workspace box)."""
+    return detail.get("goal_region") or detail["manifest"].get("goal_region") or {}
+
+
 def region_box(manifest: dict) -> np.ndarray:
-    """The model's goal region box (3, 2) m; the paper's workspace box for manifests without one."""
+    """The goal region box (3, 2) m of a manifest (or a region dict under "goal_region"); the paper's
+    workspace box when there is none."""
     region = manifest.get("goal_region") or {}
     box = region.get("box_m")
     return np.asarray(box if box is not None else C.PAPER_WORKSPACE_BOX_M, dtype=np.float64)
@@ -233,7 +240,8 @@ class TuningPage:
         cfg = manifest["model"]
         view = ModelView(name=name, version=int(v), detail=detail, robot=robot,
                          codes=int(cfg["latent_discrete"]), channels=int(cfg["latent_continuous"]),
-                         region_box=region_box(manifest), demos=detail.get("demonstrations") or [])
+                         region_box=region_box({"goal_region": region_of(detail)}),
+                         demos=detail.get("demonstrations") or [])
         with self._lock:
             old, self.view, self.plan = self.view, view, None
         if old is not None:
@@ -249,13 +257,13 @@ class TuningPage:
                 warnings.simplefilter("ignore", UserWarning)
                 self._urdf.remove()
         self._urdf = ViserUrdf(self.server, view.robot.urdf, root_node_name="/robot")
-        home = view.detail["manifest"].get("home")
+        home = view.detail.get("home") or view.detail["manifest"].get("home")
         if home is not None:
             self._urdf.update_cfg(view.robot.cfg(home))
         box = view.region_box
         s.add_box("/region", color=C.COLOR_REGION, dimensions=tuple(box[:, 1] - box[:, 0]), wireframe=True,
                   position=tuple(box.mean(axis=1)), cast_shadow=False, receive_shadow=False)
-        points = (view.detail["manifest"].get("goal_region") or {}).get("points_m")
+        points = region_of(view.detail).get("points_m")
         if points:
             s.add_point_cloud("/region/points", np.asarray(points, np.float32) - box.mean(axis=1).astype(np.float32),
                               C.COLOR_REGION, point_size=0.004, point_shape="circle")
@@ -276,8 +284,9 @@ class TuningPage:
         notes = [f"robot <b>{html.escape(view.robot.name)}</b>, {view.codes} codes, {view.channels} z channels"]
         notes.append(f"{len(view.demos)} demonstrations drawn" if view.demos else
                      f"demonstrations not drawn: {html.escape(view.detail.get('demonstrations_note') or '')}")
-        if "goal_region" not in view.detail["manifest"]:
-            notes.append("goal region: the paper's workspace box (the manifest has none)")
+        region = region_of(view.detail)
+        notes.append(f"goal region: {html.escape(str(region.get('source') or 'the paper workspace box'))}"
+                     if "goal_region" not in view.detail["manifest"] else "goal region: the model's own")
         self.model_info.content = (f'<div id="{MODEL_INFO_ID}" style="font-size:0.85em;line-height:1.4">'
                                    + "<br>".join(notes) + "</div>")
         self._update_execute_button()
