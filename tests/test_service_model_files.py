@@ -148,13 +148,17 @@ def test_model_detail_default_model_msgpack(session):
 
 
 def test_robot_files_of_a_meshed_robot(session):
+    """A model written with its robot carries the URDF and meshes in its version folder (robot/)."""
     kind, data, _ = _get(session, "atp/model?model=iiwa-untrained")
     d = json.loads(data)
     files = {f["path"]: f for f in d["robot"]["files"]}
-    assert d["robot"]["urdf"] == "model.urdf" and "meshes/link_3.obj" in files and d["robot"]["missing"] == []
-    kind, raw, enc = _get(session, "atp/model/file?model=iiwa-untrained;path=meshes/link_3.obj")
+    assert d["robot"]["urdf"] == "robot/iiwa.urdf" and d["robot"]["missing"] == []
+    meshes = sorted(p for p in files if p.startswith("robot/meshes/") and p.endswith(".obj"))
+    assert len(meshes) >= 7 and set(d["robot"]["mesh_files"].values()) <= set(files)
+    assert set(d["manifest"]["robot_files"]["files"]) <= set(files)          # every copied file listed
+    kind, raw, enc = _get(session, f"atp/model/file?model=iiwa-untrained;path={meshes[3]}")
     assert kind == "ok" and enc == "application/octet-stream"
-    assert hashlib.sha256(raw).hexdigest() == files["meshes/link_3.obj"]["sha256"]
+    assert hashlib.sha256(raw).hexdigest() == files[meshes[3]]["sha256"]
     assert d["demonstrations"] is None and "names no demonstration files" in d["demonstrations_note"]
 
 
@@ -188,9 +192,9 @@ def test_the_python_client(service):
         c.wait_for_service(10)
         d = c.model_detail("iiwa-untrained")
         assert d["robot"]["name"] == "iiwa"
-        raw = c.model_file("model.urdf", model="iiwa-untrained")
+        raw = c.model_file(d["robot"]["urdf"], model="iiwa-untrained")
         assert hashlib.sha256(raw).hexdigest() == next(f["sha256"] for f in d["robot"]["files"]
-                                                       if f["path"] == "model.urdf")
+                                                       if f["path"] == d["robot"]["urdf"])
         with pytest.raises(InvalidArgument, match="is not one of this model's robot files"):
             c.model_file("../secret", model="iiwa-untrained")
 

@@ -113,7 +113,7 @@ def test_a_robot_with_meshes_comes_from_the_service(page, iiwa):
     wait(lambda: page.view.name == "iiwa-untrained", 30.0)
     robot = page.view.robot
     assert robot.name == "iiwa" and len(robot.urdf.scene.geometry) >= 7     # link meshes loaded
-    assert any(Path(robot.folder.name, "meshes").glob("*.obj"))
+    assert any(Path(robot.folder.name, "robot", "meshes").rglob("*.obj"))     # fetched from the service
     q = np.asarray(page.view.detail["manifest"]["home"])
     np.testing.assert_allclose(robot.hand_path(q[None]), iiwa.fk(q[None]), atol=1e-6)
     assert "demonstrations not drawn" in page.model_info.content
