@@ -136,6 +136,14 @@ def test_planner_plans_streams_and_reads_the_arm(planner):
     assert len(seen) >= 5 and seen[-1].robot == ROBOT           # the state stream reaches a planner
 
 
+def test_planner_reads_what_the_tuning_page_draws(planner):
+    """atp/model and atp/model/file (atp-ui's model detail and robot files) pass the router for a planner."""
+    detail = planner.model_detail()
+    assert detail["instance"] == "cell-svc" and detail["robot"]["files"]
+    urdf = planner.model_file(detail["robot"]["urdf"])
+    assert b"<robot" in urdf
+
+
 def test_planner_cannot_execute_or_reset_and_the_arm_does_not_move(planner, operator):
     sim.reset(operator.session, PREFIX, ROBOT)
     time.sleep(0.2)
