@@ -233,7 +233,7 @@ class TuningPage:
         try:
             detail = self.client.model_detail(name, int(v), timeout_s=self.cfg.plan_timeout_s)
             robot = PageRobot.load(self.client, detail)
-        except (AtpClientError, RuntimeError, ValueError, OSError) as e:
+        except (AtpClientError, RuntimeError, ValueError, OSError, SyntaxError) as e:   # lxml's parse errors are SyntaxErrors
             self._set_status(self.plan_seq, "error", f"cannot load {choice}: {e}", code="model")
             return
         manifest = detail["manifest"]
