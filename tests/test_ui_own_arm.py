@@ -94,15 +94,7 @@ def test_the_page_plans_at_the_demonstrated_goal_and_draws_its_hand_path(page, t
     assert np.linalg.norm(hand[-1] - plan.goal) < plan.goal_error_m + HAND_PATH_TOLERANCE_M
 
 
-def test_execute_from_the_page_on_the_models_simulator(page, trained):
-    # The goal and code tests/test_own_arms.py executes (at the demonstrated goal itself, with c = 0, the
-    # simulator refused this short-trained model's plan: interpolated joint speed 1.2x its limit).
-    _, goal, _ = trained
-    c = int(page.view.detail["manifest"]["demo_codes"][0])
-    page.c_dd.value = page.c_dd.options[c]
-    page.set_goal(np.asarray(goal) + NEAR_GOAL_OFFSET_M)
-    wait(lambda: page.plan is not None and page.plan.c == c
-         and np.allclose(page.plan.goal, np.asarray(goal) + NEAR_GOAL_OFFSET_M, atol=1e-4), 20.0)
+def test_execute_from_the_page_on_the_models_simulator(page):
     wait(lambda: page.view.robot.name in page._sims and not page.execute_btn.disabled, 30.0)
     page._on_execute()                                 # what the button's click calls
     wait(lambda: page._sim_result is not None, 60.0)
