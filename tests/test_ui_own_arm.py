@@ -5,8 +5,6 @@ a plan lands on the goal, and the plan executes on `atp-sim up --model-store` fr
 
 from __future__ import annotations
 
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,23 +12,14 @@ import pytest
 from atp.cli.train import main as atp_train
 from atp.demos import Demonstrations, save_demonstrations
 from atp.kinematics import resolve_robot
-from atp_client import Client
-from atp_client.zconfig import ZenohSettings, free_loopback_port
 from atp_sim.launch import endpoint, free_port, service_process, sim_process
 from atp_sim.tasks import EXAMPLE_ARMS, grasp_demonstrations
+from ui_support import running_page, wait
 
 ARM = "xarm6"
 EPOCHS, SAMPLES = 40, 1000         # as tests/test_own_arms.py: a short training; the projection lands plans on the goal
 HAND_PATH_TOLERANCE_M = 1e-4
 NEAR_GOAL_OFFSET_M = np.array([0.02, -0.015, 0.01])      # as tests/test_own_arms.py       # the page's FK of the model's URDF copy vs the goal the plan reached
-
-
-def wait(pred, timeout_s: float):
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            raise TimeoutError("condition not met")
-        time.sleep(0.02)
 
 
 @pytest.fixture(scope="module")
@@ -51,25 +40,12 @@ def trained(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(trained):
-    import viser
-    from atp_ui.config import UiConfig
-    from atp_ui.page import TuningPage
-
-    store, _, robot = trained
+    store = trained[0]
     svc_port, sim_port = free_port(), free_port()
     with service_process(svc_port, store), \
-            sim_process(sim_port, None, fast=True, extra=["--model-store", str(store), "--model", ARM]):
-        settings = ZenohSettings(mode="peer", connect=(endpoint(svc_port), endpoint(sim_port)),
-                                 multicast_scouting=False)
-        with Client(settings=settings, attempts=1) as client:
-            server = viser.ViserServer(host="127.0.0.1", port=free_loopback_port(), verbose=False)
-            p = TuningPage(server, client, UiConfig())
-            try:
-                wait(lambda: p.plan is not None, 60.0)
-                yield p
-            finally:
-                p.close()
-                server.stop()
+            sim_process(sim_port, None, fast=True, extra=["--model-store", str(store), "--model", ARM]), \
+            running_page(endpoint(svc_port), endpoint(sim_port)) as p:
+        yield p
 
 
 def test_the_models_robot_comes_from_its_own_folder_with_meshes(page, trained):

@@ -13,9 +13,9 @@ import pytest
 
 from atp.pipeline import build_model
 from atp.store import write_model
-from atp_client import Client
-from atp_client.zconfig import ZenohSettings, free_loopback_port
+from atp_client.zconfig import free_loopback_port
 from test_service_support import copy_model_version, running_service
+from ui_support import running_page, wait
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,29 +32,9 @@ def store(tmp_path_factory, iiwa):
 
 @pytest.fixture(scope="module")
 def page(tmp_path_factory, store):
-    import viser
-    from atp_ui.config import UiConfig
-    from atp_ui.page import TuningPage
-
     with running_service(tmp_path_factory.mktemp("svc"), store=store, instance_id="page") as svc:
-        settings = ZenohSettings(mode="peer", connect=(svc.endpoint,), multicast_scouting=False)
-        with Client(settings=settings, attempts=1) as client:
-            server = viser.ViserServer(host="127.0.0.1", port=free_loopback_port(), verbose=False)
-            p = TuningPage(server, client, UiConfig())
-            try:
-                wait(lambda: p.plan is not None, 30.0)
-                yield p
-            finally:
-                p.close()
-                server.stop()
-
-
-def wait(pred, timeout_s: float):
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            raise TimeoutError("condition not met")
-        time.sleep(0.01)
+        with running_page(svc.endpoint) as p:
+            yield p
 
 
 def test_models_and_versions_are_offered(page):
@@ -129,18 +109,7 @@ def test_a_version_the_service_loads_later_appears_in_the_selector(page, store):
 
 
 def test_without_a_service_the_page_says_so_and_keeps_trying():
-    import viser
-    from atp_ui.config import UiConfig
-    from atp_ui.page import TuningPage
-
     nowhere = f"tcp/127.0.0.1:{free_loopback_port()}"
-    settings = ZenohSettings(mode="peer", connect=(nowhere,), multicast_scouting=False)
-    with Client(settings=settings, attempts=1, timeout_s=0.5) as client:
-        server = viser.ViserServer(host="127.0.0.1", port=free_loopback_port(), verbose=False)
-        p = TuningPage(server, client, UiConfig(plan_timeout_s=0.5))
-        try:
-            wait(lambda: "waiting for the planning service" in p.status.content, 20.0)
-            assert 'data-state="waiting"' in p.status.content and p.view is None
-        finally:
-            p.close()
-            server.stop()
+    with running_page(nowhere, first_plan_timeout_s=None, timeout_s=0.5, plan_timeout_s=0.5) as p:
+        wait(lambda: "waiting for the planning service" in p.status.content, 20.0)
+        assert 'data-state="waiting"' in p.status.content and p.view is None
