@@ -65,6 +65,14 @@ class CompiledChain:
         Rotating about a joint's own axis moves neither its origin nor its axis, so both are read
         off the accumulated transform after that joint.
         """
+        acc = self.joint_transforms(q)
+        origins = acc[..., :3, 3]
+        world_axes = np.einsum("bdij,dj->bdi", acc[..., :3, :3], self.axes)
+        return acc[:, -1] @ self.tail, origins, world_axes
+
+    def joint_transforms(self, q: np.ndarray) -> np.ndarray:
+        """q (B, D) -> (B, D, 4, 4): S_0 R_0(q_0) ... S_i R_i(q_i), the frame of joint i's child link in the
+        base frame (every link's frame is one of these times a fixed offset: `link_placements`)."""
         s = np.sin(q)[..., None, None]
         c1 = (1.0 - np.cos(q))[..., None, None]
         local = self._base + s * self._sin_part + c1 * self._cos_part     # S_i R_i(q_i), (B, D, 4, 4)
@@ -74,9 +82,7 @@ class CompiledChain:
         for i in range(1, self.dof):
             t = t @ local[:, i]
             acc[:, i] = t
-        origins = acc[..., :3, 3]
-        world_axes = np.einsum("bdij,dj->bdi", acc[..., :3, :3], self.axes)
-        return t @ self.tail, origins, world_axes
+        return acc
 
 
 def _jacobian_from_frames(pose: np.ndarray, origins: np.ndarray, axes: np.ndarray) -> np.ndarray:
@@ -181,6 +187,87 @@ def compile_chain(joints) -> CompiledChain:
             axes.append(np.asarray(j.axis, dtype=np.float64))
             acc = np.eye(4)
     return CompiledChain(static=np.stack(statics), axes=np.stack(axes), tail=acc)
+
+
+@dataclass(frozen=True)
+class LinkPlacement:
+    """Where one link of the URDF sits relative to the arm's chain: its frame is
+    `J_joint(q) @ offsets[k]`, J_i the base-frame transform after chain joint i (`joint_transforms`),
+    J_-1 the identity (the link is fixed to the base). offsets (P, 4, 4): P = 1 for links moved by chain
+    joints and fixed joints only. A link behind a movable joint off the chain (a finger, a passive joint)
+    is placed at that joint's rest (0, moved inside its limits) first; behind a prismatic one the
+    remaining offsets are its lower and upper limits (2^p for p such joints), so that geometry fitted
+    to all P poses covers the whole travel."""
+
+    link: str
+    joint: int
+    offsets: np.ndarray
+    via_off_chain: tuple[str, ...] = ()
+
+    @property
+    def rest(self) -> np.ndarray:
+        return self.offsets[0]
+
+
+def _joint_motion(joint, value: float) -> np.ndarray:
+    """A URDF joint's own motion (4, 4) at position `value` (rad or m), after its origin."""
+    t = np.eye(4)
+    if joint.type in ("revolute", "continuous"):
+        a = np.asarray(joint.axis, dtype=np.float64)
+        k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        t[:3, :3] = np.eye(3) + np.sin(value) * k + (1 - np.cos(value)) * k @ k
+    elif joint.type == "prismatic":
+        t[:3, 3] = np.asarray(joint.axis, dtype=np.float64) * value
+    return t
+
+
+def _rest_value(joint) -> float:
+    lo = joint.lower if joint.lower is not None else -np.inf
+    hi = joint.upper if joint.upper is not None else np.inf
+    return float(np.clip(0.0, lo, hi))
+
+
+def link_placements(desc, chain: list) -> list[LinkPlacement]:
+    """Every link of the URDF tree below the chain's base link (`chain`: the joints of `chain_joints`,
+    root to tip, fixed ones included), placed relative to the chain's movable joints, in tree order.
+    Links off the chain follow the chain up to where they branch off; floating and planar joints off
+    the chain end the walk (their links are not placed)."""
+    movable = [j.name for j in chain if j.movable]
+    index = {name: i for i, name in enumerate(movable)}
+    on_chain = {j.name for j in chain}
+    base = chain[0].parent
+    out = [LinkPlacement(base, -1, np.eye(4)[None])]
+    todo = [(base, -1, np.eye(4)[None], ())]
+    while todo:
+        link, j, offs, via = todo.pop(0)
+        for joint in desc.children(link):
+            if joint.name in on_chain and joint.movable:
+                child = (joint.child, index[joint.name], np.eye(4)[None], via)
+            elif joint.type == "fixed":
+                child = (joint.child, j, offs @ joint.origin, via)
+            elif joint.type in ("revolute", "continuous"):
+                child = (joint.child, j, offs @ joint.origin @ _joint_motion(joint, _rest_value(joint)),
+                         via + (joint.name,))
+            elif joint.type == "prismatic":
+                rest = offs @ joint.origin @ _joint_motion(joint, _rest_value(joint))
+                ends = [offs @ joint.origin @ _joint_motion(joint, v)
+                        for v in (joint.lower, joint.upper) if v is not None]
+                child = (joint.child, j, np.concatenate([rest, *ends]), via + (joint.name,))
+            else:
+                continue
+            out.append(LinkPlacement(child[0], child[1], child[2], child[3]))
+            todo.append(child)
+    return out
+
+
+def link_poses(chain: CompiledChain, placements: list[LinkPlacement], q: np.ndarray) -> np.ndarray:
+    """q (B, D) -> (B, L, 4, 4): every placed link's frame (at its rest offset) in the base frame."""
+    acc = chain.joint_transforms(np.asarray(q, dtype=np.float64))
+    b = acc.shape[0]
+    out = np.empty((b, len(placements), 4, 4))
+    for k, pl in enumerate(placements):
+        out[:, k] = pl.rest if pl.joint < 0 else acc[:, pl.joint] @ pl.rest
+    return out
 
 
 def robot_from_urdf(urdf_path, ee_link: str | None = None, name: str | None = None, home=None,

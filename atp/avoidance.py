@@ -1,0 +1,344 @@
+"""Collision-free projection: the CHOMP obstacle cost and linearised clearance constraints, combined with
+the constraint projection of atp/projection.py.
+
+The arm is its sphere model (atp/arm_spheres.py), checked along the swept motion: every waypoint and
+SUBSAMPLES - 1 configurations between each two (joint-space linear interpolation, what the simulator's
+spline follows to ~1e-4 rad for these plans), N = (T - 1) SUBSAMPLES + 1 configurations in all,
+q_n = sum_t W[n, t] xi_t. For sphere s at configuration n and obstacle o, the excess clearance is
+
+    e = sd_o(c_s(q_n)) - rho_s - clearance - m_ns,   m_ns = ARC_FACTOR * max(adjacent chords of c_s) / 2
+
+and e >= 0 everywhere certifies the whole motion: between two samples a centre travels at most the arc
+A (~ the chord), and sd is 1-Lipschitz, so no point of the interval comes closer than min(d) - A/2.
+
+One iteration, from the covariant projection's update (start fixed, A = K (x) I):
+
+    dxi_cost = -eta A^-1 grad F,    F = sum_{n, s} c(e_ns)  (CHOMP's hinge: -e + eps/2 below 0,
+                                                             (e - eps)^2 / (2 eps) up to eps)
+    dxi = dxi_cost + A^-1 C^T (C A^-1 C^T)^-1 (r - C dxi_cost)
+
+with rows C for the goal, held orientation, via points, active joint limits (as in projection.py) and,
+for each obstacle and each run of configurations inside it, the deepest pair pinned at e = target
+(`n^T J_s(q_n) sum_t W[n, t] dxi_t = target - e`). The cost pushes every sphere in the buffer zone out
+at once, smoothly; the rows guarantee that penetrations shrink at Gauss-Newton speed while the goal
+and the other constraints hold. A trajectory is returned only when, evaluated as it is returned, the
+goal, orientation, via points and limits are within tolerance and every e >= 0.
+
+Shapes: xi (B, T, D) rad; N configurations; S spheres; O obstacles (padded per batch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from atp.arm_spheres import ArmSpheres
+from atp.ik import orientation_error
+from atp.kinematics import Robot
+from atp.metric import metric
+from atp.obstacles import Obstacle, PackedObstacles, pack, signed_distance
+from atp.projection import (ORIENTATION_TOLERANCE_RAD, PSEUDO_INVERSE_DAMPING, _limit_rows,
+                            _violations)
+
+SUBSAMPLES = 2                  # configurations checked per waypoint interval (1: the waypoints only)
+ARC_FACTOR = 1.01               # arc length / chord of a sphere centre between two samples, bounded
+BUFFER_M = 0.03                 # CHOMP's epsilon: the cost acts this far beyond the clearance
+TARGET_M = 0.003                # a pinned penetration is pushed to this excess clearance
+CHOMP_STEP = 0.01               # eta, rad^2 / m: the cost's covariant gradient step
+CHOMP_MAX_STEP_RAD = 0.05       # the cost step's largest joint change
+MAX_ITERATIONS = 60
+MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
+
+
+@dataclass
+class AvoidanceResult:
+    """positions (T, D); min_clearance_m: the smallest certified distance of the arm model to any
+    obstacle over the motion (m); worst: index into the item's obstacles of the closest one."""
+
+    positions: np.ndarray
+    success: bool
+    iterations: int
+    min_clearance_m: float
+    worst: int
+    goal_error_m: float
+    via_errors: list[float] = field(default_factory=list)
+    reason: str = ""
+
+
+@lru_cache(maxsize=8)
+def interpolation(num_waypoints: int, subsamples: int = SUBSAMPLES) -> np.ndarray:
+    """W (N, T): configuration n = sum_t W[n, t] xi_t, N = (T - 1) subsamples + 1."""
+    t = num_waypoints
+    n = (t - 1) * subsamples + 1
+    w = np.zeros((n, t))
+    for i in range(n):
+        seg, k = divmod(i, subsamples)
+        if seg == t - 1:
+            w[i, t - 1] = 1.0
+        else:
+            f = k / subsamples
+            w[i, seg], w[i, seg + 1] = 1.0 - f, f
+    w.setflags(write=False)
+    return w
+
+
+@dataclass
+class Contacts:
+    """The near pairs of one evaluation of a batch. Each pair k: item b, configuration n, sphere s,
+    obstacle o (index into the item's obstacles); e (m), unit gradient of sd (3,), jtv (D,) = J_s^T grad."""
+
+    b: np.ndarray
+    n: np.ndarray
+    s: np.ndarray
+    o: np.ndarray
+    e: np.ndarray
+    jtv: np.ndarray
+    min_e: np.ndarray          # (B,) smallest e of the item (inf if nothing near)
+    worst: np.ndarray          # (B,) obstacle of the smallest e (-1 if nothing near)
+
+
+@dataclass(frozen=True)
+class BatchObstacles:
+    """The obstacles of B items, padded to O each: packed (B O rows; item b's obstacle o is row b O + o),
+    center (B, O, 3), bound (B, O)."""
+
+    packed: PackedObstacles
+    center: np.ndarray
+    bound: np.ndarray
+
+    @classmethod
+    def of(cls, obstacles: list) -> "BatchObstacles":
+        pad = max(1, max(len(o) for o in obstacles))
+        items = [pack(o, pad_to=pad) for o in obstacles]
+        packed = PackedObstacles(*(np.concatenate([getattr(o, f) for o in items]) for f in
+                                   ("center", "rot", "half", "rounding", "cylinder", "bound")))
+        return cls(packed, packed.center.reshape(len(items), pad, 3), packed.bound.reshape(len(items), pad))
+
+    @property
+    def per_item(self) -> int:
+        return self.bound.shape[1]
+
+
+def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np.ndarray, clearance: np.ndarray,
+             xi: np.ndarray, buffer_m: float = BUFFER_M, subsamples: int | None = None,
+             with_jacobian: bool = True) -> Contacts:
+    """The pairs with e < buffer_m over the swept motion of xi (B, T, D), the trajectories of the batch's
+    items (B,) (indices into `obstacles`); clearance (B,) m."""
+    b, t_count, dof = xi.shape
+    w = interpolation(t_count, subsamples or SUBSAMPLES)
+    q = w @ xi                                                            # (B, N, D)
+    n_cfg = q.shape[1]
+    acc = robot.chain.joint_transforms(q.reshape(-1, dof))                # (B N, D, 4, 4)
+    centers = arm.world_centers(acc).reshape(b, n_cfg, arm.count, 3)      # (B, N, S, 3)
+    step = np.diff(centers, axis=1)
+    chord = np.sqrt((step * step).sum(axis=-1)) * (ARC_FACTOR / 2)       # (B, N - 1, S)
+    margin = np.zeros((b, n_cfg, arm.count))
+    if n_cfg > 1:
+        margin[:, 0] = chord[:, 0]
+        margin[:, -1] = chord[:, -1]
+        np.maximum(chord[:, 1:], chord[:, :-1], out=margin[:, 1:-1])
+    diff = centers[:, :, :, None, :] - obstacles.center[items][:, None, None]   # (B, N, S, O, 3)
+    dist = np.sqrt((diff * diff).sum(axis=-1))
+    slack = margin + arm.radii + clearance[:, None, None]                 # (B, N, S)
+    lower = dist - obstacles.bound[items][:, None, None, :] - slack[..., None]   # e >= lower
+    bi, ni, si, oi = np.nonzero(lower < buffer_m)
+    min_e = np.full(b, np.inf)
+    worst = np.full(b, -1)
+    if len(bi) == 0:
+        return Contacts(bi, ni, si, oi, np.zeros(0), np.zeros((0, dof)), min_e, worst)
+    pts = centers[bi, ni, si]
+    sd, grad = signed_distance(obstacles.packed, pts, items[bi] * obstacles.per_item + oi, with_gradient=with_jacobian)
+    e = sd - slack[bi, ni, si]
+    if b == 1:
+        k = int(np.argmin(e))
+        min_e[0], worst[0] = e[k], oi[k]
+    else:
+        np.minimum.at(min_e, bi, e)
+        hit = np.flatnonzero(e == min_e[bi])
+        worst[bi[hit]] = oi[hit]
+    jtv = np.zeros((len(bi), dof))
+    if with_jacobian:
+        flat = bi * n_cfg + ni
+        world_axes = (acc[..., :3, :3] @ robot.chain.axes[None, :, :, None])[..., 0]   # (B N, D, 3)
+        axes = world_axes[flat]                                           # (K, D, 3)
+        origins = np.ascontiguousarray(acc[..., :3, 3])[flat]             # (K, D, 3)
+        ax, ay, az = axes[..., 0], axes[..., 1], axes[..., 2]
+        lx, ly, lz = (pts[:, None, i] - origins[..., i] for i in range(3))
+        gx, gy, gz = (grad[:, None, i] for i in range(3))
+        # (a_i x (c - o_i)) . g for the joints before the sphere's frame, 0 after.
+        jtv = (ay * lz - az * ly) * gx + (az * lx - ax * lz) * gy + (ax * ly - ay * lx) * gz
+        jtv[np.arange(dof)[None, :] > arm.joint[si][:, None]] = 0.0
+    return Contacts(bi, ni, si, oi, e, jtv, min_e, worst)
+
+
+def chomp_cost_gradient(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
+    """dc/de of CHOMP's obstacle cost at excess clearances e (K,): -1 inside, (e - eps) / eps in the buffer."""
+    return np.where(e < 0, -1.0, np.minimum((e - buffer_m) / buffer_m, 0.0))
+
+
+def chomp_cost(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
+    return np.where(e < 0, -e + buffer_m / 2, np.where(e < buffer_m, (e - buffer_m) ** 2 / (2 * buffer_m), 0.0))
+
+
+def _solve_weighted(kinv: np.ndarray, wt: np.ndarray, wd: np.ndarray, resid: np.ndarray) -> np.ndarray:
+    """Smallest-M-norm dxi (T, D) with sum_t wt[a, t] wd[a] . dxi_t = resid[a] for every row a.
+    wt (R, T) time weights, wd (R, D) joint directions, resid (R,)."""
+    kw = kinv @ wt.T                                                     # (T, R)
+    gram = (wt @ kw) * (wd @ wd.T)
+    gram[np.diag_indices_from(gram)] += PSEUDO_INVERSE_DAMPING**2
+    lam = np.linalg.solve(gram, resid)
+    return kw @ (lam[:, None] * wd)
+
+
+def _collision_rows(c: Contacts, item: int, w: np.ndarray, target: float):
+    """For each obstacle and each run of consecutive configurations where it is penetrated, the deepest
+    pair -> (time weights (R, T), directions (R, D), residuals (R,))."""
+    sel = np.flatnonzero((c.b == item) & (c.e < 0))
+    if len(sel) == 0:
+        return np.zeros((0, w.shape[1])), np.zeros((0, c.jtv.shape[1])), np.zeros(0)
+    o, n, e = c.o[sel], c.n[sel], c.e[sel]
+    order = np.lexsort((n, o))
+    o, n, e, sel = o[order], n[order], e[order], sel[order]
+    # a new run starts at a new obstacle or after a gap of configurations
+    new_run = np.ones(len(sel), dtype=bool)
+    new_run[1:] = (o[1:] != o[:-1]) | (n[1:] - n[:-1] > 1)
+    run = np.cumsum(new_run)
+    deepest = np.lexsort((e, run))
+    first = np.ones(len(sel), dtype=bool)
+    first[1:] = run[deepest][1:] != run[deepest][:-1]
+    rows = sel[deepest[first]]
+    return w[c.n[rows]], c.jtv[rows], target - c.e[rows]
+
+
+def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, constraints: list, obstacles: list,
+          clearance: np.ndarray, vias: list, goal_tolerance_m: float, joint_limit_margin_rad: float,
+          max_iterations: int = MAX_ITERATIONS) -> list[AvoidanceResult]:
+    """Make each trajectory of xi (B, T, D) (already projected onto its constraints) collision-free
+    against its obstacles (a list of Obstacle per item), keeping goal (B, 3), constraints (projection.
+    Constraints per item) and vias (per item: (t, kind, target, tol)) met. Never raises for an item."""
+    b, t_count, dof = xi.shape
+    xi = np.array(xi, dtype=np.float64)
+    batch = BatchObstacles.of(obstacles)
+    w = interpolation(t_count, SUBSAMPLES)
+    kinv = metric(t_count).m_pinv
+    eye = np.eye(dof)
+    ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
+    targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None for i in range(b)]
+    results: list[AvoidanceResult | None] = [None] * b
+    best: list[tuple[float, np.ndarray, int] | None] = [None] * b
+    todo = np.arange(b)
+    it = 0
+    while len(todo):
+        c = evaluate(robot, arm, batch, todo, clearance[todo], xi[todo])
+        keep = []
+        for j, i in enumerate(todo):
+            ok, rows_t, rows_w, resid, goal_err, via_err = _constraint_rows(
+                robot, xi[i], goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m, joint_limit_margin_rad,
+                eye)
+            min_e = float(c.min_e[j])
+            clear = min_e >= 0
+            if ok and (best[i] is None or min_e > best[i][0]):
+                best[i] = (min_e, xi[i].copy(), int(c.worst[j]))
+            if ok and clear:
+                results[i] = AvoidanceResult(xi[i].copy(), True, it, _clearance_value(min_e, clearance[i]),
+                                             int(c.worst[j]), goal_err, via_err)
+                continue
+            if it == max_iterations:
+                bm, bx, bw = best[i] if best[i] is not None else (min_e, xi[i].copy(), int(c.worst[j]))
+                results[i] = AvoidanceResult(bx, False, it, _clearance_value(bm, clearance[i]), bw, goal_err,
+                                             via_err, reason="no collision-free motion found")
+                continue
+            mine = c.b == j
+            grad = np.zeros((t_count, dof))
+            if mine.any():
+                g_cfg = np.zeros((w.shape[0], dof))
+                np.add.at(g_cfg, c.n[mine], chomp_cost_gradient(c.e[mine])[:, None] * c.jtv[mine])
+                grad = w.T @ g_cfg
+            step = -CHOMP_STEP * (kinv @ grad)
+            biggest = np.abs(step).max()
+            if biggest > CHOMP_MAX_STEP_RAD:
+                step *= CHOMP_MAX_STEP_RAD / biggest
+            ct, cd, cr = _collision_rows(c, j, w, TARGET_M)
+            wt = np.concatenate([_one_hot(rows_t, t_count), ct])
+            wd = np.concatenate([rows_w, cd])
+            r = np.concatenate([resid, cr])
+            if len(r):
+                r = r - np.einsum("rt,rd,td->r", wt, wd, step)
+                step = step + _solve_weighted(kinv, wt, wd, r)
+            biggest = np.abs(step).max()
+            if biggest > MAX_STEP_RAD:
+                step *= MAX_STEP_RAD / biggest
+            xi[i] = xi[i] + step
+            if not vias[i] and targets[i] is None:
+                _polish_goal(robot, xi[i], goal[i], ramp)
+            keep.append(i)
+        todo = np.array(keep, dtype=int)
+        it += 1
+    return results  # type: ignore[return-value]
+
+
+def _polish_goal(robot: Robot, xi: np.ndarray, goal: np.ndarray, ramp: np.ndarray) -> None:
+    """One goal-only Gauss-Newton step on xi (T, D) in place (projection.py's ramp update): the
+    linearised step leaves the goal ~1e-4 m off after a large move; this takes it to ~1e-8 m for the
+    price of one FK, instead of another collision evaluation."""
+    pose, jac = robot.fk_and_jacobian(xi[-1:])
+    dx = goal - pose[0, :3, 3]
+    jp = jac[0, :3]
+    dq = jp.T @ np.linalg.solve(jp @ jp.T + PSEUDO_INVERSE_DAMPING**2 * np.eye(3), dx)
+    xi += ramp[:, None] * dq[None, :]
+
+
+def _clearance_value(min_e: float, clearance: float) -> float:
+    """The certified smallest distance (m) from the smallest excess clearance; inf when nothing was near."""
+    return float(min_e + clearance) if np.isfinite(min_e) else float("inf")
+
+
+def _one_hot(rows_t: np.ndarray, t_count: int) -> np.ndarray:
+    out = np.zeros((len(rows_t), t_count))
+    out[np.arange(len(rows_t)), rows_t] = 1.0
+    return out
+
+
+def _constraint_rows(robot, xi, goal, cons, target_rot, vias, tol, margin, eye):
+    """The rows of projection.py's general path at xi (T, D) -> (all met?, rows_t, rows_w, resid,
+    goal error m, via errors)."""
+    t_count, dof = xi.shape
+    pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
+    poses, jacs = robot.fk_and_jacobian(xi[pts])
+    at = {t: (poses[k], jacs[k]) for k, t in enumerate(pts)}
+    pose_t, jac_t = at[t_count - 1]
+    dx = goal - pose_t[:3, 3]
+    goal_err = float(np.linalg.norm(dx))
+    rows_t, rows_w, resid = [np.full(3, t_count - 1)], [jac_t[:3]], [dx]
+    ok = goal_err < tol
+    if target_rot is not None:
+        dr = orientation_error(pose_t[:3, :3], target_rot)
+        rows_t.append(np.full(3, t_count - 1))
+        rows_w.append(jac_t[3:])
+        resid.append(dr)
+        ok &= bool(np.linalg.norm(dr) < ORIENTATION_TOLERANCE_RAD)
+    via_err = []
+    for t, kind, target, vtol in vias:
+        if kind == "joints":
+            e = target - xi[t]
+            rows_t.append(np.full(dof, t))
+            rows_w.append(eye)
+            via_err.append(float(np.abs(e).max()))
+        else:
+            e = target - at[t][0][:3, 3]
+            rows_t.append(np.full(3, t))
+            rows_w.append(at[t][1][:3])
+            via_err.append(float(np.linalg.norm(e)))
+        resid.append(e)
+        ok &= via_err[-1] < vtol
+    if cons.joint_limits:
+        lt, ld, lr = _limit_rows(xi, robot.lower, robot.upper, margin)
+        ok &= bool(_violations(xi[None], robot.lower, robot.upper)[0] == 0.0)
+        rows_t.append(lt)
+        rows_w.append(eye[ld])
+        resid.append(lr)
+    return (bool(ok), np.concatenate(rows_t).astype(int), np.concatenate(rows_w), np.concatenate(resid),
+            goal_err, via_err)
+
