@@ -34,7 +34,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from atp.arm_spheres import ArmSpheres
+from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
+from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
 from atp.ik import orientation_error
 from atp.kinematics import Robot
 from atp.metric import metric
@@ -97,6 +98,7 @@ class Contacts:
     jtv: np.ndarray
     min_e: np.ndarray          # (B,) smallest e of the item (inf if nothing near)
     worst: np.ndarray          # (B,) obstacle of the smallest e (-1 if nothing near)
+    bound_e: np.ndarray        # (B,) a lower bound of every e (bounding spheres), >= buffer when nothing is near
 
 
 @dataclass(frozen=True)
@@ -146,8 +148,9 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
     bi, ni, si, oi = np.nonzero(lower < buffer_m)
     min_e = np.full(b, np.inf)
     worst = np.full(b, -1)
+    bound_e = lower.reshape(b, -1).min(axis=1)
     if len(bi) == 0:
-        return Contacts(bi, ni, si, oi, np.zeros(0), np.zeros((0, dof)), min_e, worst)
+        return Contacts(bi, ni, si, oi, np.zeros(0), np.zeros((0, dof)), min_e, worst, bound_e)
     pts = centers[bi, ni, si]
     sd, grad = signed_distance(obstacles.packed, pts, items[bi] * obstacles.per_item + oi, with_gradient=with_jacobian)
     e = sd - slack[bi, ni, si]
@@ -170,7 +173,7 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
         # (a_i x (c - o_i)) . g for the joints before the sphere's frame, 0 after.
         jtv = (ay * lz - az * ly) * gx + (az * lx - ax * lz) * gy + (ax * ly - ay * lx) * gz
         jtv[np.arange(dof)[None, :] > arm.joint[si][:, None]] = 0.0
-    return Contacts(bi, ni, si, oi, e, jtv, min_e, worst)
+    return Contacts(bi, ni, si, oi, e, jtv, min_e, worst, bound_e)
 
 
 def chomp_cost_gradient(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
@@ -242,12 +245,13 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             if ok and (best[i] is None or min_e > best[i][0]):
                 best[i] = (min_e, xi[i].copy(), int(c.worst[j]))
             if ok and clear:
-                results[i] = AvoidanceResult(xi[i].copy(), True, it, _clearance_value(min_e, clearance[i]),
+                results[i] = AvoidanceResult(xi[i].copy(), True, it,
+                                             _clearance_value(min_e, float(c.bound_e[j]), clearance[i]),
                                              int(c.worst[j]), goal_err, via_err)
                 continue
             if it == max_iterations:
                 bm, bx, bw = best[i] if best[i] is not None else (min_e, xi[i].copy(), int(c.worst[j]))
-                results[i] = AvoidanceResult(bx, False, it, _clearance_value(bm, clearance[i]), bw, goal_err,
+                results[i] = AvoidanceResult(bx, False, it, _clearance_value(bm, np.inf, clearance[i]), bw, goal_err,
                                              via_err, reason="no collision-free motion found")
                 continue
             mine = c.b == j
@@ -290,9 +294,10 @@ def _polish_goal(robot: Robot, xi: np.ndarray, goal: np.ndarray, ramp: np.ndarra
     xi += ramp[:, None] * dq[None, :]
 
 
-def _clearance_value(min_e: float, clearance: float) -> float:
-    """The certified smallest distance (m) from the smallest excess clearance; inf when nothing was near."""
-    return float(min_e + clearance) if np.isfinite(min_e) else float("inf")
+def _clearance_value(min_e: float, bound_e: float, clearance: float) -> float:
+    """The certified smallest distance (m): from the smallest excess clearance of the near pairs, or
+    from the bounding-sphere bound when nothing came near."""
+    return float((min_e if np.isfinite(min_e) else bound_e) + clearance)
 
 
 def _one_hot(rows_t: np.ndarray, t_count: int) -> np.ndarray:
@@ -342,3 +347,83 @@ def _constraint_rows(robot, xi, goal, cons, target_rot, vias, tol, margin, eye):
     return (bool(ok), np.concatenate(rows_t).astype(int), np.concatenate(rows_w), np.concatenate(resid),
             goal_err, via_err)
 
+
+
+@dataclass
+class ObstacleOutcome:
+    """One item of avoid_obstacles: the trajectory (T, D), its certified smallest distance to the
+    obstacles (m), the iterations taken, and the error if it is refused."""
+
+    positions: np.ndarray
+    min_clearance_m: float | None
+    iterations: int
+    error: Exception | None
+    goal_error_m: float = float("nan")
+    via_errors: list[float] = field(default_factory=list)
+
+
+def goal_inside(obstacles, goal: np.ndarray, clearance: float) -> int | None:
+    """Index of the first obstacle whose clearance zone holds the goal point (3,), or None."""
+    packed = pack(obstacles)
+    sd, _ = signed_distance(packed, np.broadcast_to(goal, (len(obstacles), 3)), np.arange(len(obstacles)),
+                            with_gradient=False)
+    inside = np.flatnonzero(sd < clearance)
+    return int(inside[0]) if len(inside) else None
+
+
+def certified_clearance(robot: Robot, arm: ArmSpheres, xi: np.ndarray, obstacles: list, clearance: np.ndarray,
+                        buffer_m: float = BUFFER_M) -> tuple[np.ndarray, np.ndarray]:
+    """For trajectories xi (B, T, D) (B = 1 for a single configuration row too) -> (the certified smallest
+    distance to any obstacle over the motion (B,) m, the closest obstacle (B,), -1 if none near)."""
+    batch = BatchObstacles.of(obstacles)
+    c = evaluate(robot, arm, batch, np.arange(len(obstacles)), clearance, xi, buffer_m=buffer_m, with_jacobian=False)
+    return np.where(np.isfinite(c.min_e), c.min_e + clearance, c.bound_e + clearance), c.worst
+
+
+def avoid_obstacles(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list, vias: list,
+                    cfg) -> list[ObstacleOutcome]:
+    """The obstacle stage of projection.project for trajectories xi (B, T, D) that meet their other
+    constraints: refuses goals inside an obstacle (UnreachableGoalError) and starts in collision
+    (InfeasibleConstraintsError naming the obstacle), makes the rest collision-free or refuses them
+    with the penetration left and the obstacle's field."""
+    b = xi.shape[0]
+    out: list[ObstacleOutcome | None] = [None] * b
+    try:
+        arm = arm_spheres(robot)
+    except ArmGeometryError as e:
+        return [ObstacleOutcome(xi[i], None, 0, e) for i in range(b)]
+    clearance = np.array([c.clearance_m for c in constraints], dtype=np.float64)
+    todo = []
+    for i, cons in enumerate(constraints):
+        obs = list(cons.obstacles)
+        k = goal_inside(obs, goal[i], clearance[i])
+        if k is not None:
+            out[i] = ObstacleOutcome(xi[i], None, 0, UnreachableGoalError(
+                f"the goal {np.round(goal[i], 4).tolist()} is within {clearance[i]:.3f} m of obstacle "
+                f"{obs[k].label}: the hand cannot reach it", best_distance_m=None, field="goal"))
+            continue
+        start_clear, worst = certified_clearance(robot, arm, xi[i, :1][None], [obs], clearance[i:i + 1])
+        if start_clear[0] < clearance[i]:
+            o = obs[int(worst[0])]
+            out[i] = ObstacleOutcome(xi[i], float(start_clear[0]), 0, InfeasibleConstraintsError(
+                f"the start configuration is {start_clear[0]:.3f} m from obstacle {o.label} (clearance "
+                f"{clearance[i]:.3f} m): no motion from there is collision-free",
+                best_distance_m=float(clearance[i] - start_clear[0]), field=o.field))
+            continue
+        todo.append(i)
+    if todo:
+        res = avoid(robot, arm, xi[todo], goal[todo], [constraints[i] for i in todo],
+                    [list(constraints[i].obstacles) for i in todo], clearance[todo], [vias[i] for i in todo],
+                    cfg.goal_tolerance_m, cfg.joint_limit_margin_rad)
+        for i, r in zip(todo, res):
+            obs = constraints[i].obstacles
+            err = None
+            if not r.success:
+                o = obs[r.worst] if r.worst >= 0 else None
+                pen = max(0.0, clearance[i] - r.min_clearance_m)
+                err = InfeasibleConstraintsError(
+                    f"no collision-free motion found in {r.iterations} iterations: the arm stays "
+                    f"{pen * 1000:.1f} mm inside the clearance ({clearance[i]:.3f} m) of obstacle "
+                    f"{o.label if o else '?'}", best_distance_m=pen, field=o.field if o else "constraints.obstacles")
+            out[i] = ObstacleOutcome(r.positions, r.min_clearance_m, r.iterations, err, r.goal_error_m, r.via_errors)
+    return out  # type: ignore[return-value]

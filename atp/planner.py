@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from atp.errors import AtpError, InvalidArgumentError, UnreachableGoalError
+from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.projection import Constraints, ProjectionConfig, apply_start, project
 from atp.region import GoalRegion
 from atp.store import LoadedModel
@@ -46,6 +46,25 @@ class PlanResult:
     duration_s: float
     stretched: bool
     timing_ms: dict
+    min_clearance_m: float | None = None     # with obstacles: the certified smallest distance to any (m)
+
+
+def check_unprojected(robot, positions: np.ndarray, constraints: Constraints) -> float:
+    """A decoded trajectory (T, D) that is not projected is returned only if it keeps its clearance from
+    every obstacle -> its certified smallest distance (m); raises InfeasibleConstraintsError otherwise."""
+    from atp.arm_spheres import arm_spheres
+    from atp.avoidance import certified_clearance
+
+    obs = list(constraints.obstacles)
+    dist, worst = certified_clearance(robot, arm_spheres(robot), positions[None], [obs],
+                                      np.array([constraints.clearance_m]))
+    if dist[0] < constraints.clearance_m:
+        o = obs[int(worst[0])]
+        raise InfeasibleConstraintsError(
+            f"the decoded motion (project=false) comes {dist[0]:.3f} m from obstacle {o.label}, inside the "
+            f"clearance {constraints.clearance_m:.3f} m; plan with project=true to avoid it",
+            best_distance_m=float(constraints.clearance_m - dist[0]), field=o.field)
+    return float(dist[0])
 
 
 def check_goal_in_region(goal: np.ndarray, region: GoalRegion, model: str) -> None:
@@ -144,8 +163,15 @@ class Planner:
         proj_idx = [j for j, i in enumerate(ok) if requests[i].project]
         unprojected = [j for j, i in enumerate(ok) if not requests[i].project]
         raw_err = np.full(len(ok), np.nan)
+        unprojected_clearance: dict[int, float] = {}
         if unprojected:
             raw_err[unprojected] = np.linalg.norm(self.robot.fk(xi[unprojected, -1]) - goals[unprojected], axis=1)
+            for j in unprojected:
+                if requests[ok[j]].constraints.obstacles:
+                    try:
+                        unprojected_clearance[j] = check_unprojected(self.robot, xi[j], requests[ok[j]].constraints)
+                    except AtpError as e:
+                        unprojected_clearance[j] = e     # type: ignore[assignment]
         projected = {}
         if proj_idx:
             # Requests with their own goal tolerance are grouped by tolerance.
@@ -167,6 +193,9 @@ class Planner:
                     continue
                 positions, goal_err, iters, conv, via = pr.positions, pr.goal_error_m, pr.iterations, pr.converged, pr.via_errors
             else:
+                if isinstance(unprojected_clearance.get(j), AtpError):
+                    out[i] = unprojected_clearance[j]
+                    continue
                 positions, goal_err, iters, conv, via = xi[j], float(raw_err[j]), 0, False, []
             try:
                 timing = parametrize(positions, self.robot.velocity_limits, req.duration_s)
@@ -178,7 +207,8 @@ class Planner:
                 goal_error_m=float(goal_err), raw_goal_error_m=float(raw_err[j]), via_errors=via,
                 c=int(req.c), z=z[j].tolist(), iterations=iters, converged=conv, duration_s=timing.duration_s,
                 stretched=timing.stretched,
-                timing_ms={"decode": (t1 - t0) * 1000 / len(ok), "project": (t2 - t1) * 1000 / len(ok)})
+                timing_ms={"decode": (t1 - t0) * 1000 / len(ok), "project": (t2 - t1) * 1000 / len(ok)},
+                min_clearance_m=projected[j].min_clearance_m if j in projected else unprojected_clearance.get(j))
         return out  # type: ignore[return-value]
 
     def encode(self, positions: np.ndarray) -> dict:

@@ -29,6 +29,7 @@ from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, Unreach
 from atp.ik import orientation_error
 from atp.kinematics import Robot
 from atp.metric import metric
+from atp.obstacles import DEFAULT_CLEARANCE_M
 
 PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (m or rad)
 ORIENTATION_TOLERANCE_RAD = 1e-3
@@ -78,12 +79,16 @@ class ViaPoint:
 
 @dataclass(frozen=True)
 class Constraints:
-    """What one trajectory must satisfy besides its goal. start: (D,) rad or None (keep the decoded start)."""
+    """What one trajectory must satisfy besides its goal. start: (D,) rad or None (keep the decoded start);
+    obstacles (atp.obstacles.Obstacle, base frame): every part of the arm stays clearance_m (m) away from
+    each over the whole motion (atp/avoidance.py)."""
 
     start: tuple[float, ...] | None = None
     via_points: tuple[ViaPoint, ...] = ()
     joint_limits: bool = True
     hold_orientation: bool = False
+    obstacles: tuple = ()
+    clearance_m: float = DEFAULT_CLEARANCE_M
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,8 @@ class ProjectionResult:
     limits_ok: bool = True
     seconds: float = 0.0
     error: Exception | None = None
+    min_clearance_m: float | None = None    # with obstacles: the certified smallest distance to any (m)
+    avoidance_iterations: int = 0
 
     @property
     def success(self) -> bool:
@@ -319,11 +326,27 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
         if np.isnan(raw_goal_err[i]):
             raw_goal_err[i] = np.linalg.norm(robot.fk(original[i, -1]) - goal[i])
         viol[i] = _violations(out[None], robot.lower, robot.upper)[0]
+    errors: list[Exception | None] = [None] * b
+    clearances: list[float | None] = [None] * b
+    avoid_iters = np.zeros(b, dtype=int)
+    with_obstacles = [i for i in range(b) if constraints[i].obstacles and converged[i]]
+    if with_obstacles:
+        # Imported here: atp.avoidance builds on this module's rows.
+        from atp.avoidance import avoid_obstacles
+
+        out = avoid_obstacles(robot, xi[with_obstacles], goal[with_obstacles], [constraints[i] for i in with_obstacles],
+                              [vias[i] for i in with_obstacles], cfg)
+        for i, r in zip(with_obstacles, out):
+            xi[i], clearances[i], avoid_iters[i], errors[i] = r.positions, r.min_clearance_m, r.iterations, r.error
+            if r.error is None:
+                goal_err[i] = r.goal_error_m
+                via_errs[i] = r.via_errors
+                viol[i] = _violations(r.positions[None], robot.lower, robot.upper)[0]
     seconds = (time.perf_counter() - t0) / max(b, 1)
 
     results = []
     for i in range(b):
-        err = None
+        err = errors[i]
         if not converged[i]:
             extra = bool(vias[i]) or has_start[i] or constraints[i].hold_orientation
             if extra:
@@ -338,7 +361,8 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
         results.append(ProjectionResult(
             positions=xi[i], goal_error_m=float(goal_err[i]), raw_goal_error_m=float(raw_goal_err[i]),
             via_errors=via_errs[i], raw_via_errors=raw_via[i], iterations=int(iters[i]),
-            converged=bool(converged[i]), limits_ok=bool(viol[i] == 0.0), seconds=seconds, error=err))
+            converged=bool(converged[i]), limits_ok=bool(viol[i] == 0.0), seconds=seconds, error=err,
+            min_clearance_m=clearances[i], avoidance_iterations=int(avoid_iters[i])))
     return results
 
 

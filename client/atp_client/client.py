@@ -183,7 +183,9 @@ class Client:
              duration_s: float | None = None, timeout_s: float | None = None, **constraints) -> Plan:
         """One plan to goal (3,) m with discrete code c and continuous latent z (Z,).
         constraints: start (D,) rad, via_points [{index|phase, joints|position, tolerance}], joint_limits,
-        hold_orientation, goal_tolerance_m. Raises the ServiceError subclass of the wire error code."""
+        hold_orientation, goal_tolerance_m, obstacles [{shape, center, radius|half_extents|height, rpy, name}],
+        clearance_m, scene (a name published on <prefix>/scene/<name>). Raises the ServiceError subclass of
+        the wire error code."""
         body = plan_body(goal, c, z, model=model, version=version, project=project, duration_s=duration_s,
                          **constraints)
         return Plan.from_wire(self._one("plan", body, timeout_s))
@@ -299,9 +301,10 @@ class Client:
         return sim.plan_and_execute(self, goal, c, z, robot=robot, timeout=timeout_s, **plan_options)
 
 
-def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, duration_s=None, **constraints) -> dict:
+def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, duration_s=None, scene=None,
+              **constraints) -> dict:
     """The wire request object (wire.PlanQuery's fields) of a plan call."""
-    known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m"}
+    known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m", "obstacles", "clearance_m"}
     unknown = set(constraints) - known
     if unknown:
         raise TypeError(f"unknown constraint(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -319,17 +322,33 @@ def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, dura
         body["project"] = False
     if duration_s is not None:
         body["duration_s"] = float(duration_s)
+    if scene is not None:
+        body["scene"] = str(scene)
     cons = {}
     for k, v in constraints.items():
         if k == "start" and v is not None:
             cons[k] = [float(x) for x in v]
         elif k == "via_points" and v is not None:
             cons[k] = [_via_dict(p) for p in v]
+        elif k == "obstacles" and v is not None:
+            cons[k] = [_plain_obstacle(o) for o in v]
         elif v is not None:
             cons[k] = v
     if cons:
         body["constraints"] = cons
     return body
+
+
+def _plain_obstacle(o) -> dict:
+    """An obstacle dict (numpy arrays and tuples as lists, numbers as floats)."""
+    out = {}
+    for k, v in dict(o).items():
+        if hasattr(v, "tolist"):
+            v = v.tolist()
+        if isinstance(v, (list, tuple)):
+            v = [float(x) for x in v]
+        out[k] = v
+    return out
 
 
 def _via_dict(p) -> dict:

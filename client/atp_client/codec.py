@@ -136,6 +136,8 @@ _PLAN_PARAMS = {
     "joint_limits": ("bool", ("constraints", "joint_limits")),
     "hold_orientation": ("bool", ("constraints", "hold_orientation")),
     "goal_tolerance_m": ("number", ("constraints", "goal_tolerance_m")),
+    "clearance_m": ("number", ("constraints", "clearance_m")),
+    "scene": ("str", ("scene",)),
     "codes": ("codes", ("stream", "codes")),
     "sweep_channel": ("int", ("stream", "z_sweep", "channel")),
     "sweep_values": ("numbers", ("stream", "z_sweep", "values")),

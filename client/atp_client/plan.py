@@ -34,6 +34,8 @@ class Plan:
     index: int
     count: int
     timing_ms: dict
+    min_clearance_m: float | None = None     # with obstacles: the arm model's smallest distance (m)
+    scenes: tuple[dict, ...] = ()            # {"name", "version", "source", "obstacles"} of each scene used
 
     @classmethod
     def from_wire(cls, d: dict) -> "Plan":
@@ -50,7 +52,9 @@ class Plan:
                        converged=bool(d["converged"]), iterations=int(d["iterations"]), c=int(d["c"]),
                        z=np.asarray(d["z"], dtype=np.float64), model=str(d["model"]["name"]),
                        model_version=int(d["model"]["version"]), instance=str(d["instance"]),
-                       index=int(d["index"]), count=int(d["count"]), timing_ms=dict(d["timing_ms"]))
+                       index=int(d["index"]), count=int(d["count"]), timing_ms=dict(d["timing_ms"]),
+                       min_clearance_m=None if d.get("min_clearance_m") is None else float(d["min_clearance_m"]),
+                       scenes=tuple(dict(s) for s in d.get("scenes", ())))
         except (KeyError, TypeError, ValueError) as e:
             raise ProtocolError(f"a plan reply that does not follow the wire contract: {type(e).__name__}: {e}") from None
         t = tfs.shape[0]
@@ -79,7 +83,8 @@ class Plan:
                 "goal_error_m": self.goal_error_m, "raw_goal_error_m": self.raw_goal_error_m,
                 "via_errors": list(self.via_errors), "converged": self.converged, "iterations": self.iterations,
                 "c": self.c, "z": self.z.tolist(), "model": {"name": self.model, "version": self.model_version},
-                "instance": self.instance, "index": self.index, "count": self.count, "timing_ms": self.timing_ms}
+                "instance": self.instance, "index": self.index, "count": self.count, "timing_ms": self.timing_ms,
+                "min_clearance_m": self.min_clearance_m, "scenes": [dict(s) for s in self.scenes]}
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,12 @@ MAX_PAYLOAD_BYTES = 256 * 1024          # request payload
 MAX_PLANS_PER_QUERY = 256               # plans one stream request may expand to
 MAX_LIST_LENGTH = 4096                  # any list in a request
 
+MAX_OBSTACLES = 256                     # per plan: request, named scene and service scene together
+MAX_OBSTACLE_SIZE_M = 100.0
+DEFAULT_CLEARANCE_M = 0.01
+MAX_CLEARANCE_M = 0.5
+SCENE_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"    # a key chunk: atp/scene/<name>
+
 MSGPACK_ENCODING = "application/msgpack"
 JSON_ENCODING = "application/json"
 
@@ -45,6 +51,11 @@ def key(prefix: str, name: str) -> str:
 def instance_key(prefix: str, instance_id: str, name: str) -> str:
     """`<prefix>/instance/<id>/<name>`: the same queryables of one instance, so a client can pick it."""
     return f"{prefix}/instance/{instance_id}/{name}"
+
+
+def scene_key(prefix: str, name: str = "*") -> str:
+    """`<prefix>/scene/<name>`: obstacles put by a perception node (JSON); the service subscribes."""
+    return f"{prefix}/scene/{name}"
 
 
 def alive_key(prefix: str, instance_id: str = "*") -> str:
@@ -72,15 +83,60 @@ class ViaPointSpec(_Strict):
         return self
 
 
+Size = Annotated[Finite, Field(gt=0.0, le=MAX_OBSTACLE_SIZE_M)]
+
+_SHAPE_FIELDS = {"sphere": ("radius",), "box": ("half_extents",), "cylinder": ("radius", "height")}
+
+
+class ObstacleSpec(_Strict):
+    """One obstacle in the robot's base frame (m, rad): a sphere (`radius`), a box (`half_extents`, optional
+    `rpy`) or a cylinder (`radius`, `height`, optional `rpy`; its axis is z before the rotation).
+    `name` is reported in errors and by the simulator's contacts."""
+
+    shape: Literal["sphere", "box", "cylinder"]
+    center: Vec3
+    radius: Size | None = None
+    half_extents: Annotated[list[Size], Field(min_length=3, max_length=3)] | None = None
+    height: Size | None = None
+    rpy: Vec3 | None = None
+    name: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+
+    @model_validator(mode="after")
+    def _fields_of_shape(self):
+        needs = _SHAPE_FIELDS[self.shape]
+        for k in needs:
+            if getattr(self, k) is None:
+                raise ValueError(f"a {self.shape} needs {k}")
+        for k in ("radius", "half_extents", "height"):
+            if k not in needs and getattr(self, k) is not None:
+                raise ValueError(f"a {self.shape} has no {k}")
+        if self.shape == "sphere" and self.rpy is not None:
+            raise ValueError("a sphere has no rpy")
+        return self
+
+
+ObstacleList = Annotated[list[ObstacleSpec], Field(max_length=MAX_OBSTACLES)]
+
+
+class SceneMessage(_Strict):
+    """What is put on `<prefix>/scene/<name>` (a bare JSON list of obstacles is accepted too), and the
+    file of `atp-service up --scene`."""
+
+    obstacles: ObstacleList = Field(default_factory=list)
+
+
 class ConstraintsSpec(_Strict):
     """What the projection must meet besides the goal. start (D,) rad: the first waypoint;
-    goal_tolerance_m: how close the hand must end to the goal (m)."""
+    goal_tolerance_m: how close the hand must end to the goal (m); obstacles: the arm keeps clearance_m
+    (m, default 0.01) from each over the whole motion (added to the scenes' obstacles)."""
 
     start: FloatList | None = None
     via_points: Annotated[list[ViaPointSpec], Field(max_length=64)] = Field(default_factory=list)
     joint_limits: bool = True
     hold_orientation: bool = False
     goal_tolerance_m: Annotated[Finite, Field(gt=0.0, le=0.1)] | None = None
+    obstacles: ObstacleList = Field(default_factory=list)
+    clearance_m: Annotated[Finite, Field(ge=0.0, le=MAX_CLEARANCE_M)] | None = None
 
 
 class ZSweep(_Strict):
@@ -116,6 +172,7 @@ class PlanQuery(_Strict):
     duration_s: Finite | None = None
     format: Literal["json", "msgpack"] | None = None
     stream: StreamSpec | None = None
+    scene: Annotated[str, Field(pattern=SCENE_NAME_PATTERN)] | None = None
 
     @model_validator(mode="after")
     def _goal_given(self):
@@ -148,6 +205,17 @@ class ModelRef(BaseModel):
     version: int
 
 
+class SceneRef(BaseModel):
+    """A scene a plan was checked against: `name`, `version` (1 for the first put the service received,
+    counting up; the service scene is version 1), `source` ("published" on <prefix>/scene/<name>, or
+    "service": atp-service up --scene) and its number of obstacles."""
+
+    name: str
+    version: int
+    source: Literal["published", "service"]
+    obstacles: int
+
+
 class PlanReply(BaseModel):
     """One plan. positions (T, D) rad; velocities (T, D) rad/s; time_from_start (T,) s; errors in m.
     `index`/`count`: this plan's place in its stream (0 and 1 for a single plan)."""
@@ -172,6 +240,8 @@ class PlanReply(BaseModel):
     model: ModelRef
     instance: str
     timing_ms: dict[str, float]
+    min_clearance_m: float | None = None   # with obstacles: the arm model's certified smallest distance (m)
+    scenes: list[SceneRef] = Field(default_factory=list)
 
 
 class EncodeReply(BaseModel):
@@ -306,5 +376,6 @@ SCHEMA_MODELS = {
     "plan_query": PlanQuery, "plan_reply": PlanReply, "encode_query": EncodeQuery, "encode_reply": EncodeReply,
     "models_reply": ModelsReply, "health_reply": HealthReply, "error_reply": ErrorReply,
     "model_detail_query": ModelDetailQuery, "model_file_query": ModelFileQuery, "model_detail_reply": ModelDetailReply,
+    "scene_message": SceneMessage,
 }
 

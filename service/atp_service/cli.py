@@ -9,6 +9,7 @@ import sys
 import threading
 from pathlib import Path
 
+from atp.errors import AtpError
 from atp_client.wire import DEFAULT_PREFIX
 from atp_client.zconfig import add_zenoh_arguments, settings_from_args
 
@@ -38,8 +39,15 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--torch-threads", type=int, default=1)
     up.add_argument("--gil-switch-ms", type=float, default=5.0,
                     help="Python's GIL switch interval (ms); shorter takes in queries sooner under load")
+    up.add_argument("--scene", action="append", default=[], metavar="[MODEL=]FILE.json",
+                    help="obstacles every plan (of MODEL, or of every model) is checked against; repeatable")
     up.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return parser
+
+
+def _scene_arg(text: str) -> tuple[str | None, Path]:
+    model, sep, path = text.partition("=")
+    return (model, Path(path)) if sep and not Path(text).is_file() else (None, Path(text))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                            default_model=args.default_model, reload_interval_s=args.reload_interval,
                            max_batch=args.max_batch, batch_window_s=args.batch_window_ms / 1000.0,
                            drain_timeout_s=args.drain_timeout, torch_threads=args.torch_threads,
-                           gil_switch_interval_s=args.gil_switch_ms / 1000.0)
+                           gil_switch_interval_s=args.gil_switch_ms / 1000.0,
+                           scene_files=tuple(_scene_arg(a) for a in args.scene))
     stop = threading.Event()
 
     def on_signal(signum, _frame):
@@ -62,7 +71,11 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    service = PlanningService(settings_from_args(args, DEFAULT_LISTEN), config)
+    try:
+        service = PlanningService(settings_from_args(args, DEFAULT_LISTEN), config)
+    except AtpError as e:
+        print(f"atp-service: {e.message}", file=sys.stderr)
+        return 2
     with service:
         print(f"atp-service {service.instance_id} ready", flush=True)
         while not stop.wait(0.5):

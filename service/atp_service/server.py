@@ -24,13 +24,14 @@ from atp_client import codec
 from atp_client.codec import WireFormatError
 from atp_client.wire import (DEFAULT_PREFIX, EncodeQuery, HealthReply, ModelDetailQuery, ModelDetailReply,
                              ModelFileQuery, ModelInfo, ModelsReply, PlanQuery, RefusedModel, alive_key,
-                             instance_key, key)
+                             instance_key, key, scene_key)
 from atp_client.zconfig import ZenohSettings
 
 from atp_service import assets
 from atp_service.batcher import Batcher, Job, ServiceStopping
 from atp_service.encoding import encode_payload
 from atp_service.registry import ModelRegistry
+from atp_service.scenes import SceneStore, load_scene_file
 from atp_service.translate import encode_reply, expand, plan_reply
 
 log = logging.getLogger("atp_service.server")
@@ -60,18 +61,21 @@ class ServiceConfig:
     # Python hands the GIL over every this many seconds (default 5 ms): shorter lets zenoh's callback
     # threads take in new queries while the batcher plans, so they join the next batch sooner.
     gil_switch_interval_s: float = 0.005
+    # Service-wide scenes (atp-service up --scene [MODEL=]FILE): model name (None: every model) -> JSON file.
+    scene_files: tuple[tuple[str | None, Path], ...] = ()
 
 
 class _QuerySink:
     """Replies to one plan query from the batcher; finalizes the query when the job is done."""
 
-    def __init__(self, service: "PlanningService", query: zenoh.Query, reply_key: str, fmt: str, job_entry, reqs):
+    def __init__(self, service: "PlanningService", query: zenoh.Query, reply_key: str, fmt: str, job_entry, reqs,
+                 scenes=()):
         self.service, self.query, self.reply_key, self.fmt = service, query, reply_key, fmt
-        self.entry, self.reqs = job_entry, reqs
+        self.entry, self.reqs, self.scenes = job_entry, reqs, scenes
 
     def result(self, index, result, timing_ms):
         body = plan_reply(result, self.reqs[index], self.entry, index, len(self.reqs), self.service.instance_id,
-                          timing_ms)
+                          timing_ms, self.scenes)
         data, enc = encode_payload(body, self.fmt)
         self.service._reply(self.query, self.reply_key, data, enc)
         self.service.plans_served += 1
@@ -89,6 +93,9 @@ class PlanningService:
         self.config = config
         self.instance_id = config.instance_id or uuid.uuid4().hex[:12]
         self.registry = ModelRegistry(config.store, default_model=config.default_model)
+        # Read at construction, so a bad scene file fails `atp-service up` before it serves.
+        self.scenes = SceneStore({model: load_scene_file(path) for model, path in config.scene_files})
+        self._scene_subscriber = None
         self.batcher: Batcher | None = None
         self.session: zenoh.Session | None = None
         self._queryables: list = []
@@ -119,6 +126,7 @@ class PlanningService:
             for k in (key(p, name), instance_key(p, iid, name)):
                 self._queryables.append(self.session.declare_queryable(k, self._guard(handlers[name], k), complete=True))
         self.registry.watch(self.config.reload_interval_s)
+        self._scene_subscriber = self.session.declare_subscriber(scene_key(p, "*"), self._on_scene)
         self._token = self.session.liveliness().declare_token(alive_key(p, iid))
         log.info("atp-service %s up: prefix %r, models %s", iid, p,
                  [f"{e.name}/v{e.version}" for e in self.registry.entries()])
@@ -136,6 +144,8 @@ class PlanningService:
         for q in self._queryables:
             q.undeclare()
         self._queryables.clear()
+        if self._scene_subscriber is not None:
+            self._scene_subscriber.undeclare()
         if self.batcher is not None:
             self.batcher.close(self.config.drain_timeout_s)
         self.registry.stop()
@@ -206,6 +216,13 @@ class PlanningService:
             fmt = obj["format"]
         return obj, fmt
 
+    def _on_scene(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        try:
+            self.scenes.put(name, sample.payload.to_bytes())
+        except Exception:  # noqa: BLE001 - a subscriber callback must not raise into zenoh; logged
+            log.exception("scene put on %s failed", sample.key_expr)
+
     # --- handlers (return True when the query was handed to the batcher) ------------------------------
     def _on_plan(self, query: zenoh.Query, reply_key: str) -> bool:
         if self._stopping:
@@ -213,8 +230,10 @@ class PlanningService:
         obj, fmt = self._read(query, codec.parse_plan_parameters)
         q = PlanQuery.model_validate(obj)
         entry = self.registry.resolve(q.model, q.version)
-        reqs = expand(q, entry)
-        self.batcher.submit(Job(entry=entry, requests=reqs, sink=_QuerySink(self, query, reply_key, fmt, entry, reqs)))
+        scenes = self.scenes.for_plan(entry.name, q.scene)
+        reqs = expand(q, entry, scenes)
+        self.batcher.submit(Job(entry=entry, requests=reqs,
+                                sink=_QuerySink(self, query, reply_key, fmt, entry, reqs, scenes)))
         return True
 
     def _on_encode(self, query: zenoh.Query, reply_key: str) -> bool:

@@ -12,12 +12,14 @@ import itertools
 import numpy as np
 
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError
+from atp.obstacles import DEFAULT_CLEARANCE_M, Obstacle, check_count
 from atp.planner import PlanRequest, PlanResult
 from atp.projection import Constraints, ViaPoint
 from atp.timing import MAX_DURATION_S, MIN_DURATION_S
 from atp_client.wire import MAX_PLANS_PER_QUERY, PlanQuery, ViaPointSpec
 
 from atp_service.registry import Entry
+from atp_service.scenes import Scene, obstacle_from_spec
 
 
 def _via_points(specs: list[ViaPointSpec], entry: Entry, goal: tuple[float, float, float] | None) -> tuple[ViaPoint, ...]:
@@ -52,8 +54,18 @@ def _via_points(specs: list[ViaPointSpec], entry: Entry, goal: tuple[float, floa
     return tuple(out)
 
 
-def expand(query: PlanQuery, entry: Entry) -> list[PlanRequest]:
-    """The plan requests one query stands for (one, or a stream's product codes x z values x goals)."""
+def plan_obstacles(query: PlanQuery, scenes: list[Scene]) -> tuple[Obstacle, ...]:
+    """The obstacles a plan is checked against: the scenes' (service-wide, then the named one), then the
+    request's own (`constraints.obstacles.<i>`). At most MAX_OBSTACLES together."""
+    own = tuple(obstacle_from_spec(o, f"constraints.obstacles.{i}") for i, o in enumerate(query.constraints.obstacles))
+    out = tuple(o for s in scenes for o in s.obstacles) + own
+    check_count(len(out))
+    return out
+
+
+def expand(query: PlanQuery, entry: Entry, scenes: list[Scene] = ()) -> list[PlanRequest]:
+    """The plan requests one query stands for (one, or a stream's product codes x z values x goals),
+    checked against the obstacles of `scenes` and of the request."""
     k, z_dim, dof = entry.planner.k, entry.planner.z_dim, entry.loaded.robot.dof
     try:
         c = query.code_index()
@@ -93,20 +105,22 @@ def expand(query: PlanQuery, entry: Entry) -> list[PlanRequest]:
         raise InvalidArgumentError(f"the stream asks for {count} plans, at most {MAX_PLANS_PER_QUERY} per query",
                                    field="stream")
     start = tuple(cons.start) if cons.start is not None else None
+    obstacles = plan_obstacles(query, list(scenes))
+    clearance = cons.clearance_m if cons.clearance_m is not None else DEFAULT_CLEARANCE_M
     out = []
     vias_by_goal = {}
     for code, zz, goal in itertools.product(codes, zs, goals):
         if goal not in vias_by_goal:
             vias_by_goal[goal] = _via_points(cons.via_points, entry, goal)
         constraints = Constraints(start=start, via_points=vias_by_goal[goal], joint_limits=cons.joint_limits,
-                                  hold_orientation=cons.hold_orientation)
+                                  hold_orientation=cons.hold_orientation, obstacles=obstacles, clearance_m=clearance)
         out.append(PlanRequest(goal=goal, c=int(code), z=zz, constraints=constraints, project=query.project,
                                duration_s=query.duration_s, goal_tolerance_m=cons.goal_tolerance_m))
     return out
 
 
 def plan_reply(result: PlanResult, req: PlanRequest, entry: Entry, index: int, count: int, instance: str,
-               extra_timing_ms: dict) -> dict:
+               extra_timing_ms: dict, scenes: list[Scene] = ()) -> dict:
     """The wire dict of one plan (wire.PlanReply's fields), built directly: this is the hot path."""
     return {
         "wire_version": 1, "index": index, "count": count,
@@ -123,6 +137,8 @@ def plan_reply(result: PlanResult, req: PlanRequest, entry: Entry, index: int, c
         "model": {"name": entry.name, "version": entry.version},
         "instance": instance,
         "timing_ms": {**{k: float(v) for k, v in result.timing_ms.items()}, **extra_timing_ms},
+        "min_clearance_m": None if result.min_clearance_m is None else float(result.min_clearance_m),
+        "scenes": [s.ref() for s in scenes],
     }
 
 
