@@ -108,6 +108,22 @@ def validate_obstacle(o: Obstacle) -> None:
             _size(o.height, "height", f)
 
 
+def obstacle_from_dict(d: dict, field: str) -> Obstacle:
+    """An obstacle from its wire form {"shape", "center", "radius"?, "half_extents"?, "height"?, "rpy"?,
+    "name"?} (validated again here). Raises InvalidArgumentError naming field."""
+    known = {"shape", "center", "radius", "half_extents", "height", "rpy", "name"}
+    if not isinstance(d, dict):
+        raise InvalidArgumentError(f"{field}: an obstacle is an object, got {type(d).__name__}", field=field)
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise InvalidArgumentError(f"{field}: unknown fields {unknown}", field=f"{field}.{unknown[0]}")
+    tup = {k: tuple(d[k]) if isinstance(d.get(k), (list, tuple)) else d.get(k)
+           for k in ("center", "half_extents", "rpy")}
+    return Obstacle(shape=d.get("shape"), center=tup["center"], radius=d.get("radius"),
+                    half_extents=tup["half_extents"], height=d.get("height"), rpy=tup["rpy"], name=d.get("name"),
+                    field=field)
+
+
 def check_count(count: int, field: str = "constraints.obstacles") -> None:
     if count > MAX_OBSTACLES:
         raise InvalidArgumentError(f"{count} obstacles (scenes and request together): at most {MAX_OBSTACLES}",

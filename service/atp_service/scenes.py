@@ -18,7 +18,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from atp.errors import InvalidArgumentError
-from atp.obstacles import Obstacle
+from atp.obstacles import Obstacle, obstacle_from_dict
 from atp_client import codec
 from atp_client.wire import ObstacleSpec, SceneMessage
 
@@ -42,10 +42,7 @@ class Scene:
 
 def obstacle_from_spec(spec: ObstacleSpec, field: str) -> Obstacle:
     """A wire obstacle -> the core's, carrying its field path for error messages."""
-    return Obstacle(shape=spec.shape, center=tuple(spec.center), radius=spec.radius,
-                    half_extents=tuple(spec.half_extents) if spec.half_extents is not None else None,
-                    height=spec.height, rpy=tuple(spec.rpy) if spec.rpy is not None else None, name=spec.name,
-                    field=field)
+    return obstacle_from_dict(spec.model_dump(exclude_none=True), field)
 
 
 def parse_scene(data: bytes, field_prefix: str) -> tuple[Obstacle, ...]:

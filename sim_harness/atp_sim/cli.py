@@ -34,8 +34,10 @@ READY_LINE = "atp-sim ready"
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 
 
-def serve(conf, cfg: SimConfig, prefix: str, stop: threading.Event) -> None:
-    """Run the simulator on Zenoh until `stop` is set."""
+def serve(conf, cfg: SimConfig, prefix: str, stop: threading.Event, scene: str | None = None,
+          scene_file: Path | None = None, exclude: tuple[str, ...] = ()) -> None:
+    """Run the simulator on Zenoh until `stop` is set. scene: follow puts on <prefix>/scene/<scene>;
+    scene_file: obstacles (JSON) to start with; exclude: scene bodies that do not collide with the arm."""
     import zenoh
 
     from atp_sim.controller import Controller
@@ -49,7 +51,12 @@ def serve(conf, cfg: SimConfig, prefix: str, stop: threading.Event) -> None:
 
     with zenoh.open(conf) as session:
         with Controller(cfg, on_state=on_state) as controller:
-            node = SimNode(session, controller, prefix)
+            if scene_file is not None or exclude:
+                from atp_sim.node import scene_obstacles, scene_document
+
+                doc = scene_document(Path(scene_file).read_bytes()) if scene_file is not None else {}
+                controller.set_scene(scene_obstacles(doc), exclude)
+            node = SimNode(session, controller, prefix, scene=scene)
             try:
                 name = controller.robot.name
                 print(f"{READY_LINE} robot={name} prefix={prefix} realtime={cfg.realtime} "
@@ -88,7 +95,8 @@ def _up(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    serve(settings_from_args(args, DEFAULT_LISTEN).to_config(), cfg, args.prefix, stop)
+    serve(settings_from_args(args, DEFAULT_LISTEN).to_config(), cfg, args.prefix, stop, scene=args.scene,
+          scene_file=args.scene_file, exclude=tuple(args.exclude))
     return 0
 
 
@@ -176,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     objects.add_argument("--objects", action="store_true", help="the paper's table, bottle and bag (default for "
                                                                  f"the built-in arms {ROBOT_NAMES})")
     objects.add_argument("--no-objects", action="store_true", help="no table, bottle or bag")
+    up.add_argument("--scene", metavar="NAME", help="take the obstacles put on <prefix>/scene/NAME as collision bodies")
+    up.add_argument("--scene-file", type=Path, metavar="FILE.json", help="obstacles to start with (as a scene put)")
+    up.add_argument("--exclude", action="append", default=[], metavar="BODY",
+                    help="a scene body (e.g. the grasp target 'bottle') that does not collide with the arm")
     add_zenoh_arguments(up)
     up.add_argument("--prefix", default="atp", help="key-expression prefix (default: atp)")
     up.set_defaults(func=_up)

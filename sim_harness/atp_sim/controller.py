@@ -24,10 +24,11 @@ from atp.kinematics import ROBOT_NAMES, Robot, resolve_robot, with_home
 from atp_sim.config import (EXECUTION_GOAL_TOLERANCE_M, NAME_PATTERN, REALTIME_LAG_RESET_S, REPORT_SAMPLE_HZ,
                             SimConfig)
 from atp_sim.trajectory import Reference, Trajectory, check_limits, check_start, parse_trajectory
-from atp_sim.world import SIM_TIMESTEP_S, World
+from atp_sim.world import PAPER_OBJECTS, SIM_TIMESTEP_S, World
 
 log = logging.getLogger("atp_sim")
 
+MAX_CONTACTS_REPORTED = 200     # contact episodes listed in one execution report
 COMMAND_TIMEOUT_S = 5.0          # a stop or reset is answered within this (it takes one physics step)
 STARTUP_TIMEOUT_S = 30.0
 
@@ -60,6 +61,10 @@ class Motion:
     next_sample_t: float = 0.0
     wall_start: float = 0.0
     sim_start: float = 0.0
+    # contact episodes between the arm and scene bodies: (body, link) -> [start s, end s, deepest m], open
+    # while the contact lasts; closed ones move to `contact_log`
+    open_contacts: dict = field(default_factory=dict)
+    contact_log: list = field(default_factory=list)
 
 
 def sim_robot(cfg: SimConfig) -> Robot:
@@ -103,6 +108,8 @@ class Controller:
         self._q = self.robot.home.copy()
         self._qd = np.zeros(self.robot.dof)
         self._state: dict = {}
+        # What the scene holds (atp.obstacles.Obstacle), for pictures: the paper's objects until set_scene.
+        self.scene_obstacles: tuple = PAPER_OBJECTS if shows_objects(cfg, self.robot) else ()
         self._thread = threading.Thread(target=self._run, name="atp-sim-physics", daemon=True)
 
     # --- lifecycle --------------------------------------------------------------------------------
@@ -170,6 +177,14 @@ class Controller:
     def stop(self) -> dict:
         """Halt a running motion at once (hold where the arm is) -> {"stopped": bool, "positions": (D,)}."""
         return self._command("stop", None)
+
+    def set_scene(self, obstacles, exclude=()) -> dict:
+        """Replace the scene's collision bodies (atp.obstacles.Obstacle list; the paper's objects stay when
+        the world has them), with `exclude` naming bodies that do not collide with the arm -> {"bodies": [...]}."""
+        box = self._command("scene", (list(obstacles), list(exclude)))
+        if "error" in box:
+            raise box["error"]
+        return box
 
     def reset(self, positions=None) -> dict:
         """Cancel any motion and put the arm at positions (D,) rad (default: home), at rest."""
@@ -248,6 +263,12 @@ class Controller:
                         self._finish(world, motion, sim_t, cancelled=True)
                         motion = None
                     hold = q_now
+                elif name == "scene":
+                    try:
+                        box.update(bodies=world.set_scene(*arg), excluded=sorted(world.excluded))
+                        self.scene_obstacles = tuple(world.scene_obstacles)
+                    except AtpError as e:
+                        box.update(error=e)
                 elif name == "reset":
                     if motion is not None:
                         self._finish(world, motion, sim_t, cancelled=True)
@@ -281,6 +302,8 @@ class Controller:
                 motion.t = t_next
                 if in_trajectory:
                     self._accumulate(motion, q, q_expected)
+                if world.scene_bodies:
+                    self._record_contacts(motion, world.contacts())
                 if motion.t >= motion.ref.duration_s + self.cfg.settle_s - 0.5 * dt:
                     self._finish(world, motion, sim_t, cancelled=False)
                     hold = motion.ref.end.copy()
@@ -308,6 +331,29 @@ class Controller:
             m.sample_times.append(m.t)
             m.sample_positions.append(q.tolist())
             m.next_sample_t += 1.0 / REPORT_SAMPLE_HZ
+
+    @staticmethod
+    def _record_contacts(m: Motion, now: list) -> None:
+        """Extend, open or close contact episodes with this step's contacts [(body, link, depth m)]."""
+        seen = {}
+        for body, link, depth in now:
+            seen[(body, link)] = max(depth, seen.get((body, link), 0.0))
+        for key, depth in seen.items():
+            ep = m.open_contacts.get(key)
+            if ep is None:
+                m.open_contacts[key] = [m.t, m.t, depth]
+            else:
+                ep[1], ep[2] = m.t, max(ep[2], depth)
+        for key in [k for k in m.open_contacts if k not in seen]:
+            m.contact_log.append((key, m.open_contacts.pop(key)))
+
+    @staticmethod
+    def _contact_report(m: Motion) -> list[dict]:
+        episodes = m.contact_log + list(m.open_contacts.items())
+        out = [{"body": b, "link": l, "time_s": round(t0, 4), "end_s": round(t1, 4), "depth_m": d}
+               for (b, l), (t0, t1, d) in episodes]
+        out.sort(key=lambda c: (c["time_s"], c["body"], c["link"]))
+        return out[:MAX_CONTACTS_REPORTED]
 
     def _finish(self, world: World, m: Motion, sim_t: float, cancelled: bool) -> None:
         """Write the execution report and release the waiter; the motion is no longer current."""
@@ -345,6 +391,9 @@ class Controller:
             "sim_seconds_per_wall_second": executed / wall if wall > 0 else None,
             "realtime": self.cfg.realtime,
             "executed": {"time_from_start": m.sample_times, "positions": m.sample_positions},
+            "contacts": self._contact_report(m),
+            "scene_bodies": sorted(world.scene_bodies),
+            "excluded": sorted(world.excluded),
         }
         with self._lock:
             if self._motion is m:

@@ -7,6 +7,9 @@ Keys, under `<prefix>/sim/<robot>/`:
 - `stop`     query: halt a running motion -> {"stopped": bool, "positions": [D]}.
 - `reset`    query: optional {"positions": [D]} (default home) -> {"positions": [D]}.
 - `render`   query: {"plan": trajectory, "executed": report (optional), "title": str} -> PNG bytes.
+- `scene`    query: {"obstacles": [...], "exclude": [names]} -> {"bodies": [...], "excluded": [...]}: the
+             scene's collision bodies (the paper's objects stay); also taken from puts on
+             `<prefix>/scene/<name>` with `atp-sim up --scene NAME`.
 Liveliness token `<prefix>/alive/sim/<robot>` while up.
 
 Every query is answered on its own thread, so state and stop answer while an execution runs.
@@ -35,6 +38,41 @@ def sim_key(prefix: str, robot: str, leaf: str) -> str:
     return f"{prefix}/sim/{robot}/{leaf}"
 
 
+def _names(value) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise InvalidArgumentError("exclude must be a list of body names", field="exclude")
+    return value
+
+
+def scene_document(data: bytes):
+    """A scene put or file: a JSON object or a bare JSON list (msgpack maps too)."""
+    if data.lstrip()[:1] == b"[":
+        try:
+            return json.loads(data)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise InvalidArgumentError(f"scene is not valid JSON: {e}", field="payload") from None
+    return decode_payload(data)
+
+
+def scene_obstacles(doc) -> list:
+    """The obstacles of a scene document ({"obstacles": [...]} or a bare list), validated against the
+    wire's SceneMessage -> atp.obstacles.Obstacle list. Raises InvalidArgumentError naming the field."""
+    from pydantic import ValidationError
+
+    from atp.obstacles import obstacle_from_dict
+    from atp_client import codec
+    from atp_client.wire import SceneMessage
+
+    if isinstance(doc, list):
+        doc = {"obstacles": doc}
+    try:
+        msg = SceneMessage.model_validate({"obstacles": doc.get("obstacles", [])})
+    except ValidationError as e:
+        err = codec.validation_error(e)
+        raise InvalidArgumentError(err.message, field=err.field) from None
+    return [obstacle_from_dict(o.model_dump(exclude_none=True), f"obstacles.{i}") for i, o in enumerate(msg.obstacles)]
+
+
 def _payload(query: zenoh.Query) -> bytes:
     return query.payload.to_bytes() if query.payload is not None else b""
 
@@ -42,19 +80,23 @@ def _payload(query: zenoh.Query) -> bytes:
 class SimNode:
     """Declares the simulator's keys on an open session; undeclared by close()."""
 
-    def __init__(self, session: zenoh.Session, controller: Controller, prefix: str = "atp"):
+    def __init__(self, session: zenoh.Session, controller: Controller, prefix: str = "atp",
+                 scene: str | None = None):
         self.session = session
         self.controller = controller
         robot = controller.robot.name
-        self.keys = {leaf: sim_key(prefix, robot, leaf) for leaf in ("execute", "state", "stop", "reset", "render")}
+        self.keys = {leaf: sim_key(prefix, robot, leaf)
+                     for leaf in ("execute", "state", "stop", "reset", "render", "scene")}
         self._publisher = session.declare_publisher(self.keys["state"], encoding=JSON)
         handlers: dict[str, Callable[[zenoh.Query], tuple[bytes, str]]] = {
             "execute": self._execute, "state": self._state, "stop": self._stop, "reset": self._reset,
-            "render": self._render,
+            "render": self._render, "scene": self._scene,
         }
         self._queryables = [session.declare_queryable(self.keys[leaf], self._dispatcher(fn))
                             for leaf, fn in handlers.items()]
         self._token = session.liveliness().declare_token(f"{prefix}/alive/sim/{robot}")
+        self._scene_sub = (session.declare_subscriber(f"{prefix}/scene/{scene}", self._on_scene_put)
+                           if scene else None)
 
     def publish_state(self, state: dict) -> None:
         """Called from the physics thread at the state rate."""
@@ -63,7 +105,17 @@ class SimNode:
         except zenoh.ZError as e:
             log.warning("state publication failed: %s", e)
 
+    def _on_scene_put(self, sample: zenoh.Sample) -> None:
+        try:
+            obstacles = scene_obstacles(scene_document(sample.payload.to_bytes()))
+            self.controller.set_scene(obstacles)
+            log.info("scene from %s: %d obstacles", sample.key_expr, len(obstacles))
+        except AtpError as e:
+            log.warning("scene put on %s refused: %s", sample.key_expr, e.message)
+
     def close(self) -> None:
+        if self._scene_sub is not None:
+            self._scene_sub.undeclare()
         self._token.undeclare()
         for q in self._queryables:
             q.undeclare()
@@ -109,8 +161,22 @@ class SimNode:
 
     def _reset(self, query: zenoh.Query) -> tuple[bytes, str]:
         raw = _payload(query)
-        positions = decode_payload(raw).get("positions") if raw.strip() else None
-        return json.dumps(self.controller.reset(positions)).encode(), JSON
+        doc = decode_payload(raw) if raw.strip() else {}
+        unknown = sorted(set(doc) - {"positions", "obstacles", "exclude"})
+        if unknown:
+            raise InvalidArgumentError(f"reset takes positions, obstacles, exclude; not {unknown}", field=unknown[0])
+        out = {}
+        if "obstacles" in doc or "exclude" in doc:
+            out.update(self.controller.set_scene(scene_obstacles(doc), _names(doc.get("exclude", []))))
+        out.update(self.controller.reset(doc.get("positions")))
+        return json.dumps(out).encode(), JSON
+
+    def _scene(self, query: zenoh.Query) -> tuple[bytes, str]:
+        doc = decode_payload(_payload(query))
+        unknown = sorted(set(doc) - {"obstacles", "exclude"})
+        if unknown:
+            raise InvalidArgumentError(f"scene takes obstacles, exclude; not {unknown}", field=unknown[0])
+        return json.dumps(self.controller.set_scene(scene_obstacles(doc), _names(doc.get("exclude", [])))).encode(), JSON
 
     def _render(self, query: zenoh.Query) -> tuple[bytes, str]:
         from atp_sim.render import render_png_from_docs
@@ -118,5 +184,7 @@ class SimNode:
         doc = decode_payload(_payload(query))
         if not isinstance(doc.get("plan"), dict):
             raise InvalidArgumentError("render needs {'plan': trajectory, 'executed': report (optional)}", field="plan")
-        png = render_png_from_docs(self.controller.robot, doc["plan"], doc.get("executed"), doc.get("title"))
+        extra = scene_obstacles(doc) if "obstacles" in doc else []
+        png = render_png_from_docs(self.controller.robot, doc["plan"], doc.get("executed"), doc.get("title"),
+                                   obstacles=list(self.controller.scene_obstacles) + extra)
         return png, "image/png"

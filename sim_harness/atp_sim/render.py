@@ -17,11 +17,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from atp.errors import InvalidArgumentError
 from atp.kinematics import Robot
 from atp_sim.trajectory import parse_trajectory
-from atp_sim.world import (BAG_CENTER_M, BAG_HALF_EXTENTS_M, BOTTLE_CENTER_M, BOTTLE_HEIGHT_M, BOTTLE_RADIUS_M,
-                           TABLE_CENTER_M, TABLE_HALF_EXTENTS_M)
+from atp.urdf import rpy_matrix
+from atp_sim.world import PAPER_OBJECTS
 
 NUM_POSES = 6
 DPI = 100
+OBJECT_LINE_COLOURS = {"table": "#9a7250", "bottle": "#3399e6", "bag": "#cc4c4c"}
 
 
 def arm_points(robot: Robot, q: np.ndarray) -> np.ndarray:
@@ -32,48 +33,52 @@ def arm_points(robot: Robot, q: np.ndarray) -> np.ndarray:
     return np.concatenate([base, origins, pose[:, None, :3, 3]], axis=1)
 
 
-def _box_edges(center, half) -> list[np.ndarray]:
-    c, h = np.asarray(center), np.asarray(half)
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
-    edges = []
-    for i in range(8):
-        for j in range(i + 1, 8):
-            if np.sum(np.abs(corners[i] - corners[j]) > 1e-12) == 1:
-                edges.append(corners[[i, j]])
-    return edges
-
-
-def _scene(ax, plane: tuple[int, int] | None) -> None:
-    """Table, bottle and bag outlines; plane (i, j) projects onto those axes, None draws in 3-D."""
-    items = [(TABLE_CENTER_M, TABLE_HALF_EXTENTS_M, "#9a7250"), (BAG_CENTER_M, BAG_HALF_EXTENTS_M, "#cc4c4c")]
-    for center, half, color in items:
-        for e in _box_edges(center, half):
-            if plane is None:
-                ax.plot(e[:, 0], e[:, 1], e[:, 2], color=color, lw=0.8)
-            else:
-                ax.plot(e[:, plane[0]], e[:, plane[1]], color=color, lw=0.8)
-    bottle = np.asarray(BOTTLE_CENTER_M)
+def obstacle_lines(o) -> list[np.ndarray]:
+    """Wireframe polylines (each (n, 3) m) of an obstacle (atp.obstacles.Obstacle): a box's 12 edges, a
+    cylinder's end rings and four sides, a sphere's three great circles."""
+    rot = rpy_matrix(np.asarray(o.rpy, dtype=np.float64)) if o.rpy is not None else np.eye(3)
+    c = np.asarray(o.center, dtype=np.float64)
     ang = np.linspace(0, 2 * np.pi, 40)
-    for dz in (-BOTTLE_HEIGHT_M / 2, BOTTLE_HEIGHT_M / 2):
-        ring = np.stack([bottle[0] + BOTTLE_RADIUS_M * np.cos(ang), bottle[1] + BOTTLE_RADIUS_M * np.sin(ang),
-                         np.full_like(ang, bottle[2] + dz)], 1)
-        if plane is None:
-            ax.plot(ring[:, 0], ring[:, 1], ring[:, 2], color="#3399e6", lw=0.8)
-        else:
-            ax.plot(ring[:, plane[0]], ring[:, plane[1]], color="#3399e6", lw=0.8)
-    for a in (0.0, np.pi / 2, np.pi, 1.5 * np.pi):
-        side = np.array([[bottle[0] + BOTTLE_RADIUS_M * np.cos(a), bottle[1] + BOTTLE_RADIUS_M * np.sin(a), z]
-                         for z in (bottle[2] - BOTTLE_HEIGHT_M / 2, bottle[2] + BOTTLE_HEIGHT_M / 2)])
-        if plane is None:
-            ax.plot(side[:, 0], side[:, 1], side[:, 2], color="#3399e6", lw=0.8)
-        else:
-            ax.plot(side[:, plane[0]], side[:, plane[1]], color="#3399e6", lw=0.8)
+    lines = []
+    if o.shape == "box":
+        h = np.asarray(o.half_extents)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+        for i in range(8):
+            for j in range(i + 1, 8):
+                if np.sum(np.abs(corners[i] - corners[j]) > 1e-12) == 1:
+                    lines.append(corners[[i, j]])
+    elif o.shape == "cylinder":
+        r, hh = o.radius, o.height / 2
+        for dz in (-hh, hh):
+            lines.append(np.stack([r * np.cos(ang), r * np.sin(ang), np.full_like(ang, dz)], 1))
+        for a in (0.0, np.pi / 2, np.pi, 1.5 * np.pi):
+            lines.append(np.array([[r * np.cos(a), r * np.sin(a), z] for z in (-hh, hh)]))
+    else:
+        r, z = o.radius, np.zeros_like(ang)
+        cs, sn = r * np.cos(ang), r * np.sin(ang)
+        lines += [np.stack([cs, sn, z], 1), np.stack([cs, z, sn], 1), np.stack([z, cs, sn], 1)]
+    return [pts @ rot.T + c for pts in lines]
+
+
+def _colour(o) -> str:
+    return OBJECT_LINE_COLOURS.get(o.name, "#555566")
+
+
+def _scene(ax, plane: tuple[int, int] | None, obstacles) -> None:
+    """Obstacle outlines; plane (i, j) projects onto those axes, None draws in 3-D."""
+    for o in obstacles:
+        for e in obstacle_lines(o):
+            if plane is None:
+                ax.plot(e[:, 0], e[:, 1], e[:, 2], color=_colour(o), lw=0.8)
+            else:
+                ax.plot(e[:, plane[0]], e[:, plane[1]], color=_colour(o), lw=0.8)
 
 
 def render_motion(robot: Robot, positions: np.ndarray, goal=None, executed: np.ndarray | None = None,
-                  title: str | None = None, num_poses: int = NUM_POSES) -> bytes:
+                  title: str | None = None, num_poses: int = NUM_POSES, obstacles=PAPER_OBJECTS) -> bytes:
     """PNG bytes: the planned motion (positions (T, D)) in 3-D and from the side (y-z), with the
-    executed motion's end-effector path (executed (N, D)) over it when given."""
+    executed motion's end-effector path (executed (N, D)) over it when given, and the scene's obstacles
+    (atp.obstacles.Obstacle; default the paper's table, bottle and bag)."""
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 2 or positions.shape[1] != robot.dof or positions.shape[0] < 2:
         raise InvalidArgumentError(f"positions: expected (T, {robot.dof}), got {positions.shape}", field="positions")
@@ -94,7 +99,7 @@ def render_motion(robot: Robot, positions: np.ndarray, goal=None, executed: np.n
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2)
     for ax, plane in ((ax3, None), (ax2, (1, 2))):
-        _scene(ax, plane)
+        _scene(ax, plane, obstacles)
 
         def draw(pts, **kw):
             if plane is None:
@@ -132,7 +137,8 @@ def render_motion(robot: Robot, positions: np.ndarray, goal=None, executed: np.n
     return buf.getvalue()
 
 
-def render_png_from_docs(robot: Robot, plan: dict, executed: dict | None = None, title: str | None = None) -> bytes:
+def render_png_from_docs(robot: Robot, plan: dict, executed: dict | None = None, title: str | None = None,
+                         obstacles=PAPER_OBJECTS) -> bytes:
     """PNG bytes from wire documents: a plan reply (or trajectory) and optionally an execution report."""
     traj = parse_trajectory(plan, robot)
     exec_q = None
@@ -142,7 +148,7 @@ def render_png_from_docs(robot: Robot, plan: dict, executed: dict | None = None,
         except (KeyError, TypeError, ValueError):
             raise InvalidArgumentError("executed must be an execution report with executed.positions",
                                        field="executed") from None
-    return render_motion(robot, traj.positions, traj.goal, exec_q, title)
+    return render_motion(robot, traj.positions, traj.goal, exec_q, title, obstacles=obstacles)
 
 
 def save_png(path, png: bytes) -> Path:
