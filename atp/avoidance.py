@@ -196,9 +196,11 @@ def _solve_weighted(kinv: np.ndarray, wt: np.ndarray, wd: np.ndarray, resid: np.
 
 
 def _collision_rows(c: Contacts, item: int, w: np.ndarray, target: float):
-    """For each obstacle and each run of consecutive configurations where it is penetrated, the deepest
-    pair -> (time weights (R, T), directions (R, D), residuals (R,))."""
-    sel = np.flatnonzero((c.b == item) & (c.e < 0))
+    """For each obstacle and each run of consecutive configurations where it is closer than the target
+    (penetrated, or about to be: an active set with a margin, so that a pair just pushed out is held out
+    while the other constraints are met), the deepest pair -> (time weights (R, T), directions (R, D),
+    residuals (R,))."""
+    sel = np.flatnonzero((c.b == item) & (c.e < target))
     if len(sel) == 0:
         return np.zeros((0, w.shape[1])), np.zeros((0, c.jtv.shape[1])), np.zeros(0)
     o, n, e = c.o[sel], c.n[sel], c.e[sel]
