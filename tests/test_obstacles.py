@@ -289,7 +289,10 @@ def test_obstacles_with_via_point_and_held_orientation(planner):
     assert not isinstance(res, Exception), res
     assert res.goal_error_m < GOAL_TOLERANCE_M and res.via_errors[0] < 1e-3
     assert res.min_clearance_m >= 0.02
-    rot_free = planner.robot.fk_pose(free.positions[-1])[:3, :3]
+    # held: the decoded hand orientation, as without the obstacle
+    without = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=1, constraints=Constraints(
+        via_points=(via,), hold_orientation=True))])[0]
+    rot_free = planner.robot.fk_pose(without.positions[-1])[:3, :3]
     rot = planner.robot.fk_pose(res.positions[-1])[:3, :3]
     from atp.ik import orientation_error
     assert np.linalg.norm(orientation_error(rot, rot_free)) < 1e-3
