@@ -75,10 +75,14 @@ class ArmSpheres:
     def world_centers(self, acc: np.ndarray) -> np.ndarray:
         """acc (B, D, 4, 4) from CompiledChain.joint_transforms -> centres (B, S, 3) m, base frame."""
         b = acc.shape[0]
-        ext = np.empty((b, len(self._frames), 4, 4))
-        for f, j in enumerate(self._frames):
-            ext[:, f] = np.eye(4) if j < 0 else acc[:, j]
-        pts = ext[:, :, :3, :3] @ self._padded + ext[:, :, :3, 3:]       # (B, F, 3, per)
+        if self._frames[0] < 0:
+            # the base's spheres do not move: identity frame for them
+            ext = np.empty((b, len(self._frames), 3, 4))
+            ext[:, 0] = np.eye(4)[:3]
+            ext[:, 1:] = acc[:, self._frames[1:], :3]
+        else:
+            ext = acc[:, self._frames, :3]
+        pts = ext[..., :3] @ self._padded + ext[..., 3:]                  # (B, F, 3, per)
         return np.swapaxes(pts, 2, 3).reshape(b, -1, 3)[:, self._slot]
 
 

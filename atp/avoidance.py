@@ -43,13 +43,23 @@ from atp.obstacles import Obstacle, PackedObstacles, pack, signed_distance
 from atp.projection import (ORIENTATION_TOLERANCE_RAD, PSEUDO_INVERSE_DAMPING, _limit_rows,
                             _violations)
 
-SUBSAMPLES = 2                  # configurations checked per waypoint interval (1: the waypoints only)
+# Configurations checked per waypoint interval: 1 checks the waypoints with each sphere swept over half
+# the chord to its neighbours (measured: as many plans found as with 2, in ~2/3 of the time).
+SUBSAMPLES = 1
 ARC_FACTOR = 1.01               # arc length / chord of a sphere centre between two samples, bounded
 BUFFER_M = 0.03                 # CHOMP's epsilon: the cost acts this far beyond the clearance
 TARGET_M = 0.003                # a pinned penetration is pushed to this excess clearance
 CHOMP_STEP = 0.01               # eta, rad^2 / m: the cost's covariant gradient step
 CHOMP_MAX_STEP_RAD = 0.05       # the cost step's largest joint change
-MAX_ITERATIONS = 60
+MAX_ITERATIONS = 40             # of the first track
+# Added to the diagonal of the collision rows' Gram matrix (m^2): rows that fight each other (an arm
+# between two obstacles) give a compromise instead of a huge step (measured: 25 % faster, as many found).
+COLLISION_DAMPING = 1e-3
+RESTART_AFTER = 10              # iterations of the first track before restarts join it
+RESTARTS = 8
+RESTART_BUDGET = 25             # iterations of each restart
+RESTART_SCALES_RAD = (0.3, 0.6, 1.0)
+RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
 
 
@@ -185,12 +195,13 @@ def chomp_cost(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
     return np.where(e < 0, -e + buffer_m / 2, np.where(e < buffer_m, (e - buffer_m) ** 2 / (2 * buffer_m), 0.0))
 
 
-def _solve_weighted(kinv: np.ndarray, wt: np.ndarray, wd: np.ndarray, resid: np.ndarray) -> np.ndarray:
+def _solve_weighted(kinv: np.ndarray, wt: np.ndarray, wd: np.ndarray, resid: np.ndarray,
+                    damping: np.ndarray | float = PSEUDO_INVERSE_DAMPING**2) -> np.ndarray:
     """Smallest-M-norm dxi (T, D) with sum_t wt[a, t] wd[a] . dxi_t = resid[a] for every row a.
     wt (R, T) time weights, wd (R, D) joint directions, resid (R,)."""
     kw = kinv @ wt.T                                                     # (T, R)
     gram = (wt @ kw) * (wd @ wd.T)
-    gram[np.diag_indices_from(gram)] += PSEUDO_INVERSE_DAMPING**2
+    gram[np.diag_indices_from(gram)] += damping
     lam = np.linalg.solve(gram, resid)
     return kw @ (lam[:, None] * wd)
 
@@ -217,12 +228,44 @@ def _collision_rows(c: Contacts, item: int, w: np.ndarray, target: float):
     return w[c.n[rows]], c.jtv[rows], target - c.e[rows]
 
 
+def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.ndarray:
+    """count starting trajectories around xi (T, D): smooth STOMP noise (covariance (M^T M)^+ scaled to
+    a largest entry of 1, times RESTART_SCALES_RAD in turn), faded in and out so the start and the goal
+    waypoint stay where they are. Deterministic. -> (count, T, D)."""
+    t_count, dof = xi.shape
+    rng = np.random.default_rng(seed)
+    factor = metric(t_count).stomp_factor
+    phase = np.linspace(0.0, 1.0, t_count)
+    fade = (4 * phase * (1 - phase))[:, None]
+    out = np.empty((count, t_count, dof))
+    for k in range(count):
+        noise = factor @ rng.standard_normal((t_count, dof))
+        out[k] = xi + RESTART_SCALES_RAD[k % len(RESTART_SCALES_RAD)] * fade * noise
+    return out
+
+
+@dataclass
+class _Track:
+    """One trajectory being made collision-free for item `item` (the first from the projected plan, then
+    restarts)."""
+
+    item: int
+    xi: np.ndarray
+    iterations: int = 0
+    budget: int = MAX_ITERATIONS
+
+
 def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, constraints: list, obstacles: list,
           clearance: np.ndarray, vias: list, goal_tolerance_m: float, joint_limit_margin_rad: float,
-          max_iterations: int = MAX_ITERATIONS) -> list[AvoidanceResult]:
+          max_iterations: int = MAX_ITERATIONS, restarts: int = RESTARTS) -> list[AvoidanceResult]:
     """Make each trajectory of xi (B, T, D) (already projected onto its constraints) collision-free
     against its obstacles (a list of Obstacle per item), keeping goal (B, 3), constraints (projection.
-    Constraints per item) and vias (per item: (t, kind, target, tol)) met. Never raises for an item."""
+    Constraints per item) and vias (per item: (t, kind, target, tol)) met. Never raises for an item.
+
+    Every item starts from its own trajectory; one that is not clear after RESTART_AFTER iterations
+    gets `restarts` more starts around it (restart_seeds), all iterated together in one batch with the
+    other items' tracks, each for at most RESTART_BUDGET iterations; the first track to come out clear
+    is the item's result."""
     b, t_count, dof = xi.shape
     xi = np.array(xi, dtype=np.float64)
     batch = BatchObstacles.of(obstacles)
@@ -232,57 +275,78 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
     targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None for i in range(b)]
     results: list[AvoidanceResult | None] = [None] * b
-    best: list[tuple[float, np.ndarray, int] | None] = [None] * b
-    todo = np.arange(b)
-    it = 0
-    while len(todo):
-        c = evaluate(robot, arm, batch, todo, clearance[todo], xi[todo])
+    best: list[tuple[float, np.ndarray, int, int] | None] = [None] * b
+    tracks = [_Track(i, xi[i].copy(), budget=max_iterations if restarts == 0 else RESTART_AFTER) for i in range(b)]
+    restarted = np.zeros(b, dtype=bool)
+    total = np.zeros(b, dtype=int)
+    while tracks:
+        items = np.array([tr.item for tr in tracks])
+        c = evaluate(robot, arm, batch, items, clearance[items], np.stack([tr.xi for tr in tracks]))
         keep = []
-        for j, i in enumerate(todo):
+        for j, tr in enumerate(tracks):
+            i = tr.item
+            if results[i] is not None:
+                continue
+            total[i] += 1
             ok, rows_t, rows_w, resid, goal_err, via_err = _constraint_rows(
-                robot, xi[i], goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m, joint_limit_margin_rad,
+                robot, tr.xi, goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m, joint_limit_margin_rad,
                 eye)
             min_e = float(c.min_e[j])
-            clear = min_e >= 0
             if ok and (best[i] is None or min_e > best[i][0]):
-                best[i] = (min_e, xi[i].copy(), int(c.worst[j]))
-            if ok and clear:
-                results[i] = AvoidanceResult(xi[i].copy(), True, it,
+                best[i] = (min_e, tr.xi.copy(), int(c.worst[j]), goal_err)
+            if ok and min_e >= 0:
+                results[i] = AvoidanceResult(tr.xi.copy(), True, int(total[i]) - 1,
                                              _clearance_value(min_e, float(c.bound_e[j]), clearance[i]),
                                              int(c.worst[j]), goal_err, via_err)
                 continue
-            if it == max_iterations:
-                bm, bx, bw = best[i] if best[i] is not None else (min_e, xi[i].copy(), int(c.worst[j]))
-                results[i] = AvoidanceResult(bx, False, it, _clearance_value(bm, np.inf, clearance[i]), bw, goal_err,
-                                             via_err, reason="no collision-free motion found")
-                continue
-            mine = c.b == j
-            grad = np.zeros((t_count, dof))
-            if mine.any():
-                g_cfg = np.zeros((w.shape[0], dof))
-                np.add.at(g_cfg, c.n[mine], chomp_cost_gradient(c.e[mine])[:, None] * c.jtv[mine])
-                grad = w.T @ g_cfg
-            step = -CHOMP_STEP * (kinv @ grad)
-            biggest = np.abs(step).max()
-            if biggest > CHOMP_MAX_STEP_RAD:
-                step *= CHOMP_MAX_STEP_RAD / biggest
-            ct, cd, cr = _collision_rows(c, j, w, TARGET_M)
-            wt = np.concatenate([_one_hot(rows_t, t_count), ct])
-            wd = np.concatenate([rows_w, cd])
-            r = np.concatenate([resid, cr])
-            if len(r):
-                r = r - np.einsum("rt,rd,td->r", wt, wd, step)
-                step = step + _solve_weighted(kinv, wt, wd, r)
-            biggest = np.abs(step).max()
-            if biggest > MAX_STEP_RAD:
-                step *= MAX_STEP_RAD / biggest
-            xi[i] = xi[i] + step
+            if tr.iterations >= tr.budget:
+                if not restarted[i] and restarts > 0:
+                    restarted[i] = True
+                    # the first track goes on, and the restarts join it
+                    tr.budget = max_iterations
+                    for x in restart_seeds(tr.xi, restarts, seed=RESTART_SEED + i):
+                        keep.append(_Track(i, x, budget=RESTART_BUDGET))
+                else:
+                    continue
+            tr.xi = tr.xi + _step(robot, c, j, tr.xi, w, kinv, rows_t, rows_w, resid, t_count, dof)
             if not vias[i] and targets[i] is None:
-                _polish_goal(robot, xi[i], goal[i], ramp)
-            keep.append(i)
-        todo = np.array(keep, dtype=int)
-        it += 1
+                _polish_goal(robot, tr.xi, goal[i], ramp)
+            tr.iterations += 1
+            keep.append(tr)
+        tracks = [tr for tr in keep if results[tr.item] is None]
+    for i in range(b):
+        if results[i] is None:
+            bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
+            results[i] = AvoidanceResult(bx, False, int(total[i]), _clearance_value(bm, np.inf, clearance[i]), bw,
+                                         ge, [], reason="no collision-free motion found")
     return results  # type: ignore[return-value]
+
+
+def _step(robot, c: Contacts, j: int, xi: np.ndarray, w, kinv, rows_t, rows_w, resid, t_count: int, dof: int):
+    """One update of track j: the CHOMP cost's covariant gradient step, corrected to meet the rows."""
+    mine = c.b == j
+    grad = np.zeros((t_count, dof))
+    if mine.any():
+        g_cfg = np.zeros((w.shape[0], dof))
+        np.add.at(g_cfg, c.n[mine], chomp_cost_gradient(c.e[mine])[:, None] * c.jtv[mine])
+        grad = w.T @ g_cfg
+    step = -CHOMP_STEP * (kinv @ grad)
+    biggest = np.abs(step).max()
+    if biggest > CHOMP_MAX_STEP_RAD:
+        step *= CHOMP_MAX_STEP_RAD / biggest
+    ct, cd, cr = _collision_rows(c, j, w, TARGET_M)
+    wt = np.concatenate([_one_hot(rows_t, t_count), ct])
+    wd = np.concatenate([rows_w, cd])
+    r = np.concatenate([resid, cr])
+    if len(r):
+        r = r - np.einsum("rt,rd,td->r", wt, wd, step)
+        damp = np.full(len(r), PSEUDO_INVERSE_DAMPING**2)
+        damp[len(resid):] += COLLISION_DAMPING
+        step = step + _solve_weighted(kinv, wt, wd, r, damp)
+    biggest = np.abs(step).max()
+    if biggest > MAX_STEP_RAD:
+        step *= MAX_STEP_RAD / biggest
+    return step
 
 
 def _polish_goal(robot: Robot, xi: np.ndarray, goal: np.ndarray, ramp: np.ndarray) -> None:
