@@ -31,6 +31,17 @@ class ExecutedMotion(BaseModel):
     positions: list[list[float]]
 
 
+class Contact(BaseModel):
+    """A contact episode between the arm and a scene body: from time_s to end_s (s into the motion),
+    deepest penetration depth_m (m, PyBullet's)."""
+
+    body: str
+    link: str
+    time_s: float
+    end_s: float
+    depth_m: float
+
+
 class ExecutionReport(BaseModel):
     """What the simulated arm did with one trajectory. Per-joint figures are (D,), in joint_names order."""
 
@@ -58,6 +69,9 @@ class ExecutionReport(BaseModel):
     sim_seconds_per_wall_second: float | None
     realtime: bool
     executed: ExecutedMotion
+    contacts: list[Contact] = []         # arm vs scene bodies during the motion (settle included)
+    scene_bodies: list[str] = []
+    excluded: list[str] = []
 
 
 class SimState(BaseModel):
@@ -80,6 +94,8 @@ def sim_key(prefix: str, robot: str, leaf: str) -> str:
 
 
 def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, (list, tuple)):
@@ -179,11 +195,30 @@ def stop(session: zenoh.Session, prefix: str, robot: str, timeout: float = DEFAU
     return _json(_query(session, key, None, timeout)[0], key)
 
 
-def reset(session: zenoh.Session, prefix: str, robot: str, positions=None,
+def reset(session: zenoh.Session, prefix: str, robot: str, positions=None, obstacles=None, exclude=None,
           timeout: float = DEFAULT_TIMEOUT_S) -> dict:
-    """Cancel any motion and put the arm at positions (D,) rad (default: its home) -> {"positions": [D]}."""
+    """Cancel any motion and put the arm at positions (D,) rad (default: its home) -> {"positions": [D]};
+    with obstacles (wire obstacle dicts) and/or exclude (body names), the scene is replaced too."""
     key = sim_key(prefix, robot, "reset")
-    payload = json.dumps({"positions": _plain(positions)}).encode() if positions is not None else None
+    doc = {}
+    if positions is not None:
+        doc["positions"] = _plain(positions)
+    if obstacles is not None:
+        doc["obstacles"] = _plain(list(obstacles))
+    if exclude is not None:
+        doc["exclude"] = list(exclude)
+    payload = json.dumps(doc).encode() if doc else None
+    return _json(_query(session, key, payload, timeout)[0], key)
+
+
+def scene(session: zenoh.Session, prefix: str, robot: str, obstacles=None, exclude=(),
+          timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+    """Replace the simulator's scene bodies (the paper's objects stay) with obstacles (wire obstacle dicts);
+    bodies named in exclude do not collide with the arm -> {"bodies": [...], "excluded": [...]}.
+    Without obstacles: read what the scene holds."""
+    key = sim_key(prefix, robot, "scene")
+    payload = (None if obstacles is None else
+               json.dumps({"obstacles": _plain(list(obstacles)), "exclude": list(exclude)}).encode())
     return _json(_query(session, key, payload, timeout)[0], key)
 
 

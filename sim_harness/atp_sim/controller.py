@@ -110,6 +110,8 @@ class Controller:
         self._state: dict = {}
         # What the scene holds (atp.obstacles.Obstacle), for pictures: the paper's objects until set_scene.
         self.scene_obstacles: tuple = PAPER_OBJECTS if shows_objects(cfg, self.robot) else ()
+        self._scene_names = [o.name for o in self.scene_obstacles]
+        self._excluded: list[str] = []
         self._thread = threading.Thread(target=self._run, name="atp-sim-physics", daemon=True)
 
     # --- lifecycle --------------------------------------------------------------------------------
@@ -185,6 +187,11 @@ class Controller:
         if "error" in box:
             raise box["error"]
         return box
+
+    def scene_state(self) -> dict:
+        """{"bodies": names of the scene's collision bodies, "excluded": those that do not collide}."""
+        with self._lock:
+            return {"bodies": list(self._scene_names), "excluded": list(self._excluded)}
 
     def reset(self, positions=None) -> dict:
         """Cancel any motion and put the arm at positions (D,) rad (default: home), at rest."""
@@ -267,6 +274,8 @@ class Controller:
                     try:
                         box.update(bodies=world.set_scene(*arg), excluded=sorted(world.excluded))
                         self.scene_obstacles = tuple(world.scene_obstacles)
+                        with self._lock:
+                            self._scene_names, self._excluded = list(world.scene_bodies), sorted(world.excluded)
                     except AtpError as e:
                         box.update(error=e)
                 elif name == "reset":

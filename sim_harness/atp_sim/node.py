@@ -8,7 +8,7 @@ Keys, under `<prefix>/sim/<robot>/`:
 - `reset`    query: optional {"positions": [D]} (default home) -> {"positions": [D]}.
 - `render`   query: {"plan": trajectory, "executed": report (optional), "title": str} -> PNG bytes.
 - `scene`    query: {"obstacles": [...], "exclude": [names]} -> {"bodies": [...], "excluded": [...]}: the
-             scene's collision bodies (the paper's objects stay); also taken from puts on
+             scene's collision bodies (the paper's objects stay; no payload: read them); also taken from puts on
              `<prefix>/scene/<name>` with `atp-sim up --scene NAME`.
 Liveliness token `<prefix>/alive/sim/<robot>` while up.
 
@@ -172,7 +172,10 @@ class SimNode:
         return json.dumps(out).encode(), JSON
 
     def _scene(self, query: zenoh.Query) -> tuple[bytes, str]:
-        doc = decode_payload(_payload(query))
+        raw = _payload(query)
+        if not raw.strip():      # no payload: what the scene holds now
+            return json.dumps(self.controller.scene_state()).encode(), JSON
+        doc = decode_payload(raw)
         unknown = sorted(set(doc) - {"obstacles", "exclude"})
         if unknown:
             raise InvalidArgumentError(f"scene takes obstacles, exclude; not {unknown}", field=unknown[0])
