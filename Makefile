@@ -47,6 +47,7 @@ bench: venv browser
 	$(BIN)/python -m bench.bench_sim --out bench/results/sim.json
 	$(BIN)/python -m bench.bench_cell --out bench/results/cell.json
 	$(BIN)/python -m bench.bench_ui --out bench/results/ui.json
+	$(BIN)/python -m bench.bench_obstacles --out bench/results/obstacles.json
 
 clean-venv:
 	rm -rf $(VENV)

@@ -108,7 +108,7 @@ class Contacts:
     jtv: np.ndarray
     min_e: np.ndarray          # (B,) smallest e of the item (inf if nothing near)
     worst: np.ndarray          # (B,) obstacle of the smallest e (-1 if nothing near)
-    bound_e: np.ndarray        # (B,) a lower bound of every e (bounding spheres), >= buffer when nothing is near
+    bound_e: np.ndarray        # (B,) when nothing is near: a lower bound of every e (bounding spheres, >= buffer)
 
 
 @dataclass(frozen=True)
@@ -151,14 +151,23 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
         margin[:, 0] = chord[:, 0]
         margin[:, -1] = chord[:, -1]
         np.maximum(chord[:, 1:], chord[:, :-1], out=margin[:, 1:-1])
-    diff = centers[:, :, :, None, :] - obstacles.center[items][:, None, None]   # (B, N, S, O, 3)
-    dist = np.sqrt((diff * diff).sum(axis=-1))
+    # Broad phase: e >= |c - o| - bound_o - slack (bounding spheres). Squared distances by one product
+    # per item, |c|^2 + |o|^2 - 2 c.o, instead of a (B, N, S, O, 3) difference array.
+    o_center = obstacles.center[items]                                    # (B, O, 3)
+    o_bound = obstacles.bound[items]                                      # (B, O)
     slack = margin + arm.radii + clearance[:, None, None]                 # (B, N, S)
-    lower = dist - obstacles.bound[items][:, None, None, :] - slack[..., None]   # e >= lower
-    bi, ni, si, oi = np.nonzero(lower < buffer_m)
+    flat = centers.reshape(b, -1, 3)
+    d2 = ((flat * flat).sum(-1)[:, :, None] + (o_center * o_center).sum(-1)[:, None, :]
+          - 2.0 * flat @ np.swapaxes(o_center, 1, 2)).reshape(b, n_cfg, arm.count, -1)
+    reach = slack[..., None] + o_bound[:, None, None, :] + buffer_m       # near when |c - o| < reach
+    bi, ni, si, oi = np.nonzero(d2 < reach * reach)
     min_e = np.full(b, np.inf)
     worst = np.full(b, -1)
-    bound_e = lower.reshape(b, -1).min(axis=1)
+    bound_e = np.full(b, np.nan)
+    far = np.setdiff1d(np.arange(b), bi)
+    if len(far):
+        lower = np.sqrt(np.maximum(d2[far], 0.0)) - reach[far] + buffer_m
+        bound_e[far] = lower.reshape(len(far), -1).min(axis=1)
     if len(bi) == 0:
         return Contacts(bi, ni, si, oi, np.zeros(0), np.zeros((0, dof)), min_e, worst, bound_e)
     pts = centers[bi, ni, si]

@@ -4,8 +4,9 @@ Scenes: for goals spread over the bundled model's goal region (codes 0 and 1 alt
 obstacle-free plan is made first; then 1-10 obstacles (spheres, boxes and cylinders of 3-16 cm, random
 orientations) are placed, at least one *on* the plan's path (centred within 2 cm of one of the arm
 model's sphere centres at a waypoint in the middle of the motion) and the rest on it or *near* it
-(surface 0-10 cm from the arm there). Placements that touch the arm at its start posture, or come
-within 5 cm of the goal, are drawn again: every placement leaves a collision-free motion possible.
+(surface 0-10 cm from the arm there). Obstacles that touch the arm at its start posture (2 cm), or
+come within 5 cm of the goal, are drawn again: those would be refused whatever the planner (and are,
+typed: tests/test_obstacles.py). Whether a way around exists is not known for every placement.
 
   ours:  Planner.plan_batch (decode, project, avoid, time-parametrize), one request at a time,
          timed against the obstacle-free plan of the same goal in the same run.
@@ -56,8 +57,6 @@ NEAR_GAP_M = (0.0, 0.10)
 GOAL_KEEP_OUT_M = 0.05
 START_KEEP_OUT_M = 0.02
 SLSQP_MAX_ITER = 200
-CERTIFICATE_GAP_M = 0.02
-CERTIFICATE_Z = (-1.5, 1.5)
 
 
 def random_obstacle(rng, center, name) -> Obstacle:
@@ -72,10 +71,9 @@ def random_obstacle(rng, center, name) -> Obstacle:
 
 
 def make_scene(rng, planner: Planner, arm, positions: np.ndarray, goal: np.ndarray, count: int,
-               certificate: np.ndarray | None, max_draws: int = 400) -> list[Obstacle] | None:
+               max_draws: int = 400) -> list[Obstacle] | None:
     """count obstacles on or near the arm's path of positions (T, D) (the first on it, the others on it
-    or near it at even odds), each clear of the start posture, of the goal and, with a certificate
-    (T, D), of that motion by CERTIFICATE_GAP_M (so a collision-free motion exists). None if the draws run out."""
+    or near it at even odds), each clear of the start posture and of the goal. None if the draws run out."""
     from atp.avoidance import goal_inside
     from atp.obstacles import pack
 
@@ -101,26 +99,8 @@ def make_scene(rng, planner: Planner, arm, positions: np.ndarray, goal: np.ndarr
         start_d, _ = certified_clearance(robot, arm, positions[:1][None], [[ob]], np.array([0.0]))
         if start_d[0] < START_KEEP_OUT_M or goal_inside([ob], goal, GOAL_KEEP_OUT_M) is not None:
             continue
-        if certificate is not None:
-            cert_d, _ = certified_clearance(robot, arm, certificate[None], [[ob]], np.array([0.0]))
-            if cert_d[0] < CLEARANCE_M + CERTIFICATE_GAP_M:
-                continue
         out.append(ob)
     return out if len(out) == count else None
-
-
-def certificates(planner: Planner, goal: np.ndarray, c: int) -> list[np.ndarray]:
-    """Other motions of the model to the same goal (same code, other values of its continuous code,
-    projected onto the goal, no obstacles): a scene kept clear of one of them is solvable."""
-    out = []
-    for ch in range(min(2, planner.z_dim)):
-        for v in CERTIFICATE_Z:
-            z = [0.0] * planner.z_dim
-            z[ch] = v
-            r = planner.plan_batch([PlanRequest(goal=tuple(goal), c=c, z=tuple(z))])[0]
-            if not isinstance(r, AtpError):
-                out.append(r.positions)
-    return out
 
 
 def pybullet_distance(world, positions: np.ndarray, obstacles) -> float:
@@ -227,8 +207,6 @@ def main(argv=None) -> int:
     ap.add_argument("--slsqp", type=int, default=20, help="scenes also solved by SLSQP")
     ap.add_argument("--sim", type=int, default=3, help="scenes also executed on the simulated arm")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--stress", action="store_true",
-                    help="no certificate: obstacles on and near the path without a known way around")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
 
@@ -261,11 +239,7 @@ def main(argv=None) -> int:
             if isinstance(free, AtpError):
                 continue
             count = int(rng.integers(1, 11))
-            if args.stress:
-                obstacles = make_scene(rng, planner, arm, free.positions, goal, count, None)
-            else:
-                certs = certificates(planner, goal, c)
-                obstacles = make_scene(rng, planner, arm, free.positions, goal, count, certs[rng.integers(len(certs))])
+            obstacles = make_scene(rng, planner, arm, free.positions, goal, count)
             if obstacles is None:
                 skipped += 1
                 continue
@@ -322,7 +296,6 @@ def main(argv=None) -> int:
     s_ok = [r for r in slsqp_rows if r["slsqp_success"]]
     result = {
         "scenes": len(rows),
-        "scene_kind": "stress (no certificate)" if args.stress else "certified (clear of another motion of the model)",
         "scenes_skipped_no_placement": skipped,
         "planned_collision_free": len([r for r in ok if r["bullet_m"] > 0.0]),
         "planned_rate": len([r for r in ok if r["bullet_m"] > 0.0]) / max(1, len(rows)),

@@ -187,3 +187,17 @@ def test_bad_scene_file_stops_the_service_at_start(tmp_path):
                           cwd=ROOT)
     assert proc.returncode == 2, proc.stderr
     assert "bad.json" in proc.stderr and "half_extents" in proc.stderr
+
+
+def test_scene_argument_names_a_model_or_every_model(tmp_path):
+    from pathlib import Path
+
+    from atp_service.cli import _scene_arg
+    from atp_service.scenes import SceneStore, load_scene_file
+    f = tmp_path / "cell.json"
+    f.write_text('[{"shape": "sphere", "center": [1, 1, 1], "radius": 0.1}]')
+    assert _scene_arg(str(f)) == (None, f)
+    assert _scene_arg(f"lwr4-grasp={f}") == ("lwr4-grasp", Path(str(f)))
+    store = SceneStore({"lwr4-grasp": load_scene_file(f)})
+    assert [s.name for s in store.for_plan("lwr4-grasp", None)] == ["cell"]
+    assert store.for_plan("other-model", None) == []
