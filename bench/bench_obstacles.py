@@ -13,12 +13,13 @@ typed: tests/test_obstacles.py). Whether a way around exists is not known for ev
   check: PyBullet distances between the URDF's collision geometry and the obstacles along the motion
          (joint-space interpolation, 8 samples per waypoint interval): a plan is collision-free when
          none is below 0 (touching); also how many keep the 1 cm clearance.
-  SLSQP: scipy.optimize.minimize(method="SLSQP") on a subset of the scenes, from the same projected
+  SLSQP: scipy.optimize.minimize(method="SLSQP", maxiter 200) on a subset of the scenes, from the same projected
          obstacle-free plan: minimise the M-norm distance to the decoded trajectory subject to the
          goal (equality), the joint bounds and, for every (waypoint, obstacle), the arm model's excess
          clearance e >= 0 (the smallest over the spheres: the same function as ours, swept-sphere
          margins included), with analytic gradients (the goal's Jacobian; for e the same first-order
-         model as ours, n^T J_s); judged by the same certification.
+         model as ours, n^T J_s); judged by the same certification, at the end and at the first
+         iterate that passes it (SLSQP's best case).
   sim:   a few plans executed on the simulated arm with the scene as collision bodies: the contacts
          of collision-free plans and of the obstacle-free plan that ignored the scene.
 
@@ -173,18 +174,34 @@ def slsqp_plan(planner: Planner, arm, xi_decoded: np.ndarray, xi0: np.ndarray, g
                     jac[(n - 1) * n_obs + o, (n - 1) * dof:n * dof] = c.jtv[k_]
         return jac
 
+    def certified(x) -> tuple[bool, float, float]:
+        xi = full(x)
+        dist, _ = certified_clearance(robot, arm, xi[None], [list(obstacles)], np.array([CLEARANCE_M]))
+        goal_err = float(np.linalg.norm(robot.fk(xi[-1]) - goal))
+        return bool(dist[0] >= CLEARANCE_M - 1e-9 and goal_err < 1e-4), goal_err, float(dist[0])
+
+    # SLSQP's best case: the time at which an iterate first passes the certification (the check itself
+    # is not counted), whether or not SLSQP then calls itself converged
+    first = {}
+    paused = [0.0]
+
+    def callback(xk):
+        t = time.perf_counter()
+        if "t" not in first and certified(xk)[0]:
+            first["t"] = t - t0 - paused[0]
+        paused[0] += time.perf_counter() - t
+
     bounds = [(lo, hi) for _ in range(t_count - 1) for lo, hi in zip(robot.lower, robot.upper)]
     t0 = time.perf_counter()
     res = minimize(obj, xi0[1:].ravel(), jac=True, method="SLSQP", bounds=bounds,
                    constraints=[{"type": "eq", "fun": goal_c, "jac": goal_j},
                                 {"type": "ineq", "fun": coll_val, "jac": coll_jac}],
-                   options={"maxiter": SLSQP_MAX_ITER, "ftol": 1e-10})
-    seconds = time.perf_counter() - t0
-    xi = full(res.x)
-    dist, _ = certified_clearance(robot, arm, xi[None], [list(obstacles)], np.array([CLEARANCE_M]))
-    goal_err = float(np.linalg.norm(robot.fk(xi[-1]) - goal))
-    ok = bool(res.success) and dist[0] >= CLEARANCE_M - 1e-9 and goal_err < 1e-4
-    return xi, seconds, ok, goal_err, float(dist[0])
+                   options={"maxiter": SLSQP_MAX_ITER, "ftol": 1e-10}, callback=callback)
+    seconds = time.perf_counter() - t0 - paused[0]
+    ok, goal_err, dist = certified(res.x)
+    return {"slsqp_ms": seconds * 1e3, "slsqp_first_feasible_ms": first["t"] * 1e3 if "t" in first else None,
+            "slsqp_success": ok, "slsqp_converged": bool(res.success), "slsqp_message": str(res.message),
+            "slsqp_iterations": int(res.nit), "slsqp_goal_error_m": goal_err, "slsqp_min_clearance_m": dist}
 
 
 def percentile(values, q):
@@ -269,11 +286,11 @@ def main(argv=None) -> int:
             decoded = planner.decoder(goal[None], np.array([row["c"]]), np.zeros((1, planner.z_dim)))[0]
             from atp.projection import apply_start
             decoded = apply_start(decoded[None], planner.home[None])[0]
-            _, sec, ok, gerr, dist = slsqp_plan(planner, arm, decoded, free.positions, goal, named)
-            slsqp_rows.append({"scene": row["scene"], "slsqp_ms": sec * 1e3, "slsqp_success": ok,
-                               "slsqp_goal_error_m": gerr, "slsqp_min_clearance_m": dist,
+            sr = slsqp_plan(planner, arm, decoded, free.positions, goal, named)
+            slsqp_rows.append({"scene": row["scene"], "obstacles": row["obstacles"], **sr,
                                "ours_ms": row["obstacles_ms"], "ours_success": row["success"]})
-            print(f"slsqp scene {row['scene']}: {sec * 1e3:.0f} ms {'ok' if ok else 'failed'}", file=sys.stderr)
+            print(f"slsqp scene {row['scene']}: {sr['slsqp_ms']:.0f} ms, first feasible "
+                  f"{sr['slsqp_first_feasible_ms']} ms, {'ok' if sr['slsqp_success'] else 'failed'}", file=sys.stderr)
     finally:
         world.close()
 
@@ -293,7 +310,6 @@ def main(argv=None) -> int:
                 "ratio_p50": percentile([r["obstacles_ms"] for r in sel], 50) / percentile([r["free_ms"] for r in sel], 50)}
     obs_ms = [r["obstacles_ms"] for r in rows]
     free_ms = [r["free_ms"] for r in rows]
-    s_ok = [r for r in slsqp_rows if r["slsqp_success"]]
     result = {
         "scenes": len(rows),
         "scenes_skipped_no_placement": skipped,
@@ -313,13 +329,7 @@ def main(argv=None) -> int:
                     "ratio_p50": percentile(obs_ms, 50) / percentile(free_ms, 50),
                     "ratio_p99": percentile(obs_ms, 99) / percentile(free_ms, 99),
                     "by_obstacle_count": ratio_by_count},
-        "slsqp": {"scenes": len(slsqp_rows), "success": len(s_ok),
-                  "ours_success": len([r for r in slsqp_rows if r["ours_success"]]),
-                  "p50_ms": percentile([r["slsqp_ms"] for r in slsqp_rows], 50),
-                  "ours_p50_ms": percentile([r["ours_ms"] for r in slsqp_rows], 50),
-                  "speedup_p50": (percentile([r["slsqp_ms"] for r in slsqp_rows], 50) /
-                                  percentile([r["ours_ms"] for r in slsqp_rows], 50)) if slsqp_rows else None,
-                  "rows": slsqp_rows},
+        "slsqp": slsqp_summary(slsqp_rows),
         "sim": sim_runs,
         "targets": {"planned_rate": TARGET_PLANNED_RATE, "colliding_successes": 0, "time_ratio_p50": TARGET_TIME_RATIO,
                     "slsqp_speedup": TARGET_SLSQP_SPEEDUP},
@@ -329,6 +339,24 @@ def main(argv=None) -> int:
     }
     emit(result, args.out)
     return 0
+
+
+def slsqp_summary(rows: list[dict]) -> dict:
+    """Success and time of both on the SLSQP scenes; speed-ups against SLSQP's full run and against its
+    first feasible iterate (its best case), over the scenes both solved and over all."""
+    both = [r for r in rows if r["slsqp_success"] and r["ours_success"]]
+    out = {"scenes": len(rows), "success": sum(r["slsqp_success"] for r in rows),
+           "converged": sum(r["slsqp_converged"] for r in rows),
+           "ours_success": sum(r["ours_success"] for r in rows), "both_success": len(both),
+           "p50_ms": percentile([r["slsqp_ms"] for r in rows], 50),
+           "ours_p50_ms": percentile([r["ours_ms"] for r in rows], 50), "rows": rows}
+    if rows:
+        out["speedup_p50"] = out["p50_ms"] / out["ours_p50_ms"]
+    if both:
+        out["speedup_p50_both_solved_first_feasible"] = (
+            percentile([r["slsqp_first_feasible_ms"] for r in both], 50) / percentile([r["ours_ms"] for r in both], 50))
+        out["speedup_min_both_solved_first_feasible"] = min(r["slsqp_first_feasible_ms"] / r["ours_ms"] for r in both)
+    return out
 
 
 def run_sim(robot, rows) -> list[dict]:

@@ -115,6 +115,15 @@ class PlanningService:
         torch.set_num_threads(self.config.torch_threads)
         sys.setswitchinterval(self.config.gil_switch_interval_s)
         self.registry.scan()
+        if self.config.scene_files:
+            # every plan is checked against the service scene: fit the arms' sphere models now, not on
+            # the first plan (0.3-0.8 s per robot)
+            from atp.arm_spheres import arm_spheres
+            for e in self.registry.entries():
+                try:
+                    arm_spheres(e.loaded.robot)
+                except AtpError as err:
+                    log.warning("model %s/v%d: %s", e.name, e.version, err.message)
         if not self.registry.entries():
             log.warning("no model could be loaded from %s; serving errors until one appears", self.config.store)
         self.batcher = Batcher(max_batch=self.config.max_batch, window_s=self.config.batch_window_s)
