@@ -73,9 +73,10 @@ def main(argv=None) -> int:
         archive = subprocess.run(["git", "archive", args.base], cwd=ROOT, capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
         runs = {"base": [], "this": []}
-        for _ in range(args.rounds):
-            runs["base"].append(_run(base))
-            runs["this"].append(_run(ROOT))
+        for k in range(args.rounds):
+            # alternate which goes first, so that an order effect shows as noise, not as a difference
+            for name in (("base", "this") if k % 2 == 0 else ("this", "base")):
+                runs[name].append(_run(base if name == "base" else ROOT))
     best = {k: {m: min(r[m] for r in v) for m in v[0]} for k, v in runs.items()}
     result = {"base": args.base, "best_ms": best,
               "ratio_this_over_base": {m: best["this"][m] / best["base"][m] for m in best["base"]}, "runs": runs}

@@ -57,6 +57,8 @@ def _via_points(specs: list[ViaPointSpec], entry: Entry, goal: tuple[float, floa
 def plan_obstacles(query: PlanQuery, scenes: list[Scene]) -> tuple[Obstacle, ...]:
     """The obstacles a plan is checked against: the scenes' (service-wide, then the named one), then the
     request's own (`constraints.obstacles.<i>`). At most MAX_OBSTACLES together."""
+    if not scenes and not query.constraints.obstacles:
+        return ()
     own = tuple(obstacle_from_spec(o, f"constraints.obstacles.{i}") for i, o in enumerate(query.constraints.obstacles))
     out = tuple(o for s in scenes for o in s.obstacles) + own
     check_count(len(out))
