@@ -36,15 +36,14 @@ import numpy as np
 
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
-from atp.ik import orientation_error
 from atp.kinematics import Robot
 from atp.metric import metric
-from atp.obstacles import Obstacle, PackedObstacles, pack, signed_distance
-from atp.projection import (ORIENTATION_TOLERANCE_RAD, PSEUDO_INVERSE_DAMPING, _limit_rows,
-                            _violations)
+from atp.obstacles import PackedObstacles, pack, signed_distance
+from atp.projection import PSEUDO_INVERSE_DAMPING, Rows, constraint_rows
 
 # Configurations checked per waypoint interval: 1 checks the waypoints with each sphere swept over half
-# the chord to its neighbours (measured: as many plans found as with 2, in ~2/3 of the time).
+# the chord to its neighbours (measured on 60 one-obstacle scenes: 57 plans against 58 with 2, in 0.7x
+# the time).
 SUBSAMPLES = 1
 ARC_FACTOR = 1.01               # arc length / chord of a sphere centre between two samples, bounded
 BUFFER_M = 0.03                 # CHOMP's epsilon: the cost acts this far beyond the clearance
@@ -297,9 +296,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             if results[i] is not None:
                 continue
             total[i] += 1
-            ok, rows_t, rows_w, resid, goal_err, via_err = _constraint_rows(
-                robot, tr.xi, goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m, joint_limit_margin_rad,
-                eye)
+            rows = constraint_rows(robot, tr.xi, goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m,
+                                   joint_limit_margin_rad, eye)
+            ok, goal_err, via_err = rows.ok, rows.goal_error_m, rows.via_errors
             min_e = float(c.min_e[j])
             if ok and (best[i] is None or min_e > best[i][0]):
                 best[i] = (min_e, tr.xi.copy(), int(c.worst[j]), goal_err)
@@ -317,7 +316,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                         keep.append(_Track(i, x, budget=RESTART_BUDGET))
                 else:
                     continue
-            tr.xi = tr.xi + _step(robot, c, j, tr.xi, w, kinv, rows_t, rows_w, resid, t_count, dof)
+            tr.xi = tr.xi + _step(c, j, w, kinv, rows, t_count, dof)
             if not vias[i] and targets[i] is None:
                 _polish_goal(robot, tr.xi, goal[i], ramp)
             tr.iterations += 1
@@ -331,8 +330,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     return results  # type: ignore[return-value]
 
 
-def _step(robot, c: Contacts, j: int, xi: np.ndarray, w, kinv, rows_t, rows_w, resid, t_count: int, dof: int):
-    """One update of track j: the CHOMP cost's covariant gradient step, corrected to meet the rows."""
+def _step(c: Contacts, j: int, w: np.ndarray, kinv: np.ndarray, rows: Rows, t_count: int, dof: int) -> np.ndarray:
+    """One update (T, D) of track j: the CHOMP cost's covariant gradient step, corrected to meet the
+    constraint rows and the collision rows."""
     mine = c.b == j
     grad = np.zeros((t_count, dof))
     if mine.any():
@@ -344,13 +344,13 @@ def _step(robot, c: Contacts, j: int, xi: np.ndarray, w, kinv, rows_t, rows_w, r
     if biggest > CHOMP_MAX_STEP_RAD:
         step *= CHOMP_MAX_STEP_RAD / biggest
     ct, cd, cr = _collision_rows(c, j, w, TARGET_M)
-    wt = np.concatenate([_one_hot(rows_t, t_count), ct])
-    wd = np.concatenate([rows_w, cd])
-    r = np.concatenate([resid, cr])
+    wt = np.concatenate([_one_hot(rows.t, t_count), ct])
+    wd = np.concatenate([rows.w, cd])
+    r = np.concatenate([rows.resid, cr])
     if len(r):
         r = r - np.einsum("rt,rd,td->r", wt, wd, step)
         damp = np.full(len(r), PSEUDO_INVERSE_DAMPING**2)
-        damp[len(resid):] += COLLISION_DAMPING
+        damp[len(rows.resid):] += COLLISION_DAMPING
         step = step + _solve_weighted(kinv, wt, wd, r, damp)
     biggest = np.abs(step).max()
     if biggest > MAX_STEP_RAD:
@@ -379,48 +379,6 @@ def _one_hot(rows_t: np.ndarray, t_count: int) -> np.ndarray:
     out = np.zeros((len(rows_t), t_count))
     out[np.arange(len(rows_t)), rows_t] = 1.0
     return out
-
-
-def _constraint_rows(robot, xi, goal, cons, target_rot, vias, tol, margin, eye):
-    """The rows of projection.py's general path at xi (T, D) -> (all met?, rows_t, rows_w, resid,
-    goal error m, via errors)."""
-    t_count, dof = xi.shape
-    pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
-    poses, jacs = robot.fk_and_jacobian(xi[pts])
-    at = {t: (poses[k], jacs[k]) for k, t in enumerate(pts)}
-    pose_t, jac_t = at[t_count - 1]
-    dx = goal - pose_t[:3, 3]
-    goal_err = float(np.linalg.norm(dx))
-    rows_t, rows_w, resid = [np.full(3, t_count - 1)], [jac_t[:3]], [dx]
-    ok = goal_err < tol
-    if target_rot is not None:
-        dr = orientation_error(pose_t[:3, :3], target_rot)
-        rows_t.append(np.full(3, t_count - 1))
-        rows_w.append(jac_t[3:])
-        resid.append(dr)
-        ok &= bool(np.linalg.norm(dr) < ORIENTATION_TOLERANCE_RAD)
-    via_err = []
-    for t, kind, target, vtol in vias:
-        if kind == "joints":
-            e = target - xi[t]
-            rows_t.append(np.full(dof, t))
-            rows_w.append(eye)
-            via_err.append(float(np.abs(e).max()))
-        else:
-            e = target - at[t][0][:3, 3]
-            rows_t.append(np.full(3, t))
-            rows_w.append(at[t][1][:3])
-            via_err.append(float(np.linalg.norm(e)))
-        resid.append(e)
-        ok &= via_err[-1] < vtol
-    if cons.joint_limits:
-        lt, ld, lr = _limit_rows(xi, robot.lower, robot.upper, margin)
-        ok &= bool(_violations(xi[None], robot.lower, robot.upper)[0] == 0.0)
-        rows_t.append(lt)
-        rows_w.append(eye[ld])
-        resid.append(lr)
-    return (bool(ok), np.concatenate(rows_t).astype(int), np.concatenate(rows_w), np.concatenate(resid),
-            goal_err, via_err)
 
 
 

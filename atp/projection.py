@@ -173,6 +173,66 @@ def _violations(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndar
     return np.maximum(np.maximum((lower - xi).max(axis=(1, 2)), (xi - upper).max(axis=(1, 2))), 0.0)
 
 
+@dataclass
+class Rows:
+    """The linearised constraints of one trajectory at its current value: row a is
+    `w[a] . dxi_{t[a]} = resid[a]`; t (R,) waypoints, w (R, D), resid (R,). ok: every constraint within
+    its tolerance; goal error (m), via point errors (m or rad), within the joint limits."""
+
+    ok: bool
+    t: np.ndarray
+    w: np.ndarray
+    resid: np.ndarray
+    goal_error_m: float
+    via_errors: list[float]
+    within_limits: bool
+
+
+def constraint_rows(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints, target_rot: np.ndarray | None,
+                    vias: list, goal_tolerance_m: float, joint_limit_margin_rad: float, eye: np.ndarray) -> Rows:
+    """Goal, held orientation (target_rot (3, 3) or None), via points (t, kind, target, tol) and the active
+    joint limits of xi (T, D) as rows (shared by the general path and atp/avoidance.py)."""
+    t_count, dof = xi.shape
+    pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
+    poses, jacs = robot.fk_and_jacobian(xi[pts])
+    at = {t: (poses[i], jacs[i]) for i, t in enumerate(pts)}
+    pose_t, jac_t = at[t_count - 1]
+    dx = goal - pose_t[:3, 3]
+    goal_err = float(np.linalg.norm(dx))
+    rows_t, rows_w, resid = [np.full(3, t_count - 1)], [jac_t[:3]], [dx]
+    ok = goal_err < goal_tolerance_m
+    if target_rot is not None:
+        dr = orientation_error(pose_t[:3, :3], target_rot)
+        rows_t.append(np.full(3, t_count - 1))
+        rows_w.append(jac_t[3:])
+        resid.append(dr)
+        ok &= bool(np.linalg.norm(dr) < ORIENTATION_TOLERANCE_RAD)
+    via_err = []
+    for t, kind, target, tol in vias:
+        if kind == "joints":
+            e = target - xi[t]
+            rows_t.append(np.full(dof, t))
+            rows_w.append(eye)
+            via_err.append(float(np.abs(e).max()))
+        else:
+            e = target - at[t][0][:3, 3]
+            rows_t.append(np.full(3, t))
+            rows_w.append(at[t][1][:3])
+            via_err.append(float(np.linalg.norm(e)))
+        resid.append(e)
+        ok &= via_err[-1] < tol
+    within_limits = True
+    if cons.joint_limits:
+        lt, ld, lr = _limit_rows(xi, robot.lower, robot.upper, joint_limit_margin_rad)
+        within_limits = bool(_violations(xi[None], robot.lower, robot.upper)[0] == 0.0)
+        ok &= within_limits
+        rows_t.append(lt)
+        rows_w.append(eye[ld])
+        resid.append(lr)
+    return Rows(bool(ok), np.concatenate(rows_t).astype(int), np.concatenate(rows_w), np.concatenate(resid),
+                goal_err, via_err, within_limits)
+
+
 def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints, cfg: ProjectionConfig,
                      vias: list[tuple[int, str, np.ndarray, float]]) -> tuple[np.ndarray, int, bool, list[float]]:
     """Projection of one trajectory (T, D) with every kind of constraint. Returns (xi, iterations,
@@ -184,42 +244,9 @@ def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Const
     best, best_err = xi.copy(), np.inf
     via_err = []
     for it in range(cfg.max_iterations + 1):
-        pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
-        poses, jacs = robot.fk_and_jacobian(xi[pts])
-        at = {t: (poses[i], jacs[i]) for i, t in enumerate(pts)}
-        pose_t, jac_t = at[t_count - 1]
-        dx = goal - pose_t[:3, 3]
-        goal_err = float(np.linalg.norm(dx))
-        rows_t, rows_w, resid = [np.full(3, t_count - 1)], [jac_t[:3]], [dx]
-        ok = goal_err < cfg.goal_tolerance_m
-        if target_rot is not None:
-            dr = orientation_error(pose_t[:3, :3], target_rot)
-            rows_t.append(np.full(3, t_count - 1))
-            rows_w.append(jac_t[3:])
-            resid.append(dr)
-            ok &= bool(np.linalg.norm(dr) < ORIENTATION_TOLERANCE_RAD)
-        via_err = []
-        for t, kind, target, tol in vias:
-            if kind == "joints":
-                e = target - xi[t]
-                rows_t.append(np.full(dof, t))
-                rows_w.append(eye)
-                via_err.append(float(np.abs(e).max()))
-            else:
-                e = target - at[t][0][:3, 3]
-                rows_t.append(np.full(3, t))
-                rows_w.append(at[t][1][:3])
-                via_err.append(float(np.linalg.norm(e)))
-            resid.append(e)
-            ok &= via_err[-1] < tol
-        within_limits = True
-        if cons.joint_limits:
-            lt, ld, lr = _limit_rows(xi, robot.lower, robot.upper, cfg.joint_limit_margin_rad)
-            within_limits = _violations(xi[None], robot.lower, robot.upper)[0] == 0.0
-            ok &= within_limits
-            rows_t.append(lt)
-            rows_w.append(eye[ld])
-            resid.append(lr)
+        rows = constraint_rows(robot, xi, goal, cons, target_rot, vias, cfg.goal_tolerance_m,
+                               cfg.joint_limit_margin_rad, eye)
+        ok, goal_err, via_err, within_limits = rows.ok, rows.goal_error_m, rows.via_errors, rows.within_limits
         score = goal_err + sum(via_err)
         if score < best_err and within_limits:
             best, best_err = xi.copy(), score
@@ -227,7 +254,7 @@ def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Const
             return xi, it, True, via_err
         if it == cfg.max_iterations:
             break
-        step = _solve_rows(kinv, np.concatenate(rows_t), np.concatenate(rows_w), np.concatenate(resid))
+        step = _solve_rows(kinv, rows.t, rows.w, rows.resid)
         # A trust region: far from the constraints, a full Gauss-Newton step overshoots.
         biggest = np.abs(step).max()
         if biggest > MAX_STEP_RAD:
