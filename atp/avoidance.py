@@ -163,7 +163,9 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
     min_e = np.full(b, np.inf)
     worst = np.full(b, -1)
     bound_e = np.full(b, np.nan)
-    far = np.setdiff1d(np.arange(b), bi)
+    near_any = np.zeros(b, dtype=bool)
+    near_any[bi] = True
+    far = np.flatnonzero(~near_any)
     if len(far):
         lower = np.sqrt(np.maximum(d2[far], 0.0)) - reach[far] + buffer_m
         bound_e[far] = lower.reshape(len(far), -1).min(axis=1)
