@@ -40,7 +40,14 @@ serve: venv
 ui: venv
 	$(BIN)/atp-ui up
 
-bench: venv browser
+BENCH_STAMP := $(VENV)/.installed-bench
+
+# The benchmarks' extra (movement-primitives for the DMP and ProMP baselines), not a runtime dependency.
+$(BENCH_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[bench]'
+	touch $(BENCH_STAMP)
+
+bench: venv browser $(BENCH_STAMP)
 	$(BIN)/python -m bench.bench_training --out bench/results/training.json
 	$(BIN)/python -m bench.bench_projection --out bench/results/projection.json
 	$(BIN)/python -m bench.bench_service --out bench/results/service.json
@@ -48,6 +55,7 @@ bench: venv browser
 	$(BIN)/python -m bench.bench_cell --out bench/results/cell.json
 	$(BIN)/python -m bench.bench_ui --out bench/results/ui.json
 	$(BIN)/python -m bench.bench_obstacles --out bench/results/obstacles.json
+	$(BIN)/python -m bench.generalization --out bench/results/generalization.json --figure docs/generalization.png
 
 clean-venv:
 	rm -rf $(VENV)

@@ -7,38 +7,81 @@
 (M^T M)^+ is scaled so its largest entry is 1 (STOMP), so `a` is a variance in rad^2. Both terms are
 zero at the first waypoint: the start configuration never moves. Samples that leave the joint limits
 are redrawn. Shapes: demos (N, T, D); samples (S, T, D); goals (S, 3).
+
+An option, not in the paper (`goal_perturbation="hand_path"`, measured in bench/generalization):
+the paper's dxi_g spreads a goal change as a straight ramp over time and lets the hand's orientation
+drift with it; a teacher who shows the grasp at another goal moves the hand's path instead. So:
+
+    dq_T ~ N(0, Sigma_g + a K_TT I) as in eq. 7 (plus the variance the paper's noise adds at the goal,
+        so the goals spread as the paper's samples' do), read as the goal shift
+        dx = FK(q_T + dq_T) - FK(q_T)      (3,)
+    the demonstration's own progress  s_t in [0, 1]: 0 at the start, 1 from its last stop (the
+        approach, which belongs to the object) on, before that the hand's progress towards that stop
+    each waypoint solved by IK for the hand at  FK(q_t) + s_t dx  with the demo's orientation R_t,
+        from q_t (damped least squares: the nearest posture, no null-space pull)
+    and the smooth noise pinned at both ends (`noise_fixed_goal`): eps ~ N(0, a K_b),
+        K_b = (M^T M)^+ conditioned on eps_T = 0, so the goals are the shifted goals exactly.
+
+A sample whose waypoints the IK cannot reach (the hand's pose out of reach, the arm jumping branch)
+is redrawn like one outside the limits, so goals the teacher could not show are not taught either.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from atp.constants import (DEFAULT_GOAL_STD_RAD, DEFAULT_NUM_SAMPLES, DEFAULT_STOMP_VARIANCE_RAD2,
                            GENERIC_GOAL_STD_RAD)
 from atp.errors import InvalidArgumentError
+from atp.ik import solve_ik_batch
 from atp.kinematics import Robot
 from atp.metric import metric
 
 MAX_REDRAW_ROUNDS = 50
+GOAL_PERTURBATIONS = ("ramp", "hand_path")
+# A waypoint where the hand's speed has a local minimum below this fraction of its peak is a stop (a
+# key pose of the teacher: minimum-jerk segments stop there).
+STOP_SPEED_FRACTION = 0.1
+HAND_PATH_IK_ITERATIONS = 50            # damped Gauss-Newton from the demo's posture; 3-8 typically
+HAND_PATH_POSITION_TOL_M = 1e-4         # a waypoint's IK further than this from its target: unreachable
+HAND_PATH_ORIENTATION_TOL_RAD = 1e-3
+# A perturbed sample whose joints jump more than this between two waypoints changed IK branch (the
+# demonstrations' largest step is 0.13 rad); it is redrawn.
+HAND_PATH_MAX_STEP_RAD = 0.5
 
 
 @dataclass(frozen=True)
 class AugmentationConfig:
     """num_samples: S; goal_std_rad: sqrt(diag(Sigma_g)), one value or one per joint (rad);
-    stomp_variance_rad2: `a` (rad^2); seed: RNG seed."""
+    stomp_variance_rad2: `a` (rad^2); seed: RNG seed; goal_perturbation: "ramp" (the paper's eq. 7)
+    or "hand_path" (see the module's doc); noise_fixed_goal: the smooth noise pinned at the last
+    waypoint too (None: on with "hand_path", off with "ramp")."""
 
     num_samples: int = DEFAULT_NUM_SAMPLES
     goal_std_rad: float | tuple[float, ...] = DEFAULT_GOAL_STD_RAD
     stomp_variance_rad2: float = DEFAULT_STOMP_VARIANCE_RAD2
     seed: int = 0
+    goal_perturbation: str = "ramp"
+    noise_fixed_goal: bool | None = None
 
     def __post_init__(self):
         if self.num_samples < 1:
             raise InvalidArgumentError("num_samples must be at least 1", field="num_samples")
         if np.any(np.asarray(self.goal_std_rad) < 0) or self.stomp_variance_rad2 < 0:
             raise InvalidArgumentError("goal_std_rad and stomp_variance_rad2 must be >= 0", field="augmentation")
+        if self.goal_perturbation not in GOAL_PERTURBATIONS:
+            raise InvalidArgumentError(f"goal_perturbation must be one of {GOAL_PERTURBATIONS}, got "
+                                       f"{self.goal_perturbation!r}", field="goal_perturbation")
+
+    @property
+    def pinned_noise(self) -> bool:
+        """Whether the smooth noise is zero at the last waypoint as well as the first."""
+        if self.noise_fixed_goal is None:
+            return self.goal_perturbation == "hand_path"
+        return bool(self.noise_fixed_goal)
 
 
 def default_goal_std(dof: int) -> tuple[float, ...]:
@@ -58,6 +101,86 @@ def smooth_noise(rng: np.random.Generator, count: int, num_waypoints: int, dof: 
     factor = metric(num_waypoints).stomp_factor
     white = rng.standard_normal((count, num_waypoints, dof))
     return np.sqrt(variance) * np.einsum("ts,bsd->btd", factor, white)
+
+
+@lru_cache(maxsize=8)
+def pinned_noise_factor(num_waypoints: int) -> np.ndarray:
+    """F (T, T) with F F^T = K_b: the STOMP covariance (M^T M)^+ (max entry 1) conditioned on the last
+    waypoint being 0, K_b = K - K[:, T] K[T, :] / K[T, T]. Zero rows at both ends."""
+    k = metric(num_waypoints).stomp_cov
+    kb = k - np.outer(k[:, -1], k[-1]) / k[-1, -1]
+    kb = 0.5 * (kb + kb.T)
+    w, v = np.linalg.eigh(kb)
+    factor = v * np.sqrt(np.clip(w, 0.0, None))
+    factor[[0, -1]] = 0.0
+    factor.setflags(write=False)
+    return factor
+
+
+def pinned_smooth_noise(rng: np.random.Generator, count: int, num_waypoints: int, dof: int,
+                        variance: float) -> np.ndarray:
+    """eps ~ N(0, a K_b) independently per joint, zero at the first and the last waypoint. -> (count, T, D)."""
+    white = rng.standard_normal((count, num_waypoints, dof))
+    return np.sqrt(variance) * np.einsum("ts,bsd->btd", pinned_noise_factor(num_waypoints), white)
+
+
+def progress_profile(hand: np.ndarray) -> np.ndarray:
+    """How far along its own motion a demonstration is at each waypoint. hand (N, T, 3) m, the
+    end-effector path -> s (N, T) in [0, 1], non-decreasing.
+
+    The last stop (an interior local minimum of the hand's speed below STOP_SPEED_FRACTION of its
+    peak) starts the approach: s = 1 from there on (the approach moves with the goal, whole). Before
+    it, s is the hand's progress from the start towards that stop, (x_t - x_0).(x_k - x_0) / |x_k - x_0|^2
+    (for a straight minimum-jerk segment: its phase). Without a stop, the progress towards the goal."""
+    hand = np.asarray(hand, dtype=np.float64)
+    n, t, _ = hand.shape
+    out = np.ones((n, t))
+    speed = np.zeros((n, t))
+    speed[:, 1:-1] = 0.5 * np.linalg.norm(hand[:, 2:] - hand[:, :-2], axis=-1)
+    for i in range(n):
+        v = speed[i]
+        stops = [k for k in range(1, t - 1)
+                 if v[k] <= v[k - 1] and v[k] <= v[k + 1] and v[k] < STOP_SPEED_FRACTION * v.max()]
+        k = stops[-1] if stops else t - 1
+        d = hand[i, k] - hand[i, 0]
+        denom = float(d @ d)
+        if denom == 0.0:
+            out[i, :k] = np.linspace(0.0, 1.0, k + 1)[:-1]
+        else:
+            out[i, :k] = np.clip(np.maximum.accumulate((hand[i, :k] - hand[i, 0]) @ d / denom), 0.0, 1.0)
+        out[i, 0] = 0.0
+    return out
+
+
+def goal_shifts(robot: Robot, goal_configs: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """The paper's goal perturbation read in Cartesian space: FK(q_T + dq_T) - FK(q_T).
+    goal_configs (S, D), dq (S, D) rad -> (S, 3) m."""
+    return robot.fk(goal_configs + dq) - robot.fk(goal_configs)
+
+
+def hand_path_perturbations(robot: Robot, demos: np.ndarray, which: np.ndarray, shifts: np.ndarray,
+                            profiles: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Move each sample's demonstration's hand path by s_t dx, the hand's orientation kept, postures
+    by IK from the demonstration's. demos (N, T, D); which (S,) demo index; shifts (S, 3) m;
+    profiles (N, T) (default: progress_profile of the demos).
+
+    Returns (dxi (S, T, D) rad, zero at t = 0; ok (S,): every waypoint reached within
+    HAND_PATH_POSITION_TOL_M / HAND_PATH_ORIENTATION_TOL_RAD and no step above HAND_PATH_MAX_STEP_RAD)."""
+    n, t, d = demos.shape
+    poses = robot.fk_pose(demos)                                    # (N, T, 4, 4)
+    if profiles is None:
+        profiles = progress_profile(poses[..., :3, 3])
+    s = len(which)
+    target_p = poses[which, 1:, :3, 3] + profiles[which, 1:, None] * shifts[:, None, :]     # (S, T-1, 3)
+    target_r = poses[which, 1:, :3, :3]
+    seed = demos[which, 1:]
+    q, err_p, err_r = solve_ik_batch(robot, target_p.reshape(-1, 3), target_r.reshape(-1, 3, 3),
+                                     seed.reshape(-1, d), max_iterations=HAND_PATH_IK_ITERATIONS, nullspace_gain=0.0)
+    dxi = np.zeros((s, t, d))
+    dxi[:, 1:] = q.reshape(s, t - 1, d) - seed
+    reached = ((err_p < HAND_PATH_POSITION_TOL_M) & (err_r < HAND_PATH_ORIENTATION_TOL_RAD)).reshape(s, t - 1)
+    steps = np.abs(np.diff(demos[which] + dxi, axis=1)).max(axis=(1, 2))
+    return dxi, reached.all(axis=1) & (steps <= HAND_PATH_MAX_STEP_RAD)
 
 
 def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,18 +203,31 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tupl
     # only its noise, so the mixture weights stay uniform.
     which = rng.integers(0, n, size=config.num_samples)
     todo = np.arange(config.num_samples)
+    noise = pinned_smooth_noise if config.pinned_noise else smooth_noise
+    hand_path = config.goal_perturbation == "hand_path"
+    profiles = progress_profile(robot.fk(demos)) if hand_path else None
+    # With the noise pinned at the goal, dq_T also takes the noise's variance at the last waypoint, so
+    # the goals spread as the paper's samples' do (their noise moves the goal too).
+    end_var = 0.0 if not config.pinned_noise else config.stomp_variance_rad2 * metric(t).stomp_cov[-1, -1]
+    hand_goal_std = np.sqrt(goal_std**2 + end_var)
     for _ in range(MAX_REDRAW_ROUNDS):
         k = len(todo)
-        cand = (demos[which[todo]] + smooth_noise(rng, k, t, d, config.stomp_variance_rad2)
-                + goal_perturbations(rng, k, t, goal_std))
-        ok = np.all(robot.within_limits(cand), axis=1)
+        eps = noise(rng, k, t, d, config.stomp_variance_rad2)
+        if hand_path:
+            dq = rng.standard_normal((k, d)) * hand_goal_std
+            pert, reached = hand_path_perturbations(robot, demos, which[todo],
+                                                    goal_shifts(robot, demos[which[todo], -1], dq), profiles)
+        else:
+            pert, reached = goal_perturbations(rng, k, t, goal_std), np.ones(k, dtype=bool)
+        cand = demos[which[todo]] + eps + pert
+        ok = np.all(robot.within_limits(cand), axis=1) & reached
         out[todo[ok]] = cand[ok]
         todo = todo[~ok]
         if len(todo) == 0:
             break
     else:
         raise InvalidArgumentError(
-            f"augmentation keeps leaving the joint limits ({len(todo)} samples left after {MAX_REDRAW_ROUNDS} "
-            "rounds): reduce goal_std_rad or stomp_variance_rad2", field="augmentation")
+            f"augmentation keeps leaving the joint limits or the reach ({len(todo)} samples left after "
+            f"{MAX_REDRAW_ROUNDS} rounds): reduce goal_std_rad or stomp_variance_rad2", field="augmentation")
     goals = robot.fk(out[:, -1])
     return out, goals, which

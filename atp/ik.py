@@ -58,3 +58,48 @@ def solve_ik(
         dq = j_pinv @ e + IK_NULLSPACE_GAIN * null @ (q_rest - q)
         q = np.clip(q + dq, robot.lower, robot.upper)
     return q, err_p
+
+
+def solve_ik_batch(
+    robot: Robot,
+    target_position: np.ndarray,
+    target_rotation: np.ndarray | None,
+    q_seed: np.ndarray,
+    q_rest: np.ndarray | None = None,
+    max_iterations: int = 300,
+    nullspace_gain: float = IK_NULLSPACE_GAIN,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`solve_ik` for a batch at once, item by item the same iteration (an item stops when it meets
+    the tolerances). target_position (B, 3) m, target_rotation (B, 3, 3) or None, q_seed (B, D),
+    q_rest (B, D) (default: the seeds). Returns (q (B, D), position error (B,) m, orientation error
+    (B,) rad; 0 without target rotations)."""
+    q = np.array(q_seed, dtype=np.float64)
+    q_rest = q.copy() if q_rest is None else np.asarray(q_rest, dtype=np.float64)
+    target_position = np.asarray(target_position, dtype=np.float64)
+    b, dof = q.shape
+    err_p, err_r = np.full(b, np.inf), np.zeros(b)
+    todo = np.arange(b)
+    rows = 3 if target_rotation is None else 6
+    eye_rows, eye_dof = IK_DAMPING**2 * np.eye(rows), np.eye(dof)
+    for _ in range(max_iterations + 1):
+        pose, jac = robot.fk_and_jacobian(q[todo])
+        dp = target_position[todo] - pose[:, :3, 3]
+        err_p[todo] = np.linalg.norm(dp, axis=1)
+        if target_rotation is None:
+            e, j = dp, jac[:, :3]
+            done = err_p[todo] < IK_POSITION_TOL_M
+        else:
+            dr = orientation_error(pose[:, :3, :3], target_rotation[todo])
+            err_r[todo] = np.linalg.norm(dr, axis=1)
+            e, j = np.concatenate([dp, dr], axis=1), jac
+            done = (err_p[todo] < IK_POSITION_TOL_M) & (err_r[todo] < IK_ORIENTATION_TOL_RAD)
+        keep = ~done
+        todo, e, j = todo[keep], e[keep], j[keep]
+        if len(todo) == 0 or _ == max_iterations:
+            break
+        jt = np.swapaxes(j, 1, 2)
+        j_pinv = jt @ np.linalg.inv(j @ jt + eye_rows)
+        null = eye_dof - j_pinv @ j
+        dq = np.einsum("bij,bj->bi", j_pinv, e) + nullspace_gain * np.einsum("bij,bj->bi", null, q_rest[todo] - q[todo])
+        q[todo] = np.clip(q[todo] + dq, robot.lower, robot.upper)
+    return q, err_p, err_r

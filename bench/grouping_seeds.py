@@ -3,7 +3,8 @@ several seeds and count how many put the two bottle demonstrations on one discre
 bag demonstrations on another; report informative continuous channels and the decoder goal error
 (over the paper's workspace box, as before goal regions, and over each model's own goal region).
 
-    python -m bench.grouping_seeds [--seeds 0 1 2 3 4] [--demos FILE] [--epochs 250] [--out FILE.json]
+    python -m bench.grouping_seeds [--seeds 0 1 2 3 4] [--demos FILE] [--epochs 250] [--goal-perturbation hand_path]
+        [--out FILE.json]
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import emit
-from atp.augmentation import AugmentationConfig
+from atp.augmentation import GOAL_PERTURBATIONS, AugmentationConfig
 from atp.demos import load_demonstrations
 from atp.kinematics import get_robot
 from atp.pipeline import evaluate, fit
@@ -27,13 +28,14 @@ from atp.training import TrainConfig, motion_types_overrides
 DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
 
 
-def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1) -> dict:
+def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1,
+        goal_perturbation: str = "ramp") -> dict:
     robot = get_robot("lwr4")
     demos = load_demonstrations(demos_path, robot)
     rows = []
     for seed in seeds:
-        result = fit(robot, demos, AugmentationConfig(seed=seed), TrainConfig(epochs=epochs, seed=seed, **overrides),
-                     restarts=restarts)
+        result = fit(robot, demos, AugmentationConfig(seed=seed, goal_perturbation=goal_perturbation),
+                     TrainConfig(epochs=epochs, seed=seed, **overrides), restarts=restarts)
         # Over the paper's workspace box, as the figures before goal regions were measured; and over the
         # model's own goal region (what its report now says).
         rep = evaluate(result, robot, demos, region=legacy_region())
@@ -49,7 +51,8 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1
         print(json.dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     return {
-        "demos": str(demos_path), "epochs": epochs, "overrides": overrides, "restarts": restarts, "runs": rows,
+        "demos": str(demos_path), "epochs": epochs, "overrides": overrides, "restarts": restarts,
+        "goal_perturbation": goal_perturbation, "runs": rows,
         "paired_grouping": f"{sum(r['paired_grouping'] for r in rows)} of {len(rows)}",
         "bottles_share_code": f"{sum(r['demo_codes'][0] == r['demo_codes'][1] for r in rows)} of {len(rows)}",
         "bags_share_code": f"{sum(r['demo_codes'][2] == r['demo_codes'][3] for r in rows)} of {len(rows)}",
@@ -70,13 +73,15 @@ def main(argv=None) -> int:
                     help="as atp-train --motion-types: a capacity of ln N on I(xi; c), c learnt first")
     ap.add_argument("--goal-fk", action="store_true", help="as atp-train --goal-fk")
     ap.add_argument("--restarts", type=int, default=1, help="as atp-train --restarts")
+    ap.add_argument("--goal-perturbation", choices=GOAL_PERTURBATIONS, default="ramp",
+                    help="as atp-train --goal-perturbation")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     overrides = motion_types_overrides(args.motion_types) if args.motion_types is not None else {}
     if args.goal_fk:
         overrides.update(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True)
     overrides.update({k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)})
-    summary = run(args.demos, args.seeds, args.epochs, overrides, args.restarts)
+    summary = run(args.demos, args.seeds, args.epochs, overrides, args.restarts, args.goal_perturbation)
     emit(summary, args.out)
     return 0
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from atp.augmentation import AugmentationConfig, augment, goal_perturbations, smooth_noise
+from atp.augmentation import (AugmentationConfig, augment, goal_perturbations, goal_shifts, hand_path_perturbations,
+                              pinned_smooth_noise, progress_profile, smooth_noise)
 from atp.demos import load_demonstrations
 from atp.errors import InvalidArgumentError
 from atp.metric import chomp_metric, metric
@@ -91,3 +92,103 @@ def test_bad_config_is_refused(lwr4):
     demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
     with pytest.raises(InvalidArgumentError, match="demos"):
         augment(lwr4, demos[:, :, :6], AugmentationConfig(num_samples=10))
+
+
+# --- the hand_path option (not in the paper) ------------------------------------------------------
+def test_pinned_noise_covariance_matches_formula_and_pins_both_ends():
+    a = 0.01
+    eps = pinned_smooth_noise(np.random.default_rng(2), N_COV, T, D, a)
+    assert eps.shape == (N_COV, T, D)
+    assert np.all(eps[:, 0] == 0) and np.all(eps[:, -1] == 0)
+    k = metric(T).stomp_cov
+    expected = a * (k - np.outer(k[:, -1], k[-1]) / k[-1, -1])
+    emp = np.einsum("nt,ns->ts", eps[:, :, 4], eps[:, :, 4]) / N_COV
+    assert np.abs(emp - expected).max() < COV_REL_TOL * expected.max()
+    cross = np.einsum("nt,ns->ts", eps[:, :, 0], eps[:, :, 3]) / N_COV
+    assert np.abs(cross).max() < COV_REL_TOL * expected.max()
+
+
+def _two_segment_path(t_count=T, split_s=2.0, total_s=3.0):
+    """A teacher's hand path: straight min-jerk to a pre-grasp, stop, straight min-jerk in. (T, 3)."""
+    from atp_sim.teach import minimum_jerk
+
+    t = np.linspace(0, total_s, t_count)
+    a, b, c = np.array([0.0, -0.3, 0.6]), np.array([0.05, -0.55, 0.35]), np.array([0.05, -0.7, 0.2])
+    first = minimum_jerk(np.clip(t / split_s, 0, 1))
+    second = minimum_jerk(np.clip((t - split_s) / (total_s - split_s), 0, 1))
+    path = a + first[:, None] * (b - a) + second[:, None] * (c - b)
+    return path, np.where(t < split_s, first, 1.0)
+
+
+def test_progress_follows_the_demonstrations_own_phase():
+    path, phase = _two_segment_path()
+    s = progress_profile(path[None])[0]
+    assert s.shape == (T,) and s[0] == 0.0
+    assert np.all(np.diff(s) >= 0) and s.max() <= 1.0
+    # the first segment's progress is its min-jerk phase (towards the waypoint nearest the stop);
+    # from the stop on, the approach moves whole
+    speed = np.linalg.norm(path[2:] - path[:-2], axis=1)          # at waypoints 1..T-2
+    stop = 6 + int(np.argmin(speed[5:-5]))
+    np.testing.assert_allclose(s[:stop], phase[:stop] / phase[stop], atol=1e-12)
+    np.testing.assert_array_equal(s[stop:], 1.0)
+    # one segment, no stop: the progress along it
+    from atp_sim.teach import minimum_jerk
+
+    line = minimum_jerk(np.linspace(0, 1, T))[:, None] * np.array([0.1, 0.2, -0.3])
+    np.testing.assert_allclose(progress_profile(line[None])[0], minimum_jerk(np.linspace(0, 1, T)), atol=1e-12)
+
+
+def test_progress_of_the_paper_demos_stops_before_the_approach(lwr4):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    s = progress_profile(lwr4.fk(demos))
+    # the teacher stops at the pre-grasp after 2 of 3 s: waypoint 32 of 50
+    assert np.all(s[:, 33:] == 1.0) and np.all(s[:, 31] < 1.0)
+
+
+def test_goal_shifts_have_the_linearised_covariance(lwr4):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    std = np.full(D, 1e-3)
+    q_goal = np.broadcast_to(demos[0, -1], (N_COV, D))
+    dx = goal_shifts(lwr4, q_goal, np.random.default_rng(4).standard_normal((N_COV, D)) * std)
+    jp = lwr4.jacobian(demos[0, -1])[:3]
+    expected = jp @ np.diag(std**2) @ jp.T
+    assert np.abs(np.cov(dx.T) - expected).max() < COV_REL_TOL * np.abs(expected).max()
+
+
+def test_hand_path_moves_the_hand_by_its_progress_and_keeps_orientation(lwr4):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    rng = np.random.default_rng(6)
+    which = rng.integers(0, 4, 40)
+    shifts = rng.normal(0.0, 0.05, (40, 3))
+    dxi, ok = hand_path_perturbations(lwr4, demos, which, shifts)
+    assert dxi.shape == (40, T, D) and ok.shape == (40,) and ok.mean() > 0.5
+    assert np.all(dxi[:, 0] == 0.0)
+    s = progress_profile(lwr4.fk(demos))[which]
+    moved = lwr4.fk_pose(demos[which] + dxi)
+    orig = lwr4.fk_pose(demos[which])
+    np.testing.assert_allclose(moved[ok, :, :3, 3], orig[ok, :, :3, 3] + s[ok, :, None] * shifts[ok, None], atol=1e-4)
+    np.testing.assert_allclose(moved[ok, :, :3, :3], orig[ok, :, :3, :3], atol=2e-3)
+    # the goal moves by the whole shift
+    np.testing.assert_allclose(moved[ok, -1, :3, 3] - orig[ok, -1, :3, 3], shifts[ok], atol=1e-4)
+
+
+def test_hand_path_augmentation_start_fixed_goals_exact_and_limits(lwr4):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    cfg = AugmentationConfig(num_samples=200, seed=1, goal_perturbation="hand_path")
+    assert cfg.pinned_noise
+    samples, goals, which = augment(lwr4, demos, cfg)
+    assert samples.shape == (200, T, D) and goals.shape == (200, 3)
+    np.testing.assert_array_equal(samples[:, 0], demos[which, 0])
+    assert np.all(lwr4.within_limits(samples))
+    np.testing.assert_allclose(goals, lwr4.fk(samples[:, -1]), atol=1e-12)
+    # the noise is pinned at the goal: every sample's hand ends on the demonstration's goal pose
+    # moved, the orientation kept
+    end = lwr4.fk_pose(samples[:, -1])[:, :3, :3]
+    np.testing.assert_allclose(end, lwr4.fk_pose(demos[which, -1])[:, :3, :3], atol=2e-3)
+    again = augment(lwr4, demos, cfg)
+    np.testing.assert_array_equal(samples, again[0])
+
+
+def test_unknown_goal_perturbation_is_refused():
+    with pytest.raises(InvalidArgumentError, match="goal_perturbation"):
+        AugmentationConfig(goal_perturbation="warp")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from atp.augmentation import AugmentationConfig, default_goal_std
+from atp.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, default_goal_std
 from atp.constants import (DEFAULT_NUM_SAMPLES, DEMO_START_TOLERANCE_RAD, GOAL_REGION_MARGIN_M, MAX_WAYPOINTS,
                            NUM_WAYPOINTS, PAPER_EPOCHS)
 from atp.demos import common_start, load_many
@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--goal-fk", action="store_true",
                     help="add the goal term (not in the paper): -log N(FK(q_T); x_g, (3 mm)^2) on reconstructions "
                          "and on decodes of prior samples; halves the decoder's goal error, ~2x training time")
+    ap.add_argument("--goal-perturbation", choices=GOAL_PERTURBATIONS, default="ramp",
+                    help="how augmentation moves a demonstration to other goals: ramp (the paper's M^-1 [0..dq_T]) or "
+                         "hand_path (not in the paper: the hand's path shifted along the demonstration's own "
+                         "progress, its orientation kept, postures by IK; see atp/augmentation.py)")
     ap.add_argument("--no-pictures", action="store_true", help="skip the report's PNGs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
@@ -112,7 +116,8 @@ def main(argv=None) -> int:
         robot = with_home(robot, home)
         goal_std = _floats(args.goal_std_rad, "goal-std-rad") if args.goal_std_rad else default_goal_std(robot.dof)
         aug = AugmentationConfig(num_samples=args.samples, seed=args.seed,
-                                 goal_std_rad=goal_std[0] if len(goal_std) == 1 else tuple(goal_std))
+                                 goal_std_rad=goal_std[0] if len(goal_std) == 1 else tuple(goal_std),
+                                 goal_perturbation=args.goal_perturbation)
         extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
         if args.motion_types is not None:
             extra.update(motion_types_overrides(args.motion_types))

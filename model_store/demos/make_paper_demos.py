@@ -23,7 +23,7 @@ import numpy as np
 
 from atp.constants import NUM_WAYPOINTS, PAPER_GOAL_M
 from atp.demos import Demonstrations, save_demonstrations
-from atp.kinematics import get_robot
+from atp.kinematics import Robot, get_robot
 from atp_sim.teach import KeyPose, drive, frame_from_axes, teach_by_key_poses
 from atp_sim.world import world
 
@@ -51,12 +51,22 @@ def bag_keys(goal: np.ndarray, home_rot: np.ndarray, yaw_deg: float) -> list[Key
     return [KeyPose(above, rot, TRANSFER_S), KeyPose(goal, rot, APPROACH_S)]
 
 
-def main(robot_name: str, out: Path, bag_yaw_deg=BAG_HAND_YAW_DEG, bottle_elevation_deg=BOTTLE_APPROACH_ELEVATION_DEG) -> dict:
-    robot = get_robot(robot_name)
-    goal = np.array(PAPER_GOAL_M)
+def style_keys(robot: Robot, goal, bag_yaw_deg=BAG_HAND_YAW_DEG,
+               bottle_elevation_deg=BOTTLE_APPROACH_ELEVATION_DEG) -> list[tuple[str, list[KeyPose]]]:
+    """The four styles' key poses for a goal (3,) m, in the paper's order: [(label, keys), ...].
+    At PAPER_GOAL_M these are the stored demonstrations; at other goals, what the teacher would show
+    there (bench/generalization.py uses them as ground truth)."""
+    goal = np.asarray(goal, dtype=np.float64)
     home_rot = robot.fk_pose(robot.home)[:3, :3]
     plans = [(f"bottle_down_{a:.0f}deg", bottle_keys(goal, a)) for a in bottle_elevation_deg]
     plans += [(f"bag_yaw_{y:+.0f}deg", bag_keys(goal, home_rot, y)) for y in bag_yaw_deg]
+    return plans
+
+
+def main(robot_name: str, out: Path, bag_yaw_deg=BAG_HAND_YAW_DEG, bottle_elevation_deg=BOTTLE_APPROACH_ELEVATION_DEG) -> dict:
+    robot = get_robot(robot_name)
+    goal = np.array(PAPER_GOAL_M)
+    plans = style_keys(robot, goal, bag_yaw_deg, bottle_elevation_deg)
     trajs, report = [], {}
     with world(robot) as w:
         for label, keys in plans:
