@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from atp_client import Client, ConnectError, ServiceUnavailable, sim
-from atp_client.errors import NO_ANSWER_HINT
+from atp_client.errors import NO_ANSWER_HINT, InvalidArgument
 from atp_client.zconfig import ZenohSettings
 from atp_service import certs
 from cell_support import (DEPLOY, CellSecrets, arm_process, cfg_args, free_port, router_process, running, service_process,
@@ -142,6 +142,23 @@ def test_planner_reads_what_the_tuning_page_draws(planner):
     assert detail["instance"] == "cell-svc" and detail["robot"]["files"]
     urdf = planner.model_file(detail["robot"]["urdf"])
     assert b"<robot" in urdf
+
+
+def test_a_station_publishes_a_scene_the_service_plans_against(planner):
+    """atp/scene/<name> passes the router: a station's put reaches the service, whose plans name it."""
+    obstacle = {"shape": "sphere", "center": [0.6, 0.4, 0.9], "radius": 0.05, "name": "far"}
+    planner.session.put(f"{PREFIX}/scene/cellscene", json.dumps({"obstacles": [obstacle]}))
+    deadline = time.monotonic() + 10.0
+    while True:
+        try:
+            plan = planner.plan(GOAL, c=1, scene="cellscene")
+            break
+        except InvalidArgument:          # "nothing was put on it yet": the put is on its way
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    assert [s["name"] for s in plan.scenes] == ["cellscene"] and plan.scenes[0]["version"] >= 1
+    assert plan.min_clearance_m is not None and plan.min_clearance_m > 0.01
 
 
 def test_planner_cannot_execute_or_reset_and_the_arm_does_not_move(planner, operator):
