@@ -30,12 +30,13 @@ Shapes: xi (B, T, D) rad; N configurations; S spheres; O obstacles (padded per b
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
+from atp.ik import orientation_error
 from atp.kinematics import Robot
 from atp.metric import metric
 from atp.obstacles import PackedObstacles, pack, signed_distance
@@ -60,6 +61,13 @@ RESTART_BUDGET = 25             # iterations of each restart
 RESTART_SCALES_RAD = (0.3, 0.6, 1.0)
 RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
+GOAL_POSTURE_AFTER = 0          # iterations of the first track before tracks to other final postures join
+GOAL_POSTURES = 6               # other final postures tried (each: the bent trajectory and the line to it)
+GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
+GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
+GOAL_POSTURE_IK_ITERATIONS = 30
+GOAL_POSTURE_IK_TOLERANCE_M = 1e-5               # an IK start that ends farther from the goal is dropped
+GOAL_POSTURE_SEPARATION_RAD = 0.3                # postures chosen differ by at least this in some joint
 
 
 @dataclass
@@ -97,17 +105,43 @@ def interpolation(num_waypoints: int, subsamples: int = SUBSAMPLES) -> np.ndarra
 @dataclass
 class Contacts:
     """The near pairs of one evaluation of a batch. Each pair k: item b, configuration n, sphere s,
-    obstacle o (index into the item's obstacles); e (m), unit gradient of sd (3,), jtv (D,) = J_s^T grad."""
+    obstacle o (index into the item's obstacles); e (m); pts (K, 3) the sphere centre; normal (K, 3) the
+    unit gradient of sd there (None without Jacobians); acc (B N, D, 4, 4) the chain's joint transforms
+    of every configuration (for Jacobians and the end-effector frames)."""
 
     b: np.ndarray
     n: np.ndarray
     s: np.ndarray
     o: np.ndarray
     e: np.ndarray
-    jtv: np.ndarray
+    pts: np.ndarray
+    normal: np.ndarray | None
     min_e: np.ndarray          # (B,) smallest e of the item (inf if nothing near)
     worst: np.ndarray          # (B,) obstacle of the smallest e (-1 if nothing near)
     bound_e: np.ndarray        # (B,) when nothing is near: a lower bound of every e (bounding spheres, >= buffer)
+    acc: np.ndarray
+    n_cfg: int
+    robot: Robot = field(repr=False)
+    arm: ArmSpheres = field(repr=False)
+
+    def jtv_of(self, sel: np.ndarray) -> np.ndarray:
+        """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): how each joint moves the pair's distance."""
+        dof = self.robot.dof
+        if len(sel) == 0:
+            return np.zeros((0, dof))
+        flat = self.b[sel] * self.n_cfg + self.n[sel]
+        acc = self.acc[flat]                                              # (R, D, 4, 4)
+        axes = (acc[..., :3, :3] @ self.robot.chain.axes[None, :, :, None])[..., 0]   # (R, D, 3)
+        lever = self.pts[sel][:, None, :] - acc[..., :3, 3]              # (R, D, 3)
+        g = self.normal[sel][:, None, :]
+        jtv = (np.cross(axes, lever) * g).sum(axis=-1)                    # (a_i x (c - o_i)) . g
+        jtv[np.arange(dof)[None, :] > self.arm.joint[self.s[sel]][:, None]] = 0.0
+        return jtv
+
+    @cached_property
+    def jtv(self) -> np.ndarray:
+        """jtv_of every pair (K, D)."""
+        return self.jtv_of(np.arange(len(self.b)))
 
 
 @dataclass(frozen=True)
@@ -136,10 +170,10 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
              xi: np.ndarray, buffer_m: float = BUFFER_M, subsamples: int | None = None,
              with_jacobian: bool = True) -> Contacts:
     """The pairs with e < buffer_m over the swept motion of xi (B, T, D), the trajectories of the batch's
-    items (B,) (indices into `obstacles`); clearance (B,) m."""
+    items (B,) (indices into `obstacles`); clearance (B,) m. with_jacobian: the pairs' normals too."""
     b, t_count, dof = xi.shape
     w = interpolation(t_count, subsamples or SUBSAMPLES)
-    q = w @ xi                                                            # (B, N, D)
+    q = xi if w.shape[0] == t_count and subsamples in (None, 1) and SUBSAMPLES == 1 else w @ xi   # (B, N, D)
     n_cfg = q.shape[1]
     acc = robot.chain.joint_transforms(q.reshape(-1, dof))                # (B N, D, 4, 4)
     centers = arm.world_centers(acc).reshape(b, n_cfg, arm.count, 3)      # (B, N, S, 3)
@@ -169,9 +203,10 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
     if len(far):
         lower = np.sqrt(np.maximum(d2[far], 0.0)) - reach[far] + buffer_m
         bound_e[far] = lower.reshape(len(far), -1).min(axis=1)
-    if len(bi) == 0:
-        return Contacts(bi, ni, si, oi, np.zeros(0), np.zeros((0, dof)), min_e, worst, bound_e)
     pts = centers[bi, ni, si]
+    if len(bi) == 0:
+        return Contacts(bi, ni, si, oi, np.zeros(0), pts, np.zeros((0, 3)) if with_jacobian else None, min_e,
+                        worst, bound_e, acc, n_cfg, robot, arm)
     sd, grad = signed_distance(obstacles.packed, pts, items[bi] * obstacles.per_item + oi, with_gradient=with_jacobian)
     e = sd - slack[bi, ni, si]
     if b == 1:
@@ -181,19 +216,7 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
         np.minimum.at(min_e, bi, e)
         hit = np.flatnonzero(e == min_e[bi])
         worst[bi[hit]] = oi[hit]
-    jtv = np.zeros((len(bi), dof))
-    if with_jacobian:
-        flat = bi * n_cfg + ni
-        world_axes = (acc[..., :3, :3] @ robot.chain.axes[None, :, :, None])[..., 0]   # (B N, D, 3)
-        axes = world_axes[flat]                                           # (K, D, 3)
-        origins = np.ascontiguousarray(acc[..., :3, 3])[flat]             # (K, D, 3)
-        ax, ay, az = axes[..., 0], axes[..., 1], axes[..., 2]
-        lx, ly, lz = (pts[:, None, i] - origins[..., i] for i in range(3))
-        gx, gy, gz = (grad[:, None, i] for i in range(3))
-        # (a_i x (c - o_i)) . g for the joints before the sphere's frame, 0 after.
-        jtv = (ay * lz - az * ly) * gx + (az * lx - ax * lz) * gy + (ax * ly - ay * lx) * gz
-        jtv[np.arange(dof)[None, :] > arm.joint[si][:, None]] = 0.0
-    return Contacts(bi, ni, si, oi, e, jtv, min_e, worst, bound_e)
+    return Contacts(bi, ni, si, oi, e, pts, grad, min_e, worst, bound_e, acc, n_cfg, robot, arm)
 
 
 def chomp_cost_gradient(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
@@ -205,37 +228,47 @@ def chomp_cost(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
     return np.where(e < 0, -e + buffer_m / 2, np.where(e < buffer_m, (e - buffer_m) ** 2 / (2 * buffer_m), 0.0))
 
 
-def _solve_weighted(kinv: np.ndarray, wt: np.ndarray, wd: np.ndarray, resid: np.ndarray,
-                    damping: np.ndarray | float = PSEUDO_INVERSE_DAMPING**2) -> np.ndarray:
-    """Smallest-M-norm dxi (T, D) with sum_t wt[a, t] wd[a] . dxi_t = resid[a] for every row a.
-    wt (R, T) time weights, wd (R, D) joint directions, resid (R,)."""
-    kw = kinv @ wt.T                                                     # (T, R)
-    gram = (wt @ kw) * (wd @ wd.T)
-    gram[np.diag_indices_from(gram)] += damping
-    lam = np.linalg.solve(gram, resid)
-    return kw @ (lam[:, None] * wd)
+def cost_gradient(c: Contacts, b_count: int, weight: np.ndarray) -> np.ndarray:
+    """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D), without a Jacobian per
+    pair: the pairs' forces f_k = weight_k normal_k are summed per configuration and sphere frame, then
+    from the tip down (F_i, and their moments M_i about the base, of everything joint i moves), and joint
+    i's share is a_i . (M_i - o_i x F_i). weight (K,)."""
+    dof = c.robot.dof
+    frame = c.arm.joint[c.s]
+    moving = frame >= 0
+    f = weight[moving, None] * c.normal[moving]                           # (K', 3)
+    mom = np.cross(c.pts[moving], f)
+    slot = ((c.b[moving] * c.n_cfg + c.n[moving]) * dof + frame[moving])
+    size = b_count * c.n_cfg * dof
+    force = np.stack([np.bincount(slot, f[:, i], minlength=size) for i in range(3)], axis=-1)
+    moment = np.stack([np.bincount(slot, mom[:, i], minlength=size) for i in range(3)], axis=-1)
+    force = force.reshape(-1, dof, 3)[:, ::-1].cumsum(axis=1)[:, ::-1]    # (B N, D, 3): joint i and beyond
+    moment = moment.reshape(-1, dof, 3)[:, ::-1].cumsum(axis=1)[:, ::-1]
+    _, origins, axes = c.robot.chain.frames_of(c.acc)
+    tau = (axes * (moment - np.cross(origins, force))).sum(axis=-1)       # (B N, D)
+    return tau.reshape(b_count, c.n_cfg, dof)
 
 
-def _collision_rows(c: Contacts, item: int, w: np.ndarray, target: float):
-    """For each obstacle and each run of consecutive configurations where it is closer than the target
-    (penetrated, or about to be: an active set with a margin, so that a pair just pushed out is held out
-    while the other constraints are met), the deepest pair -> (time weights (R, T), directions (R, D),
-    residuals (R,))."""
-    sel = np.flatnonzero((c.b == item) & (c.e < target))
+def collision_rows(c: Contacts, target: float) -> np.ndarray:
+    """For each track, obstacle and run of consecutive configurations where that obstacle is closer than
+    the target (penetrated, or about to be: an active set with a margin, so that a pair just pushed out
+    is held out while the other constraints are met), the deepest pair -> pair indices (R,), grouped by
+    track."""
+    sel = np.flatnonzero(c.e < target)
     if len(sel) == 0:
-        return np.zeros((0, w.shape[1])), np.zeros((0, c.jtv.shape[1])), np.zeros(0)
-    o, n, e = c.o[sel], c.n[sel], c.e[sel]
-    order = np.lexsort((n, o))
-    o, n, e, sel = o[order], n[order], e[order], sel[order]
-    # a new run starts at a new obstacle or after a gap of configurations
+        return sel
+    bb, o, n, e = c.b[sel], c.o[sel], c.n[sel], c.e[sel]
+    order = np.lexsort((n, o, bb))
+    bb, o, n, e, sel = bb[order], o[order], n[order], e[order], sel[order]
+    # a new run starts at a new track or obstacle, or after a gap of configurations
     new_run = np.ones(len(sel), dtype=bool)
-    new_run[1:] = (o[1:] != o[:-1]) | (n[1:] - n[:-1] > 1)
+    new_run[1:] = (bb[1:] != bb[:-1]) | (o[1:] != o[:-1]) | (n[1:] - n[:-1] > 1)
     run = np.cumsum(new_run)
     deepest = np.lexsort((e, run))
     first = np.ones(len(sel), dtype=bool)
     first[1:] = run[deepest][1:] != run[deepest][:-1]
     rows = sel[deepest[first]]
-    return w[c.n[rows]], c.jtv[rows], target - c.e[rows]
+    return rows[np.argsort(c.b[rows], kind="stable")]
 
 
 def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.ndarray:
@@ -247,22 +280,91 @@ def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.nd
     factor = metric(t_count).stomp_factor
     phase = np.linspace(0.0, 1.0, t_count)
     fade = (4 * phase * (1 - phase))[:, None]
-    out = np.empty((count, t_count, dof))
-    for k in range(count):
-        noise = factor @ rng.standard_normal((t_count, dof))
-        out[k] = xi + RESTART_SCALES_RAD[k % len(RESTART_SCALES_RAD)] * fade * noise
+    scales = np.array([RESTART_SCALES_RAD[k % len(RESTART_SCALES_RAD)] for k in range(count)])
+    noise = factor @ rng.standard_normal((count, t_count, dof))
+    return xi[None] + scales[:, None, None] * fade[None] * noise
+
+
+def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
+                  q_end: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray,
+                  upper: np.ndarray, count: int = GOAL_POSTURES, seed: int = RESTART_SEED) -> np.ndarray:
+    """Other final postures (G, D), G <= count, that put the hand on the goal (3,) (and keep the held
+    orientation target_rot (3, 3), if any) with the whole arm keeping the clearance: damped least-squares
+    IK (the position rows, or all six) from q_end (D,) plus Gaussian noise of GOAL_POSTURE_SCALES_RAD,
+    within [lower, upper]; nearest to q_end first (joint-space L1), at least
+    GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
+    rng = np.random.default_rng(seed)
+    dof = len(q_end)
+    scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-GOAL_POSTURE_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
+    q = np.clip(q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower, upper)
+    k = 3 if target_rot is None else 6
+    for _ in range(GOAL_POSTURE_IK_ITERATIONS):
+        pose, jac = robot.fk_and_jacobian(q)
+        err = goal - pose[:, :3, 3]
+        if target_rot is not None:
+            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
+        j = jac[:, :k]
+        jjt = j @ np.swapaxes(j, 1, 2)
+        jjt[:, np.arange(k), np.arange(k)] += PSEUDO_INVERSE_DAMPING**2
+        q = np.clip(q + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]), lower, upper)
+    pose = robot.fk_pose(q)
+    reached = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < GOAL_POSTURE_IK_TOLERANCE_M
+    if target_rot is not None:
+        reached &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < GOAL_POSTURE_IK_TOLERANCE_M
+    q = q[reached]
+    if len(q) == 0:
+        return q
+    c = evaluate(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
+                 buffer_m=0.0, with_jacobian=False)
+    q = q[~(c.min_e < 0)]
+    q = q[np.argsort(np.abs(q - q_end).sum(axis=1), kind="stable")]
+    chosen: list[np.ndarray] = []
+    for x in q:
+        if all(np.abs(x - y).max() > GOAL_POSTURE_SEPARATION_RAD for y in chosen):
+            chosen.append(x)
+            if len(chosen) == count:
+                break
+    return np.array(chosen).reshape(-1, dof)
+
+
+@lru_cache(maxsize=8)
+def _row_basis(num_waypoints: int, subsamples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The time weights a row can have, as rows of one matrix E (T + N + 1, T): a waypoint's (one-hot,
+    rows 0..T-1), a configuration's (W, rows T..T+N-1), none (the last: padding). -> (E, E K^-1 E^T,
+    K^-1 E^T, E W^T-free K^-1 for the cost step: K^-1 W^T (T, N))."""
+    w = interpolation(num_waypoints, subsamples)
+    kinv = metric(num_waypoints).m_pinv
+    e = np.concatenate([np.eye(num_waypoints), w, np.zeros((1, num_waypoints))])
+    out = (e, e @ kinv @ e.T, kinv @ e.T, kinv @ w.T)
+    for a in out:
+        a.setflags(write=False)
     return out
 
 
 @dataclass
-class _Track:
-    """One trajectory being made collision-free for item `item` (the first from the projected plan, then
-    restarts)."""
+class _Tracks:
+    """The trajectories being made collision-free, together: xi (B, T, D), the item each is for (B,), its
+    iterations so far and budget (B,), and whether it is an item's first track (B,) bool."""
 
-    item: int
     xi: np.ndarray
-    iterations: int = 0
-    budget: int = MAX_ITERATIONS
+    item: np.ndarray
+    iterations: np.ndarray
+    budget: np.ndarray
+    first: np.ndarray
+
+    def take(self, keep: np.ndarray) -> "_Tracks":
+        return _Tracks(self.xi[keep], self.item[keep], self.iterations[keep], self.budget[keep], self.first[keep])
+
+    @staticmethod
+    def join(parts: list["_Tracks"]) -> "_Tracks":
+        return _Tracks(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                         ("xi", "item", "iterations", "budget", "first")))
+
+    @staticmethod
+    def new(xi: np.ndarray, item: int, budget: int, first: bool = False) -> "_Tracks":
+        k = len(xi)
+        return _Tracks(np.array(xi, dtype=np.float64), np.full(k, item), np.zeros(k, dtype=int),
+                       np.full(k, budget), np.full(k, first))
 
 
 def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, constraints: list, obstacles: list,
@@ -272,58 +374,139 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     against its obstacles (a list of Obstacle per item), keeping goal (B, 3), constraints (projection.
     Constraints per item) and vias (per item: (t, kind, target, tol)) met. Never raises for an item.
 
-    Every item starts from its own trajectory; one that is not clear after RESTART_AFTER iterations
-    gets `restarts` more starts around it (restart_seeds), all iterated together in one batch with the
-    other items' tracks, each for at most RESTART_BUDGET iterations; the first track to come out clear
-    is the item's result."""
+    Every item starts from its own trajectory (its first track). If that is still not clear after
+    GOAL_POSTURE_AFTER iterations and its final posture collides, tracks towards other final postures
+    join (goal_postures: the trajectory bent onto each by the goal ramp, and the joint-space line from
+    the start to each); after RESTART_AFTER iterations, `restarts` tracks of smooth noise around the first
+    track join too. Every track of every item is iterated together in one batch; an item's result is its
+    first track to come out clear (the first track before the others of the same iteration)."""
     b, t_count, dof = xi.shape
     xi = np.array(xi, dtype=np.float64)
     batch = BatchObstacles.of(obstacles)
-    w = interpolation(t_count, SUBSAMPLES)
-    kinv = metric(t_count).m_pinv
+    ebasis, egram, ekw, kwt = _row_basis(t_count, SUBSAMPLES)
+    n_cfg = interpolation(t_count, SUBSAMPLES).shape[0]
+    pad_row = ebasis.shape[0] - 1
     eye = np.eye(dof)
     ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
+    lo, hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
     targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None for i in range(b)]
+    general = np.array([bool(vias[i]) or targets[i] is not None for i in range(b)])
     results: list[AvoidanceResult | None] = [None] * b
-    best: list[tuple[float, np.ndarray, int, int] | None] = [None] * b
-    tracks = [_Track(i, xi[i].copy(), budget=max_iterations if restarts == 0 else RESTART_AFTER) for i in range(b)]
-    restarted = np.zeros(b, dtype=bool)
+    best: list[tuple[float, np.ndarray, int, float] | None] = [None] * b
+    stage = np.zeros(b, dtype=int)       # 0: first track alone, 1: goal postures joined, 2: restarts joined
     total = np.zeros(b, dtype=int)
-    while tracks:
-        items = np.array([tr.item for tr in tracks])
-        c = evaluate(robot, arm, batch, items, clearance[items], np.stack([tr.xi for tr in tracks]))
-        keep = []
-        for j, tr in enumerate(tracks):
-            i = tr.item
+    first_budget = max_iterations if restarts == 0 else min(max_iterations, GOAL_POSTURE_AFTER)
+    tr = _Tracks.join([_Tracks.new(xi[i:i + 1], i, first_budget, first=True) for i in range(b)])
+    while len(tr.item):
+        nb = len(tr.item)
+        c = evaluate(robot, arm, batch, tr.item, clearance[tr.item], tr.xi)
+        # --- the other constraints: goal rows from this evaluation's frames; general tracks (via points,
+        # held orientation) and tracks at their joint limits through projection.constraint_rows
+        end = c.acc.reshape(nb, n_cfg, dof, 4, 4)[:, -1]
+        pose, jac = robot.fk_and_jacobian_of(end)
+        dx = goal[tr.item] - pose[:, :3, 3]
+        goal_err = np.sqrt((dx * dx).sum(axis=1))
+        inside = ((tr.xi[:, 1:] >= lo) & (tr.xi[:, 1:] <= hi)).all(axis=(1, 2))
+        ok = (goal_err < goal_tolerance_m) & inside
+        slow = np.flatnonzero(general[tr.item] | ~inside)
+        rows_of: dict[int, Rows] = {}
+        via_err: dict[int, list[float]] = {}
+        for j in slow:
+            i = tr.item[j]
+            r = constraint_rows(robot, tr.xi[j], goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m,
+                                joint_limit_margin_rad, eye)
+            rows_of[j], via_err[j], ok[j] = r, r.via_errors, r.ok
+            goal_err[j] = r.goal_error_m
+        min_e = c.min_e
+        clear = ok & (min_e >= 0)
+        # --- results and bookkeeping (tracks are in order: an item's first track before its others)
+        alive = np.ones(nb, dtype=bool)
+        np.add.at(total, np.unique(tr.item), 1)
+        for j in range(nb):
+            i = tr.item[j]
             if results[i] is not None:
+                alive[j] = False
                 continue
-            total[i] += 1
-            rows = constraint_rows(robot, tr.xi, goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m,
-                                   joint_limit_margin_rad, eye)
-            ok, goal_err, via_err = rows.ok, rows.goal_error_m, rows.via_errors
-            min_e = float(c.min_e[j])
-            if ok and (best[i] is None or min_e > best[i][0]):
-                best[i] = (min_e, tr.xi.copy(), int(c.worst[j]), goal_err)
-            if ok and min_e >= 0:
-                results[i] = AvoidanceResult(tr.xi.copy(), True, int(total[i]) - 1,
-                                             _clearance_value(min_e, float(c.bound_e[j]), clearance[i]),
-                                             int(c.worst[j]), goal_err, via_err)
+            if ok[j] and (best[i] is None or min_e[j] > best[i][0]):
+                best[i] = (float(min_e[j]), tr.xi[j].copy(), int(c.worst[j]), float(goal_err[j]))
+            if clear[j]:
+                results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
+                                             _clearance_value(float(min_e[j]), float(c.bound_e[j]), clearance[i]),
+                                             int(c.worst[j]), float(goal_err[j]), via_err.get(j, []))
+                alive[j] = False
+        alive &= np.array([results[i] is None for i in tr.item])
+        joining: list[_Tracks] = []
+        for j in np.flatnonzero(alive & (tr.iterations >= tr.budget)):
+            i = tr.item[j]
+            if not tr.first[j] or restarts == 0 or stage[i] == 2:
+                alive[j] = False
                 continue
-            if tr.iterations >= tr.budget:
-                if not restarted[i] and restarts > 0:
-                    restarted[i] = True
-                    # the first track goes on, and the restarts join it
-                    tr.budget = max_iterations
-                    for x in restart_seeds(tr.xi, restarts, seed=RESTART_SEED + i):
-                        keep.append(_Track(i, x, budget=RESTART_BUDGET))
-                else:
-                    continue
-            tr.xi = tr.xi + _step(c, j, w, kinv, rows, t_count, dof)
-            if not vias[i] and targets[i] is None:
-                _polish_goal(robot, tr.xi, goal[i], ramp)
-            tr.iterations += 1
-            keep.append(tr)
-        tracks = [tr for tr in keep if results[tr.item] is None]
+            if stage[i] == 0:
+                stage[i] = 1
+                tr.budget[j] = min(max_iterations, RESTART_AFTER)
+                end_hit = (c.b == j) & (c.n == n_cfg - 1) & (c.e < 0)
+                if end_hit.any():
+                    for q_end in goal_postures(robot, arm, batch, i, clearance[i], tr.xi[j, -1], goal[i], targets[i],
+                                               lo, hi, seed=RESTART_SEED):
+                        bent = tr.xi[j] + ramp[:, None] * (q_end - tr.xi[j, -1])[None, :]
+                        line = tr.xi[j, 0] + np.linspace(0.0, 1.0, t_count)[:, None] * (q_end - tr.xi[j, 0])[None, :]
+                        joining.append(_Tracks.new(np.stack([bent, line]), i, RESTART_BUDGET))
+            if tr.iterations[j] >= tr.budget[j]:
+                stage[i] = 2
+                tr.budget[j] = max_iterations
+                joining.append(_Tracks.new(restart_seeds(tr.xi[j], restarts, seed=RESTART_SEED), i,
+                                           RESTART_BUDGET))
+        # --- one update of every live track
+        mine = alive[c.b]
+        c_w = np.where(mine, chomp_cost_gradient(c.e), 0.0)
+        grad = cost_gradient(c, nb, c_w)                                  # (B, N, D)
+        step = -CHOMP_STEP * (kwt @ grad)                                 # K^-1 W^T g, (B, T, D)
+        biggest = np.abs(step).max(axis=(1, 2))
+        step *= np.minimum(1.0, CHOMP_MAX_STEP_RAD / np.maximum(biggest, 1e-300))[:, None, None]
+        crow = collision_rows(c, TARGET_M)
+        crow = crow[mine[crow]]
+        n_c = np.bincount(c.b[crow], minlength=nb)
+        n_k = np.full(nb, 3)
+        for j in slow:
+            n_k[j] = len(rows_of[j].t)
+        r_max = int((n_k + n_c).max())
+        idx = np.full((nb, r_max), pad_row)
+        wd = np.zeros((nb, r_max, dof))
+        resid = np.zeros((nb, r_max))
+        damp = np.ones((nb, r_max))
+        idx[:, :3] = t_count - 1
+        wd[:, :3] = jac[:, :3]
+        resid[:, :3] = dx
+        damp[:, :3] = PSEUDO_INVERSE_DAMPING**2
+        for j in slow:
+            r = rows_of[j]
+            k = len(r.t)
+            idx[j, :3] = pad_row
+            idx[j, :k], wd[j, :k], resid[j, :k], damp[j, :k] = r.t, r.w, r.resid, PSEUDO_INVERSE_DAMPING**2
+        if len(crow):
+            cb = c.b[crow]
+            pos = n_k[cb] + np.arange(len(crow)) - np.searchsorted(cb, cb)
+            idx[cb, pos] = t_count + c.n[crow]
+            wd[cb, pos] = c.jtv_of(crow)
+            resid[cb, pos] = TARGET_M - c.e[crow]
+            damp[cb, pos] = PSEUDO_INVERSE_DAMPING**2 + COLLISION_DAMPING
+        # rows: wd_a . (E[idx_a] dxi) = resid_a; dxi = step + K^-1 E^T (lam * wd), the smallest M-norm change
+        resid -= np.einsum("brt,btd,brd->br", ebasis[idx], step, wd)
+        gram = egram[idx[:, :, None], idx[:, None, :]] * (wd @ np.swapaxes(wd, 1, 2))
+        gram[:, np.arange(r_max), np.arange(r_max)] += damp
+        lam = np.linalg.solve(gram, resid[..., None])[..., 0]
+        step += np.einsum("btr,brd->btd", ekw[:, idx].transpose(1, 0, 2), lam[..., None] * wd)
+        biggest = np.abs(step).max(axis=(1, 2))
+        step *= np.minimum(1.0, MAX_STEP_RAD / np.maximum(biggest, 1e-300))[:, None, None]
+        tr.xi += step
+        polish = np.flatnonzero(alive & ~general[tr.item])
+        if len(polish):
+            _polish_goal(robot, tr.xi, polish, goal[tr.item[polish]], ramp)
+        tr.iterations += 1
+        parts = [tr.take(alive)] + joining
+        tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
+        if len(joining):
+            tr = tr.take(np.argsort(tr.item, kind="stable"))
     for i in range(b):
         if results[i] is None:
             bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
@@ -332,55 +515,23 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     return results  # type: ignore[return-value]
 
 
-def _step(c: Contacts, j: int, w: np.ndarray, kinv: np.ndarray, rows: Rows, t_count: int, dof: int) -> np.ndarray:
-    """One update (T, D) of track j: the CHOMP cost's covariant gradient step, corrected to meet the
-    constraint rows and the collision rows."""
-    mine = c.b == j
-    grad = np.zeros((t_count, dof))
-    if mine.any():
-        g_cfg = np.zeros((w.shape[0], dof))
-        np.add.at(g_cfg, c.n[mine], chomp_cost_gradient(c.e[mine])[:, None] * c.jtv[mine])
-        grad = w.T @ g_cfg
-    step = -CHOMP_STEP * (kinv @ grad)
-    biggest = np.abs(step).max()
-    if biggest > CHOMP_MAX_STEP_RAD:
-        step *= CHOMP_MAX_STEP_RAD / biggest
-    ct, cd, cr = _collision_rows(c, j, w, TARGET_M)
-    wt = np.concatenate([_one_hot(rows.t, t_count), ct])
-    wd = np.concatenate([rows.w, cd])
-    r = np.concatenate([rows.resid, cr])
-    if len(r):
-        r = r - np.einsum("rt,rd,td->r", wt, wd, step)
-        damp = np.full(len(r), PSEUDO_INVERSE_DAMPING**2)
-        damp[len(rows.resid):] += COLLISION_DAMPING
-        step = step + _solve_weighted(kinv, wt, wd, r, damp)
-    biggest = np.abs(step).max()
-    if biggest > MAX_STEP_RAD:
-        step *= MAX_STEP_RAD / biggest
-    return step
-
-
-def _polish_goal(robot: Robot, xi: np.ndarray, goal: np.ndarray, ramp: np.ndarray) -> None:
-    """One goal-only Gauss-Newton step on xi (T, D) in place (projection.py's ramp update): the
-    linearised step leaves the goal ~1e-4 m off after a large move; this takes it to ~1e-8 m for the
-    price of one FK, instead of another collision evaluation."""
-    pose, jac = robot.fk_and_jacobian(xi[-1:])
-    dx = goal - pose[0, :3, 3]
-    jp = jac[0, :3]
-    dq = jp.T @ np.linalg.solve(jp @ jp.T + PSEUDO_INVERSE_DAMPING**2 * np.eye(3), dx)
-    xi += ramp[:, None] * dq[None, :]
+def _polish_goal(robot: Robot, xi: np.ndarray, tracks: np.ndarray, goal: np.ndarray, ramp: np.ndarray) -> None:
+    """One goal-only Gauss-Newton step on the tracks (K,) of xi (B, T, D) in place (projection.py's ramp
+    update), goal (K, 3): the linearised step leaves the goal ~1e-4 m off after a large move; this takes
+    it to ~1e-8 m for the price of one FK of K configurations, instead of another collision evaluation."""
+    pose, jac = robot.fk_and_jacobian(xi[tracks, -1])
+    dx = goal - pose[:, :3, 3]
+    jp = jac[:, :3]
+    jjt = jp @ np.swapaxes(jp, 1, 2)
+    jjt[:, [0, 1, 2], [0, 1, 2]] += PSEUDO_INVERSE_DAMPING**2
+    dq = np.einsum("bji,bj->bi", jp, np.linalg.solve(jjt, dx[..., None])[..., 0])
+    xi[tracks] += ramp[None, :, None] * dq[:, None, :]
 
 
 def _clearance_value(min_e: float, bound_e: float, clearance: float) -> float:
     """The certified smallest distance (m): from the smallest excess clearance of the near pairs, or
     from the bounding-sphere bound when nothing came near."""
     return float((min_e if np.isfinite(min_e) else bound_e) + clearance)
-
-
-def _one_hot(rows_t: np.ndarray, t_count: int) -> np.ndarray:
-    out = np.zeros((len(rows_t), t_count))
-    out[np.arange(len(rows_t)), rows_t] = 1.0
-    return out
 
 
 

@@ -65,7 +65,10 @@ class CompiledChain:
         Rotating about a joint's own axis moves neither its origin nor its axis, so both are read
         off the accumulated transform after that joint.
         """
-        acc = self.joint_transforms(q)
+        return self.frames_of(self.joint_transforms(q))
+
+    def frames_of(self, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`frames` from joint transforms acc (B, D, 4, 4) (`joint_transforms`) already computed."""
         origins = acc[..., :3, 3]
         world_axes = np.einsum("bdij,dj->bdi", acc[..., :3, :3], self.axes)
         return acc[:, -1] @ self.tail, origins, world_axes
@@ -152,6 +155,11 @@ class Robot:
         """q (..., D) -> (pose (B, 4, 4), jacobian (B, 6, D)), B the flattened leading dimensions, from one
         pass over the chain."""
         pose, origins, axes = self.chain.frames(self._as_batch(q))
+        return pose, _jacobian_from_frames(pose, origins, axes)
+
+    def fk_and_jacobian_of(self, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """fk_and_jacobian from joint transforms acc (B, D, 4, 4) already computed (`chain.joint_transforms`)."""
+        pose, origins, axes = self.chain.frames_of(acc)
         return pose, _jacobian_from_frames(pose, origins, axes)
 
     def within_limits(self, q, slack: float = 0.0) -> np.ndarray:

@@ -266,7 +266,8 @@ def main(argv=None) -> int:
             req = PlanRequest(goal=tuple(goal), c=c, constraints=Constraints(obstacles=named, clearance_m=CLEARANCE_M))
             out, obs_s = timed_plan(planner, req, repeats=3)
             row = {"scene": i, "goal": goal.tolist(), "c": c, "obstacles": count, "free_ms": free_s * 1e3,
-                   "obstacles_ms": obs_s * 1e3, "free_plan_bullet_m": pybullet_distance(world, free.positions, named)}
+                   "obstacles_ms": obs_s * 1e3, "free_plan_bullet_m": pybullet_distance(world, free.positions, named),
+                   "scene_obstacles": [o.to_dict() for o in named]}
             if isinstance(out, AtpError):
                 row.update(success=False, code=out.code, field=out.field, message=out.message)
             else:
