@@ -62,7 +62,7 @@ RESTART_SCALES_RAD = (0.3, 0.6, 1.0)
 RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
 GOAL_POSTURE_AFTER = 0          # iterations of the first track before tracks to other final postures join
-GOAL_POSTURES = 6               # other final postures tried (each: the bent trajectory and the line to it)
+GOAL_POSTURES = 6               # other final postures tried
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 GOAL_POSTURE_IK_ITERATIONS = 30
@@ -83,6 +83,12 @@ class AvoidanceResult:
     goal_error_m: float
     via_errors: list[float] = field(default_factory=list)
     reason: str = ""
+    start: str = ""            # the track that came out clear: one of TRACK_KINDS
+
+
+# What a track starts from: the item's own trajectory, that trajectory bent onto another final posture
+# by the goal ramp, smooth noise around the first track.
+TRACK_KINDS = ("decoded", "bent_to_posture", "noise")
 
 
 @lru_cache(maxsize=8)
@@ -125,18 +131,28 @@ class Contacts:
     arm: ArmSpheres = field(repr=False)
 
     def jtv_of(self, sel: np.ndarray) -> np.ndarray:
-        """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): how each joint moves the pair's distance."""
+        """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): how each joint moves the pair's distance,
+        (a_i x (c - o_i)) . g for the joints before the sphere's frame, 0 after."""
         dof = self.robot.dof
         if len(sel) == 0:
             return np.zeros((0, dof))
         flat = self.b[sel] * self.n_cfg + self.n[sel]
-        acc = self.acc[flat]                                              # (R, D, 4, 4)
-        axes = (acc[..., :3, :3] @ self.robot.chain.axes[None, :, :, None])[..., 0]   # (R, D, 3)
-        lever = self.pts[sel][:, None, :] - acc[..., :3, 3]              # (R, D, 3)
+        origins, axes = self.frames
+        a, o = axes[flat], origins[flat]                                   # (R, D, 3)
+        c = self.pts[sel][:, None, :]
         g = self.normal[sel][:, None, :]
-        jtv = (np.cross(axes, lever) * g).sum(axis=-1)                    # (a_i x (c - o_i)) . g
+        lx, ly, lz = c[..., 0] - o[..., 0], c[..., 1] - o[..., 1], c[..., 2] - o[..., 2]
+        ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+        jtv = (ay * lz - az * ly) * g[..., 0] + (az * lx - ax * lz) * g[..., 1] + (ax * ly - ay * lx) * g[..., 2]
         jtv[np.arange(dof)[None, :] > self.arm.joint[self.s[sel]][:, None]] = 0.0
         return jtv
+
+    @cached_property
+    def frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """(joint origins, world joint axes), each (B N, D, 3), of every configuration."""
+        acc, axes = self.acc, self.robot.chain.axes
+        world = acc[..., :3, 0] * axes[:, 0, None] + acc[..., :3, 1] * axes[:, 1, None] + acc[..., :3, 2] * axes[:, 2, None]
+        return acc[..., :3, 3], world
 
     @cached_property
     def jtv(self) -> np.ndarray:
@@ -230,23 +246,31 @@ def chomp_cost(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
 
 def cost_gradient(c: Contacts, b_count: int, weight: np.ndarray) -> np.ndarray:
     """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D), without a Jacobian per
-    pair: the pairs' forces f_k = weight_k normal_k are summed per configuration and sphere frame, then
-    from the tip down (F_i, and their moments M_i about the base, of everything joint i moves), and joint
-    i's share is a_i . (M_i - o_i x F_i). weight (K,)."""
+    pair: the pairs' forces f_k = weight_k normal_k and their moments about the base are summed per
+    configuration and sphere frame, then from the tip down (F_i, M_i: of everything joint i moves), and
+    joint i's share is a_i . (M_i - o_i x F_i). weight (K,)."""
     dof = c.robot.dof
     frame = c.arm.joint[c.s]
-    moving = frame >= 0
-    f = weight[moving, None] * c.normal[moving]                           # (K', 3)
-    mom = np.cross(c.pts[moving], f)
-    slot = ((c.b[moving] * c.n_cfg + c.n[moving]) * dof + frame[moving])
+    use = np.flatnonzero((frame >= 0) & (weight != 0))
+    out = np.zeros((b_count, c.n_cfg, dof))
+    if len(use) == 0:
+        return out
+    wk, g, p = weight[use], c.normal[use], c.pts[use]
+    fx, fy, fz = wk * g[:, 0], wk * g[:, 1], wk * g[:, 2]
+    six = np.stack([fx, fy, fz, p[:, 1] * fz - p[:, 2] * fy, p[:, 2] * fx - p[:, 0] * fz, p[:, 0] * fy - p[:, 1] * fx],
+                   axis=1)                                                # (K', 6): force, moment
+    slot = (c.b[use] * c.n_cfg + c.n[use]) * dof + frame[use]
     size = b_count * c.n_cfg * dof
-    force = np.stack([np.bincount(slot, f[:, i], minlength=size) for i in range(3)], axis=-1)
-    moment = np.stack([np.bincount(slot, mom[:, i], minlength=size) for i in range(3)], axis=-1)
-    force = force.reshape(-1, dof, 3)[:, ::-1].cumsum(axis=1)[:, ::-1]    # (B N, D, 3): joint i and beyond
-    moment = moment.reshape(-1, dof, 3)[:, ::-1].cumsum(axis=1)[:, ::-1]
-    _, origins, axes = c.robot.chain.frames_of(c.acc)
-    tau = (axes * (moment - np.cross(origins, force))).sum(axis=-1)       # (B N, D)
-    return tau.reshape(b_count, c.n_cfg, dof)
+    acc6 = np.bincount((slot[:, None] * 6 + np.arange(6)).ravel(), six.ravel(), minlength=size * 6)
+    acc6 = acc6.reshape(-1, dof, 6)[:, ::-1].cumsum(axis=1)[:, ::-1]     # (B N, D, 6): joint i and beyond
+    origins, axes = c.frames
+    f, m = acc6[..., :3], acc6[..., 3:]
+    ox, oy, oz = origins[..., 0], origins[..., 1], origins[..., 2]
+    tx = m[..., 0] - (oy * f[..., 2] - oz * f[..., 1])
+    ty = m[..., 1] - (oz * f[..., 0] - ox * f[..., 2])
+    tz = m[..., 2] - (ox * f[..., 1] - oy * f[..., 0])
+    out[:] = (axes[..., 0] * tx + axes[..., 1] * ty + axes[..., 2] * tz).reshape(b_count, c.n_cfg, dof)
+    return out
 
 
 def collision_rows(c: Contacts, target: float) -> np.ndarray:
@@ -263,6 +287,7 @@ def collision_rows(c: Contacts, target: float) -> np.ndarray:
     # a new run starts at a new track or obstacle, or after a gap of configurations
     new_run = np.ones(len(sel), dtype=bool)
     new_run[1:] = (bb[1:] != bb[:-1]) | (o[1:] != o[:-1]) | (n[1:] - n[:-1] > 1)
+
     run = np.cumsum(new_run)
     deepest = np.lexsort((e, run))
     first = np.ones(len(sel), dtype=bool)
@@ -287,22 +312,25 @@ def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.nd
 
 def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
                   q_end: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray,
-                  upper: np.ndarray, count: int = GOAL_POSTURES, seed: int = RESTART_SEED) -> np.ndarray:
+                  upper: np.ndarray, count: int | None = None, seed: int = RESTART_SEED) -> np.ndarray:
     """Other final postures (G, D), G <= count, that put the hand on the goal (3,) (and keep the held
     orientation target_rot (3, 3), if any) with the whole arm keeping the clearance: damped least-squares
     IK (the position rows, or all six) from q_end (D,) plus Gaussian noise of GOAL_POSTURE_SCALES_RAD,
     within [lower, upper]; nearest to q_end first (joint-space L1), at least
     GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
+    count = GOAL_POSTURES if count is None else count
     rng = np.random.default_rng(seed)
     dof = len(q_end)
     scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-GOAL_POSTURE_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
-    q = np.clip(q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower, upper)
     k = 3 if target_rot is None else 6
+    q = np.clip(q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower, upper)
     for _ in range(GOAL_POSTURE_IK_ITERATIONS):
         pose, jac = robot.fk_and_jacobian(q)
         err = goal - pose[:, :3, 3]
         if target_rot is not None:
             err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
+        if np.abs(err).max() < GOAL_POSTURE_IK_TOLERANCE_M * 1e-2:
+            break
         j = jac[:, :k]
         jjt = j @ np.swapaxes(j, 1, 2)
         jjt[:, np.arange(k), np.arange(k)] += PSEUDO_INVERSE_DAMPING**2
@@ -344,27 +372,27 @@ def _row_basis(num_waypoints: int, subsamples: int) -> tuple[np.ndarray, np.ndar
 @dataclass
 class _Tracks:
     """The trajectories being made collision-free, together: xi (B, T, D), the item each is for (B,), its
-    iterations so far and budget (B,), and whether it is an item's first track (B,) bool."""
+    iterations so far and budget (B,), and its kind (B,) (index into TRACK_KINDS; 0: an item's first)."""
 
     xi: np.ndarray
     item: np.ndarray
     iterations: np.ndarray
     budget: np.ndarray
-    first: np.ndarray
+    kind: np.ndarray
 
     def take(self, keep: np.ndarray) -> "_Tracks":
-        return _Tracks(self.xi[keep], self.item[keep], self.iterations[keep], self.budget[keep], self.first[keep])
+        return _Tracks(self.xi[keep], self.item[keep], self.iterations[keep], self.budget[keep], self.kind[keep])
 
     @staticmethod
     def join(parts: list["_Tracks"]) -> "_Tracks":
         return _Tracks(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                         ("xi", "item", "iterations", "budget", "first")))
+                         ("xi", "item", "iterations", "budget", "kind")))
 
     @staticmethod
-    def new(xi: np.ndarray, item: int, budget: int, first: bool = False) -> "_Tracks":
+    def new(xi: np.ndarray, item: int, budget: int, kind) -> "_Tracks":
         k = len(xi)
         return _Tracks(np.array(xi, dtype=np.float64), np.full(k, item), np.zeros(k, dtype=int),
-                       np.full(k, budget), np.full(k, first))
+                       np.full(k, budget), np.broadcast_to(kind, (k,)).astype(int))
 
 
 def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, constraints: list, obstacles: list,
@@ -376,8 +404,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
 
     Every item starts from its own trajectory (its first track). If that is still not clear after
     GOAL_POSTURE_AFTER iterations and its final posture collides, tracks towards other final postures
-    join (goal_postures: the trajectory bent onto each by the goal ramp, and the joint-space line from
-    the start to each); after RESTART_AFTER iterations, `restarts` tracks of smooth noise around the first
+    join (goal_postures; the trajectory bent onto each by the goal ramp, the minimum-M-norm change that
+    moves the last waypoint there); after RESTART_AFTER iterations, `restarts` tracks of smooth noise around the first
     track join too. Every track of every item is iterated together in one batch; an item's result is its
     first track to come out clear (the first track before the others of the same iteration)."""
     b, t_count, dof = xi.shape
@@ -396,7 +424,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     stage = np.zeros(b, dtype=int)       # 0: first track alone, 1: goal postures joined, 2: restarts joined
     total = np.zeros(b, dtype=int)
     first_budget = max_iterations if restarts == 0 else min(max_iterations, GOAL_POSTURE_AFTER)
-    tr = _Tracks.join([_Tracks.new(xi[i:i + 1], i, first_budget, first=True) for i in range(b)])
+    tr = _Tracks.join([_Tracks.new(xi[i:i + 1], i, first_budget, 0) for i in range(b)])
     while len(tr.item):
         nb = len(tr.item)
         c = evaluate(robot, arm, batch, tr.item, clearance[tr.item], tr.xi)
@@ -432,13 +460,14 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             if clear[j]:
                 results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
                                              _clearance_value(float(min_e[j]), float(c.bound_e[j]), clearance[i]),
-                                             int(c.worst[j]), float(goal_err[j]), via_err.get(j, []))
+                                             int(c.worst[j]), float(goal_err[j]), via_err.get(j, []),
+                                             start=TRACK_KINDS[tr.kind[j]])
                 alive[j] = False
         alive &= np.array([results[i] is None for i in tr.item])
         joining: list[_Tracks] = []
         for j in np.flatnonzero(alive & (tr.iterations >= tr.budget)):
             i = tr.item[j]
-            if not tr.first[j] or restarts == 0 or stage[i] == 2:
+            if tr.kind[j] != 0 or restarts == 0 or stage[i] == 2:
                 alive[j] = False
                 continue
             if stage[i] == 0:
@@ -449,13 +478,12 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                     for q_end in goal_postures(robot, arm, batch, i, clearance[i], tr.xi[j, -1], goal[i], targets[i],
                                                lo, hi, seed=RESTART_SEED):
                         bent = tr.xi[j] + ramp[:, None] * (q_end - tr.xi[j, -1])[None, :]
-                        line = tr.xi[j, 0] + np.linspace(0.0, 1.0, t_count)[:, None] * (q_end - tr.xi[j, 0])[None, :]
-                        joining.append(_Tracks.new(np.stack([bent, line]), i, RESTART_BUDGET))
+                        joining.append(_Tracks.new(bent[None], i, RESTART_BUDGET, 1))
             if tr.iterations[j] >= tr.budget[j]:
                 stage[i] = 2
                 tr.budget[j] = max_iterations
                 joining.append(_Tracks.new(restart_seeds(tr.xi[j], restarts, seed=RESTART_SEED), i,
-                                           RESTART_BUDGET))
+                                           RESTART_BUDGET, 2))
         # --- one update of every live track
         mine = alive[c.b]
         c_w = np.where(mine, chomp_cost_gradient(c.e), 0.0)

@@ -147,6 +147,13 @@ class PackedObstacles:
     def count(self) -> int:
         return len(self.bound)
 
+    def __post_init__(self):
+        # One row per obstacle for signed_distance's single gather: center (3), rot row-major (9),
+        # half (3), rounding, cylinder (1.0 / 0.0).
+        table = np.concatenate([self.center, self.rot.reshape(-1, 9), self.half, self.rounding[:, None],
+                                self.cylinder[:, None].astype(np.float64)], axis=1)
+        object.__setattr__(self, "table", table)
+
 
 def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
     """Obstacles -> PackedObstacles, padded to `pad_to` with points far away (they never come near)."""
@@ -176,32 +183,51 @@ def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
 
 def signed_distance(obs: PackedObstacles, points: np.ndarray, index: np.ndarray,
                     with_gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-    """Signed distance of points (K, 3) m to obstacles index (K,) -> (sd (K,) m, gradient (K, 3) unit or None)."""
-    rot = obs.rot[index]
-    local = np.einsum("kji,kj->ki", rot, points - obs.center[index])       # R^T (p - c)
-    cyl = obs.cylinder[index]
-    rho = np.hypot(local[:, 0], local[:, 1])
-    u = np.abs(local)
-    u[cyl, 0] = rho[cyl]
-    u[cyl, 1] = 0.0
-    q = u - obs.half[index]
-    pos = np.maximum(q, 0.0)
-    out_len = np.sqrt(np.einsum("ki,ki->k", pos, pos))
-    qmax = q.max(axis=1)
-    sd = out_len + np.minimum(qmax, 0.0) - obs.rounding[index]
+    """Signed distance of points (K, 3) m to obstacles index (K,) -> (sd (K,) m, gradient (K, 3) unit or None).
+
+    Written per coordinate on one gather of the obstacles' parameters (`PackedObstacles.table`): with
+    K in the thousands, numpy's per-call overhead on (K, 3, 3) gathers and masked assignments was most
+    of the time."""
+    t = obs.table[index]                                                   # (K, 17)
+    dx, dy, dz = points[:, 0] - t[:, 0], points[:, 1] - t[:, 1], points[:, 2] - t[:, 2]
+    # R^T (p - c): R's columns are the obstacle's axes, stored row-major in t[:, 3:12]
+    lx = t[:, 3] * dx + t[:, 6] * dy + t[:, 9] * dz
+    ly = t[:, 4] * dx + t[:, 7] * dy + t[:, 10] * dz
+    lz = t[:, 5] * dx + t[:, 8] * dy + t[:, 11] * dz
+    cyl = t[:, 16] > 0.5
+    rho = np.sqrt(lx * lx + ly * ly)
+    ux = np.where(cyl, rho, np.abs(lx))
+    uy = np.where(cyl, 0.0, np.abs(ly))
+    uz = np.abs(lz)
+    qx, qy, qz = ux - t[:, 12], uy - t[:, 13], uz - t[:, 14]
+    px, py, pz = np.maximum(qx, 0.0), np.maximum(qy, 0.0), np.maximum(qz, 0.0)
+    out_len = np.sqrt(px * px + py * py + pz * pz)
+    qmax = np.maximum(np.maximum(qx, qy), qz)
+    sd = out_len + np.minimum(qmax, 0.0) - t[:, 15]
     if not with_gradient:
         return sd, None
     outside = out_len > 0
-    g_u = np.zeros_like(q)
-    g_u[outside] = pos[outside] / out_len[outside, None]
-    inside = ~outside
-    g_u[inside, np.argmax(q[inside], axis=1)] = 1.0
-    sign = np.where(local >= 0, 1.0, -1.0)
-    g_local = g_u * sign
-    # A cylinder's radial component points along (p'x, p'y) / rho (any horizontal direction on its axis).
-    safe = np.where(rho > 1e-12, rho, 1.0)
-    radial = np.where(rho[:, None] > 1e-12, local[:, :2] / safe[:, None], np.array([1.0, 0.0]))
-    g_local[cyl, 0] = g_u[cyl, 0] * radial[cyl, 0]
-    g_local[cyl, 1] = g_u[cyl, 0] * radial[cyl, 1]
-    grad = np.einsum("kij,kj->ki", rot, g_local)
+    inv = 1.0 / np.where(outside, out_len, 1.0)
+    # inside: the normal of the nearest face (the largest q; ties to the first axis)
+    in_x = (qx >= qy) & (qx >= qz)
+    in_y = ~in_x & (qy >= qz)
+    in_z = ~in_x & ~in_y
+    gx = np.where(outside, px * inv, in_x)
+    gy = np.where(outside, py * inv, in_y)
+    gz = np.where(outside, pz * inv, in_z)
+    sx = np.where(lx >= 0, 1.0, -1.0)
+    sy = np.where(ly >= 0, 1.0, -1.0)
+    sz = np.where(lz >= 0, 1.0, -1.0)
+    # a cylinder's radial component points along (p'x, p'y) / rho (any horizontal direction on its axis)
+    on_axis = rho <= 1e-12
+    safe = np.where(on_axis, 1.0, rho)
+    rx = np.where(on_axis, 1.0, lx / safe)
+    ry = np.where(on_axis, 0.0, ly / safe)
+    glx = np.where(cyl, gx * rx, gx * sx)
+    gly = np.where(cyl, gx * ry, gy * sy)
+    glz = gz * sz
+    grad = np.empty((len(sd), 3))
+    grad[:, 0] = t[:, 3] * glx + t[:, 4] * gly + t[:, 5] * glz
+    grad[:, 1] = t[:, 6] * glx + t[:, 7] * gly + t[:, 8] * glz
+    grad[:, 2] = t[:, 9] * glx + t[:, 10] * gly + t[:, 11] * glz
     return sd, grad
