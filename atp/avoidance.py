@@ -62,12 +62,21 @@ RESTART_SCALES_RAD = (0.3, 0.6, 1.0)
 RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
 GOAL_POSTURE_AFTER = 0          # iterations of the first track before tracks to other final postures join
-GOAL_POSTURES = 6               # other final postures tried
+GOAL_POSTURES = 6               # other final postures found
+GOAL_POSTURE_TRACKS = 6         # of them, the ones tried (those whose bent trajectory collides least)
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 GOAL_POSTURE_IK_ITERATIONS = 30
 GOAL_POSTURE_IK_TOLERANCE_M = 1e-5               # an IK start that ends farther from the goal is dropped
 GOAL_POSTURE_SEPARATION_RAD = 0.3                # postures chosen differ by at least this in some joint
+# The last resort of an item whose every track ran out: RRT-Connect (atp/sampling.py) from the start to
+# collision-free goal postures (IK from SAMPLED_IK_SEEDS seeds around the final posture and as many
+# uniform in the joint range), at most SAMPLED_EXTENSIONS tree extensions, SAMPLED_SHORTCUTS shortcuts;
+# 0 extensions turns it off.
+SAMPLED_EXTENSIONS = 400
+SAMPLED_IK_SEEDS = 32
+SAMPLED_SHORTCUTS = 40
+SAMPLED_EXTRA_CLEARANCE_M = 0.0
 
 
 @dataclass
@@ -87,8 +96,8 @@ class AvoidanceResult:
 
 
 # What a track starts from: the item's own trajectory, that trajectory bent onto another final posture
-# by the goal ramp, smooth noise around the first track.
-TRACK_KINDS = ("decoded", "bent_to_posture", "noise")
+# by the goal ramp, smooth noise around the first track, a sampling-based path (atp/sampling.py).
+TRACK_KINDS = ("decoded", "bent_to_posture", "noise", "sampled")
 
 
 @lru_cache(maxsize=8)
@@ -324,17 +333,20 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
     scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-GOAL_POSTURE_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
     k = 3 if target_rot is None else 6
     q = np.clip(q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower, upper)
+    active = np.arange(len(q))
     for _ in range(GOAL_POSTURE_IK_ITERATIONS):
-        pose, jac = robot.fk_and_jacobian(q)
+        pose, jac = robot.fk_and_jacobian(q[active])
         err = goal - pose[:, :3, 3]
         if target_rot is not None:
             err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        if np.abs(err).max() < GOAL_POSTURE_IK_TOLERANCE_M * 1e-2:
+        moving = np.abs(err).max(axis=1) >= GOAL_POSTURE_IK_TOLERANCE_M * 1e-2     # converged seeds stop
+        if not moving.any():
             break
-        j = jac[:, :k]
+        active, err, j = active[moving], err[moving], jac[moving, :k]
         jjt = j @ np.swapaxes(j, 1, 2)
         jjt[:, np.arange(k), np.arange(k)] += PSEUDO_INVERSE_DAMPING**2
-        q = np.clip(q + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]), lower, upper)
+        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
+                            lower, upper)
     pose = robot.fk_pose(q)
     reached = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < GOAL_POSTURE_IK_TOLERANCE_M
     if target_rot is not None:
@@ -353,6 +365,30 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
             if len(chosen) == count:
                 break
     return np.array(chosen).reshape(-1, dof)
+
+
+def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, xi: np.ndarray, goal: np.ndarray,
+                  target_rot: np.ndarray | None, lower: np.ndarray, upper: np.ndarray,
+                  seed: int = RESTART_SEED) -> np.ndarray | None:
+    """A trajectory (T, D) from xi's start (xi (T, D)) to a collision-free goal posture along a certified
+    RRT-Connect path (shortened, resampled to T waypoints equally spaced in joint space), or None when
+    none is found within SAMPLED_EXTENSIONS. Deterministic."""
+    from atp.sampling import SceneCheck, goal_configurations, resample, rrt_connect, shortcut
+
+    t_count, dof = xi.shape
+    rng = np.random.default_rng(seed)
+    check = SceneCheck(robot, arm, obstacles, clearance + SAMPLED_EXTRA_CLEARANCE_M, lower, upper)
+    scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-SAMPLED_IK_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
+    seeds = np.concatenate([xi[-1] + scales[:, None] * rng.standard_normal((len(scales), dof)),
+                            rng.uniform(lower, upper, size=(SAMPLED_IK_SEEDS, dof))])
+    _, goals = goal_configurations(robot, check, goal, target_rot, seeds)
+    if len(goals) == 0:
+        return None
+    goals = goals[np.argsort(np.abs(goals - xi[-1]).sum(axis=1), kind="stable")]
+    path = rrt_connect(check, xi[0], goals, rng, max_extensions=SAMPLED_EXTENSIONS)
+    if path is None:
+        return None
+    return resample(shortcut(check, path, rng, SAMPLED_SHORTCUTS), t_count)
 
 
 @lru_cache(maxsize=8)
@@ -475,18 +511,35 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 tr.budget[j] = min(max_iterations, RESTART_AFTER)
                 end_hit = (c.b == j) & (c.n == n_cfg - 1) & (c.e < 0)
                 if end_hit.any():
-                    for q_end in goal_postures(robot, arm, batch, i, clearance[i], tr.xi[j, -1], goal[i], targets[i],
-                                               lo, hi, seed=RESTART_SEED):
-                        bent = tr.xi[j] + ramp[:, None] * (q_end - tr.xi[j, -1])[None, :]
-                        joining.append(_Tracks.new(bent[None], i, RESTART_BUDGET, 1))
+                    ends = goal_postures(robot, arm, batch, i, clearance[i], tr.xi[j, -1], goal[i], targets[i], lo, hi,
+                                         seed=RESTART_SEED)
+                    bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
+                    if len(bent) > GOAL_POSTURE_TRACKS:
+                        # the bent trajectories that collide least, by one evaluation without Jacobians
+                        ce = evaluate(robot, arm, batch, np.full(len(bent), i), np.full(len(bent), clearance[i]), bent,
+                                      buffer_m=0.0, with_jacobian=False)
+                        bent = bent[np.sort(np.argsort(-ce.min_e, kind="stable")[:GOAL_POSTURE_TRACKS])]
+                    if len(bent):
+                        joining.append(_Tracks.new(bent, i, RESTART_BUDGET, 1))
             if tr.iterations[j] >= tr.budget[j]:
                 stage[i] = 2
                 tr.budget[j] = max_iterations
                 joining.append(_Tracks.new(restart_seeds(tr.xi[j], restarts, seed=RESTART_SEED), i,
                                            RESTART_BUDGET, 2))
+        if restarts > 0 and SAMPLED_EXTENSIONS > 0:
+            # an item whose every track ran out: one more from a sampling-based path, if one is found
+            going = set(tr.item[alive].tolist()) | {int(p.item[0]) for p in joining}
+            for i in sorted(set(tr.item.tolist()) - going):
+                if results[i] is None and stage[i] == 2:
+                    stage[i] = 3
+                    path = sampled_start(robot, arm, obstacles[i], clearance[i], xi[i], goal[i], targets[i], lo, hi)
+                    if path is not None:
+                        joining.append(_Tracks.new(path[None], i, RESTART_BUDGET, 3))
         # --- one update of every live track
         mine = alive[c.b]
-        c_w = np.where(mine, chomp_cost_gradient(c.e), 0.0)
+        # a sampled track is clear by construction but for the waypoints' swept margins: the cost's push
+        # on everything in its buffer (it hugs the obstacles) made it worse; its rows alone take it out
+        c_w = np.where(mine & (tr.kind[c.b] != 3), chomp_cost_gradient(c.e), 0.0)
         grad = cost_gradient(c, nb, c_w)                                  # (B, N, D)
         step = -CHOMP_STEP * (kwt @ grad)                                 # K^-1 W^T g, (B, T, D)
         biggest = np.abs(step).max(axis=(1, 2))

@@ -1,0 +1,191 @@
+"""Sampling-based motions around obstacles: RRT-Connect in joint space with the planner's arm model.
+
+The avoidance of atp/avoidance.py is local: it bends the decoded motion (and motions bent onto other
+final postures). When none of those comes out clear, a path from a bidirectional RRT (RRT-Connect,
+Kuffner and LaValle 2000) between the start and a set of collision-free goal postures gives it one more
+start, far from the taught style but clear: the avoidance then iterates it like any other track (goal,
+limits, via points and the swept certification as always). The same functions, with a much larger
+budget, are the benchmark's feasibility check (bench/scene_feasibility.py).
+
+Every edge is certified as the planner certifies a plan (avoidance.evaluate: spheres, clearance, the
+swept margin between configurations) after subdividing it so that no joint moves more than
+EDGE_STEP_RAD. Deterministic for a given seed and budget (counted in extensions, not seconds).
+
+Shapes: q (K, D) rad; path (N, D) rad; goal (3,) m.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from atp.arm_spheres import ArmSpheres
+from atp.ik import orientation_error
+from atp.kinematics import Robot
+
+EDGE_STEP_RAD = 0.04          # largest joint change between two checked configurations of an edge
+EXTEND_STEP_RAD = 0.4         # RRT's largest step (joint-space Euclidean)
+IK_ITERATIONS = 150
+IK_TOLERANCE_M = 1e-6         # goal postures: position (m) and, when held, orientation (rad)
+IK_DAMPING = 1e-2
+
+
+class SceneCheck:
+    """The planner's sphere model and certification against one item's obstacles; lower, upper (D,) the
+    joint range allowed (the limits less the planner's margin). `checks` counts configurations checked."""
+
+    def __init__(self, robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, lower: np.ndarray,
+                 upper: np.ndarray):
+        from atp.avoidance import BatchObstacles
+
+        self.robot, self.arm = robot, arm
+        self.batch = BatchObstacles.of([list(obstacles)])
+        self.clearance = float(clearance)
+        self.lower, self.upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        self.checks = 0
+
+    def configs_free(self, q: np.ndarray) -> np.ndarray:
+        """q (K, D) -> (K,) bool: every sphere keeps the clearance at that configuration."""
+        from atp.avoidance import evaluate
+
+        k = len(q)
+        if k == 0:
+            return np.zeros(0, dtype=bool)
+        c = evaluate(self.robot, self.arm, self.batch, np.zeros(k, dtype=int), np.full(k, self.clearance),
+                     q[:, None, :], buffer_m=0.0, with_jacobian=False)
+        self.checks += k
+        return ~(c.min_e < 0)
+
+    def trajectory_free(self, xi: np.ndarray) -> bool:
+        """The joint-linear motion through the configurations xi (N, D), certified with swept margins."""
+        from atp.avoidance import evaluate
+
+        c = evaluate(self.robot, self.arm, self.batch, np.zeros(1, dtype=int), np.array([self.clearance]),
+                     xi[None], buffer_m=0.0, with_jacobian=False)
+        self.checks += len(xi)
+        return not bool(c.min_e[0] < 0)
+
+    def motion_free(self, q: np.ndarray) -> bool:
+        """trajectory_free on the polyline through q (N, D), subdivided to EDGE_STEP_RAD per joint."""
+        return self.trajectory_free(subdivide(q))
+
+
+def subdivide(q: np.ndarray, step: float = EDGE_STEP_RAD) -> np.ndarray:
+    """The polyline through q (N, D) with points added so that no joint moves more than step between two."""
+    pieces = [q[:1]]
+    for a, b in zip(q[:-1], q[1:]):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / step)))
+        pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
+    return np.concatenate(pieces)
+
+
+def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, target_rot: np.ndarray | None,
+                        seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Damped least-squares IK for the goal position (and orientation target_rot (3, 3) if held) from
+    seeds (K, D) within the allowed range -> (the configurations that reach it (R, D), those of them that
+    keep the clearance (G, D))."""
+    q = np.clip(np.array(seeds, dtype=np.float64), check.lower, check.upper)
+    k = 3 if target_rot is None else 6
+    for _ in range(IK_ITERATIONS):
+        pose, jac = robot.fk_and_jacobian(q)
+        err = goal - pose[:, :3, 3]
+        if target_rot is not None:
+            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
+        if len(q) and np.abs(err).max() < IK_TOLERANCE_M * 1e-2:
+            break
+        j = jac[:, :k]
+        jjt = j @ np.swapaxes(j, 1, 2)
+        jjt[:, np.arange(k), np.arange(k)] += IK_DAMPING**2
+        q = np.clip(q + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
+                    check.lower, check.upper)
+    pose = robot.fk_pose(q)
+    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < IK_TOLERANCE_M
+    if target_rot is not None:
+        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < IK_TOLERANCE_M
+    q = q[ok]
+    return q, q[check.configs_free(q)]
+
+
+def _steer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = b - a
+    n = float(np.linalg.norm(d))
+    return b if n <= EXTEND_STEP_RAD else a + d * (EXTEND_STEP_RAD / n)
+
+
+class _Tree:
+    def __init__(self, roots: np.ndarray):
+        self.nodes = np.array(roots, dtype=np.float64)
+        self.parent = [-1] * len(roots)
+
+    def add(self, q: np.ndarray, parent: int) -> int:
+        self.nodes = np.vstack([self.nodes, q[None]])
+        self.parent.append(parent)
+        return len(self.parent) - 1
+
+    def nearest(self, q: np.ndarray) -> int:
+        d = self.nodes - q
+        return int(np.argmin((d * d).sum(axis=1)))
+
+    def path_to_root(self, k: int) -> list:
+        out = []
+        while k >= 0:
+            out.append(self.nodes[k])
+            k = self.parent[k]
+        return out
+
+
+def rrt_connect(check: SceneCheck, start: np.ndarray, goals: np.ndarray, rng: np.random.Generator,
+                max_extensions: int | None = None, seconds: float | None = None) -> np.ndarray | None:
+    """A certified joint-space path (N, D) from start (D,) to one of goals (G, D) (the goal tree is a
+    forest rooted at all of them), or None when the budget (extensions of the start or goal tree, and/or
+    seconds) runs out."""
+    if len(goals) == 0:
+        return None
+    direct = [g for g in goals[:4] if check.motion_free(np.stack([start, g]))]
+    if direct:
+        return np.stack([start, direct[0]])
+    ta, tb = _Tree(start[None]), _Tree(goals)
+    a_is_start = True
+    t_end = None if seconds is None else time.perf_counter() + seconds
+    count = 0
+    while (max_extensions is None or count < max_extensions) and (t_end is None or time.perf_counter() < t_end):
+        count += 1
+        target = rng.uniform(check.lower, check.upper)
+        k = ta.nearest(target)
+        new = _steer(ta.nodes[k], target)
+        if check.motion_free(np.stack([ta.nodes[k], new])):
+            ka = ta.add(new, k)
+            # connect: the other tree grows towards the new node until it gets there or is blocked
+            kb = tb.nearest(new)
+            while True:
+                nxt = _steer(tb.nodes[kb], new)
+                if not check.motion_free(np.stack([tb.nodes[kb], nxt])):
+                    break
+                kb = tb.add(nxt, kb)
+                if np.array_equal(nxt, new):
+                    pa, pb = ta.path_to_root(ka)[::-1], tb.path_to_root(kb)[1:]
+                    path = np.array(pa + pb)
+                    return path if a_is_start else path[::-1]
+        ta, tb, a_is_start = tb, ta, not a_is_start
+    return None
+
+
+def shortcut(check: SceneCheck, path: np.ndarray, rng: np.random.Generator, tries: int) -> np.ndarray:
+    """Random shortcuts of path (N, D), each certified: two vertices joined directly when that is clear."""
+    path = list(path)
+    for _ in range(tries):
+        if len(path) < 3:
+            break
+        i, j = sorted(rng.choice(len(path), 2, replace=False))
+        if j - i >= 2 and check.motion_free(np.stack([path[i], path[j]])):
+            path = path[:i + 1] + path[j:]
+    return np.array(path)
+
+
+def resample(path: np.ndarray, count: int) -> np.ndarray:
+    """count configurations equally spaced along the joint-space polyline path (N, D) -> (count, D)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    u = np.linspace(0.0, s[-1], count)
+    return np.stack([np.interp(u, s, path[:, d]) for d in range(path.shape[1])], axis=1)
