@@ -92,12 +92,12 @@ class AvoidanceResult:
     goal_error_m: float
     via_errors: list[float] = field(default_factory=list)
     reason: str = ""
-    start: str = ""            # the track that came out clear: one of TRACK_KINDS
+    start: str = ""            # what the track that came out clear started from: one of TRACK_KINDS
 
 
 # What a track starts from: the item's own trajectory, that trajectory bent onto another final posture
 # by the goal ramp, smooth noise around the first track, a sampling-based path (atp/sampling.py).
-TRACK_KINDS = ("decoded", "bent_to_posture", "noise", "sampled")
+TRACK_KINDS = ("decoded", "other_final_posture", "restart", "sampled")
 
 
 @lru_cache(maxsize=8)
@@ -627,6 +627,7 @@ class ObstacleOutcome:
     error: Exception | None
     goal_error_m: float = float("nan")
     via_errors: list[float] = field(default_factory=list)
+    start: str | None = None       # what the clear trajectory started from: one of TRACK_KINDS
 
 
 def goal_inside(obstacles, goal: np.ndarray, clearance: float) -> int | None:
@@ -692,5 +693,6 @@ def avoid_obstacles(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints:
                     f"no collision-free motion found in {r.iterations} iterations: the arm stays "
                     f"{pen * 1000:.1f} mm inside the clearance ({clearance[i]:.3f} m) of obstacle "
                     f"{o.label if o else '?'}", best_distance_m=pen, field=o.field if o else "constraints.obstacles")
-            out[i] = ObstacleOutcome(r.positions, r.min_clearance_m, r.iterations, err, r.goal_error_m, r.via_errors)
+            out[i] = ObstacleOutcome(r.positions, r.min_clearance_m, r.iterations, err, r.goal_error_m, r.via_errors,
+                                     r.start if r.success else None)
     return out  # type: ignore[return-value]

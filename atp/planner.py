@@ -47,6 +47,7 @@ class PlanResult:
     stretched: bool
     timing_ms: dict
     min_clearance_m: float | None = None     # with obstacles: the certified smallest distance to any (m)
+    avoidance: str | None = None             # with obstacles: what the clear motion started from (TRACK_KINDS)
 
 
 def check_unprojected(robot, positions: np.ndarray, constraints: Constraints) -> float:
@@ -208,7 +209,8 @@ class Planner:
                 c=int(req.c), z=z[j].tolist(), iterations=iters, converged=conv, duration_s=timing.duration_s,
                 stretched=timing.stretched,
                 timing_ms={"decode": (t1 - t0) * 1000 / len(ok), "project": (t2 - t1) * 1000 / len(ok)},
-                min_clearance_m=projected[j].min_clearance_m if j in projected else unprojected_clearance.get(j))
+                min_clearance_m=projected[j].min_clearance_m if j in projected else unprojected_clearance.get(j),
+                avoidance=projected[j].avoidance_start if j in projected else None)
         return out  # type: ignore[return-value]
 
     def encode(self, positions: np.ndarray) -> dict:

@@ -120,6 +120,9 @@ class ProjectionResult:
     error: Exception | None = None
     min_clearance_m: float | None = None    # with obstacles: the certified smallest distance to any (m)
     avoidance_iterations: int = 0
+    # with obstacles: what the collision-free trajectory started from (atp.avoidance.TRACK_KINDS): "decoded"
+    # (this trajectory, bent around), "other_final_posture", "restart" (smooth noise around it), "sampled"
+    avoidance_start: str | None = None
 
     @property
     def success(self) -> bool:
@@ -356,6 +359,7 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
     errors: list[Exception | None] = [None] * b
     clearances: list[float | None] = [None] * b
     avoid_iters = np.zeros(b, dtype=int)
+    avoid_start: list[str | None] = [None] * b
     with_obstacles = [i for i in range(b) if constraints[i].obstacles and converged[i]]
     if with_obstacles:
         # Imported here: atp.avoidance builds on this module's rows.
@@ -365,6 +369,7 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
                               [vias[i] for i in with_obstacles], cfg)
         for i, r in zip(with_obstacles, out):
             xi[i], clearances[i], avoid_iters[i], errors[i] = r.positions, r.min_clearance_m, r.iterations, r.error
+            avoid_start[i] = r.start
             if r.error is None:
                 goal_err[i] = r.goal_error_m
                 via_errs[i] = r.via_errors
@@ -389,7 +394,7 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
             positions=xi[i], goal_error_m=float(goal_err[i]), raw_goal_error_m=float(raw_goal_err[i]),
             via_errors=via_errs[i], raw_via_errors=raw_via[i], iterations=int(iters[i]),
             converged=bool(converged[i]), limits_ok=bool(viol[i] == 0.0), seconds=seconds, error=err,
-            min_clearance_m=clearances[i], avoidance_iterations=int(avoid_iters[i])))
+            min_clearance_m=clearances[i], avoidance_iterations=int(avoid_iters[i]), avoidance_start=avoid_start[i]))
     return results
 
 

@@ -376,3 +376,95 @@ def test_avoid_obstacles_reports_typed_errors_per_item(planner):
                           [[], []], ProjectionConfig())
     assert isinstance(out[0].error, UnreachableGoalError)
     assert out[1].error is None and out[1].min_clearance_m >= 0.01
+
+
+# --- other final postures and the sampling-based last resort (atp/avoidance.py, atp/sampling.py) -----------
+def _elbow_ball_at_the_goal(planner, free, radius=0.05):
+    """A ball on the upper arm at the final posture (the hand's goal 20+ cm away): the decoded motion ends
+    inside it, the goal itself is clear."""
+    return _on_path(planner, free.positions, len(free.positions) - 1, 12, radius, name="elbow")
+
+
+def test_goal_postures_reach_the_goal_clear_and_apart(planner):
+    from atp.avoidance import GOAL_POSTURE_SEPARATION_RAD, BatchObstacles, goal_postures
+    robot = planner.robot
+    free = _free_plan(planner)
+    ob = _elbow_ball_at_the_goal(planner, free)
+    lo, hi = robot.lower + 1e-3, robot.upper - 1e-3
+    q_end = free.positions[-1]
+    ends = goal_postures(robot, arm_spheres(robot), BatchObstacles.of([[ob]]), 0, 0.01, q_end,
+                         np.asarray(PAPER_GOAL_M), None, lo, hi)
+    assert len(ends) >= 2
+    np.testing.assert_allclose(robot.fk(ends), np.broadcast_to(PAPER_GOAL_M, (len(ends), 3)), atol=1e-5)
+    assert ((ends >= lo) & (ends <= hi)).all()
+    clear, _ = certified_clearance(robot, arm_spheres(robot), ends[:, None, :], [[ob]] * len(ends),
+                                   np.full(len(ends), 0.01))
+    assert (clear >= 0.01).all()
+    dist = np.abs(ends - q_end).sum(axis=1)
+    assert (np.diff(dist) >= 0).all()                      # nearest to the decoded final posture first
+    gaps = np.abs(ends[:, None] - ends[None]).max(axis=2) + np.eye(len(ends)) * 10
+    assert gaps.min() > GOAL_POSTURE_SEPARATION_RAD
+    # the decoded final posture itself is not among them: it collides
+    assert certified_clearance(robot, arm_spheres(robot), q_end[None, None], [[ob]], np.array([0.01]))[0][0] < 0.01
+
+
+def test_a_blocked_final_posture_is_planned_through_another_one(planner):
+    free = _free_plan(planner)
+    ob = _elbow_ball_at_the_goal(planner, free)
+    assert pybullet_min_distance(planner.robot, free.positions[-1:], [ob]) < 0      # the decoded end collides
+    res = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=1, constraints=Constraints(obstacles=(ob,)))])[0]
+    assert not isinstance(res, Exception), res
+    assert res.avoidance == "other_final_posture"
+    assert res.goal_error_m < GOAL_TOLERANCE_M and res.min_clearance_m >= 0.01
+    np.testing.assert_allclose(res.positions[0], planner.home, atol=1e-12)
+    assert planner.robot.within_limits(res.positions).all()
+    assert pybullet_min_distance(planner.robot, res.positions, [ob]) > 0.005
+
+
+def test_rrt_connect_finds_a_certified_path_deterministically(planner):
+    from atp.sampling import SceneCheck, goal_configurations, rrt_connect, subdivide
+    robot = planner.robot
+    free = _free_plan(planner)
+    obs = [_on_path(planner, free.positions, 25, 12, 0.06), _elbow_ball_at_the_goal(planner, free)]
+    check = SceneCheck(robot, arm_spheres(robot), obs, 0.01, robot.lower + 1e-3, robot.upper - 1e-3)
+    rng = np.random.default_rng(3)
+    reached, goals = goal_configurations(robot, check, np.asarray(PAPER_GOAL_M), None,
+                                         rng.uniform(check.lower, check.upper, size=(64, robot.dof)))
+    assert len(goals) and len(goals) <= len(reached)
+    np.testing.assert_allclose(robot.fk(goals), np.broadcast_to(PAPER_GOAL_M, (len(goals), 3)), atol=1e-6)
+    assert not check.motion_free(free.positions)                 # the decoded motion goes through both
+    paths = [rrt_connect(check, free.positions[0], goals, np.random.default_rng(7), max_extensions=2000)
+             for _ in range(2)]
+    assert paths[0] is not None
+    np.testing.assert_array_equal(paths[0], paths[1])
+    path = paths[0]
+    np.testing.assert_allclose(path[0], free.positions[0])
+    assert any(np.allclose(path[-1], g) for g in goals)
+    assert check.motion_free(path)
+    assert np.abs(np.diff(subdivide(path), axis=0)).max() <= 0.04 + 1e-12
+    # and PyBullet agrees on the URDF's geometry along the certified polyline
+    assert pybullet_min_distance(robot, subdivide(path), obs, per_interval=1) > 0.005
+
+
+def test_rrt_connect_gives_up_when_the_start_is_walled_off(planner):
+    from atp.sampling import SceneCheck, rrt_connect
+    robot = planner.robot
+    free = _free_plan(planner)
+    wall = Obstacle("box", (0.0, -0.45, 0.5), half_extents=(1.5, 0.02, 0.45))
+    check = SceneCheck(robot, arm_spheres(robot), [wall], 0.01, robot.lower + 1e-3, robot.upper - 1e-3)
+    goal_side = free.positions[-1:]
+    assert rrt_connect(check, free.positions[0], goal_side, np.random.default_rng(0), max_extensions=60) is None
+
+
+def test_sampled_start_is_a_clear_motion_from_the_start_to_the_goal(planner):
+    from atp.avoidance import sampled_start
+    from atp.sampling import SceneCheck
+    robot = planner.robot
+    free = _free_plan(planner)
+    obs = [_on_path(planner, free.positions, 25, 12, 0.06), _elbow_ball_at_the_goal(planner, free)]
+    lo, hi = robot.lower + 1e-3, robot.upper - 1e-3
+    xi = sampled_start(robot, arm_spheres(robot), obs, 0.01, free.positions, np.asarray(PAPER_GOAL_M), None, lo, hi)
+    assert xi is not None and xi.shape == free.positions.shape
+    np.testing.assert_allclose(xi[0], free.positions[0])
+    assert np.linalg.norm(robot.fk(xi[-1]) - PAPER_GOAL_M) < 1e-6
+    assert SceneCheck(robot, arm_spheres(robot), obs, 0.01, lo, hi).motion_free(xi)

@@ -83,6 +83,7 @@ def test_plan_around_request_obstacles(session, free_plan):
     assert kind == "ok", plan
     PlanReply.model_validate(plan)
     assert plan["min_clearance_m"] >= 0.015
+    assert plan["avoidance"] in ("decoded", "other_final_posture", "restart", "sampled")
     assert plan["goal_error_m"] < 1e-4 and plan["converged"]
     assert not np.allclose(plan["positions"], free_plan["positions"])
 
@@ -176,6 +177,7 @@ def test_python_client_obstacle_arguments(service, free_plan):
     with Client(connect=[service.endpoint], multicast_scouting=False, timeout_s=30.0) as client:
         plan = client.plan(GOAL, c=1, obstacles=[ball_on_path(free_plan)], clearance_m=0.02)
         assert plan.min_clearance_m >= 0.02
+        assert plan.avoidance in ("decoded", "other_final_posture", "restart", "sampled")
         assert plan.scenes[0]["source"] == "service"
 
 

@@ -36,6 +36,7 @@ class Plan:
     timing_ms: dict
     min_clearance_m: float | None = None     # with obstacles: the arm model's smallest distance (m)
     scenes: tuple[dict, ...] = ()            # {"name", "version", "source", "obstacles"} of each scene used
+    avoidance: str | None = None             # with obstacles: what the clear motion started from (wire.md)
 
     @classmethod
     def from_wire(cls, d: dict) -> "Plan":
@@ -54,7 +55,8 @@ class Plan:
                        model_version=int(d["model"]["version"]), instance=str(d["instance"]),
                        index=int(d["index"]), count=int(d["count"]), timing_ms=dict(d["timing_ms"]),
                        min_clearance_m=None if d.get("min_clearance_m") is None else float(d["min_clearance_m"]),
-                       scenes=tuple(dict(s) for s in d.get("scenes", ())))
+                       scenes=tuple(dict(s) for s in d.get("scenes", ())),
+                       avoidance=None if d.get("avoidance") is None else str(d["avoidance"]))
         except (KeyError, TypeError, ValueError) as e:
             raise ProtocolError(f"a plan reply that does not follow the wire contract: {type(e).__name__}: {e}") from None
         t = tfs.shape[0]
@@ -84,7 +86,8 @@ class Plan:
                 "via_errors": list(self.via_errors), "converged": self.converged, "iterations": self.iterations,
                 "c": self.c, "z": self.z.tolist(), "model": {"name": self.model, "version": self.model_version},
                 "instance": self.instance, "index": self.index, "count": self.count, "timing_ms": self.timing_ms,
-                "min_clearance_m": self.min_clearance_m, "scenes": [dict(s) for s in self.scenes]}
+                "min_clearance_m": self.min_clearance_m, "scenes": [dict(s) for s in self.scenes],
+                "avoidance": self.avoidance}
 
 
 @dataclass(frozen=True)

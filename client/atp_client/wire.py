@@ -241,6 +241,11 @@ class PlanReply(BaseModel):
     instance: str
     timing_ms: dict[str, float]
     min_clearance_m: float | None = None   # with obstacles: the arm model's certified smallest distance (m)
+    # with obstacles: what the collision-free motion started from: "decoded" (the decoded motion, bent
+    # around them), "other_final_posture" (the decoded motion bent onto another final posture first),
+    # "restart" (smooth noise around the decoded motion), "sampled" (a sampling-based path: not the
+    # taught style); null without obstacles
+    avoidance: str | None = None
     scenes: list[SceneRef] = Field(default_factory=list)
 
 

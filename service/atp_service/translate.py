@@ -140,6 +140,7 @@ def plan_reply(result: PlanResult, req: PlanRequest, entry: Entry, index: int, c
         "instance": instance,
         "timing_ms": {**{k: float(v) for k, v in result.timing_ms.items()}, **extra_timing_ms},
         "min_clearance_m": None if result.min_clearance_m is None else float(result.min_clearance_m),
+        "avoidance": result.avoidance,
         "scenes": [s.ref() for s in scenes],
     }
 
