@@ -20,6 +20,8 @@ goal configuration among N IK solutions" is stronger evidence (the goal region i
 
     python -m bench.scene_feasibility --from bench/results/obstacles.json --failed-only \
         --seconds 30 --out bench/results/obstacles_feasibility.json
+
+`--failed-in OLD.json` takes the scenes another run (same seed, so the same scenes) refused instead.
 """
 
 from __future__ import annotations
@@ -84,6 +86,8 @@ def main(argv=None) -> int:
                     help="a bench_obstacles result (its rows carry the scenes' goals; scenes are regenerated)")
     ap.add_argument("--failed-only", action="store_true", help="only the scenes the planner refused")
     ap.add_argument("--scenes", type=str, default=None, help="comma-separated scene numbers (default: all rows)")
+    ap.add_argument("--failed-in", type=Path, default=None,
+                    help="only the scenes refused in this (possibly older) bench_obstacles result, same seed")
     ap.add_argument("--seconds", type=float, default=30.0, help="RRT time bound per scene")
     ap.add_argument("--ik-seeds", type=int, default=20000)
     ap.add_argument("--seed", type=int, default=0)
@@ -94,6 +98,9 @@ def main(argv=None) -> int:
     rows = src["rows"]
     if args.failed_only:
         rows = [r for r in rows if not r["success"]]
+    if args.failed_in:
+        refused = {r["scene"] for r in json.loads(args.failed_in.read_text())["rows"] if not r["success"]}
+        rows = [r for r in rows if r["scene"] in refused]
     if args.scenes:
         want = {int(s) for s in args.scenes.split(",")}
         rows = [r for r in rows if r["scene"] in want]
