@@ -24,6 +24,10 @@ at once, smoothly; the rows guarantee that penetrations shrink at Gauss-Newton s
 and the other constraints hold. A trajectory is returned only when, evaluated as it is returned, the
 goal, orientation, via points and limits are within tolerance and every e >= 0.
 
+Several trajectories (tracks) per item are iterated together in one batch: the item's own, then, when
+that is stuck, the same motion bent onto other final postures of the arm at the goal, smooth-noise
+restarts, and as a last resort a sampling-based path (atp/sampling.py); see `avoid`.
+
 Shapes: xi (B, T, D) rad; N configurations; S spheres; O obstacles (padded per batch).
 """
 
@@ -198,7 +202,7 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
     items (B,) (indices into `obstacles`); clearance (B,) m. with_jacobian: the pairs' normals too."""
     b, t_count, dof = xi.shape
     w = interpolation(t_count, subsamples or SUBSAMPLES)
-    q = xi if w.shape[0] == t_count and subsamples in (None, 1) and SUBSAMPLES == 1 else w @ xi   # (B, N, D)
+    q = xi if w.shape[0] == t_count else w @ xi                            # (B, N, D); W = I for 1 subsample
     n_cfg = q.shape[1]
     acc = robot.chain.joint_transforms(q.reshape(-1, dof))                # (B N, D, 4, 4)
     centers = arm.world_centers(acc).reshape(b, n_cfg, arm.count, 3)      # (B, N, S, 3)
@@ -395,7 +399,7 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
 def _row_basis(num_waypoints: int, subsamples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The time weights a row can have, as rows of one matrix E (T + N + 1, T): a waypoint's (one-hot,
     rows 0..T-1), a configuration's (W, rows T..T+N-1), none (the last: padding). -> (E, E K^-1 E^T,
-    K^-1 E^T, E W^T-free K^-1 for the cost step: K^-1 W^T (T, N))."""
+    K^-1 E^T, and K^-1 W^T (T, N) for the cost step)."""
     w = interpolation(num_waypoints, subsamples)
     kinv = metric(num_waypoints).m_pinv
     e = np.concatenate([np.eye(num_waypoints), w, np.zeros((1, num_waypoints))])

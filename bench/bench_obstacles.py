@@ -272,6 +272,7 @@ def main(argv=None) -> int:
                 row.update(success=False, code=out.code, field=out.field, message=out.message)
             else:
                 row.update(success=True, goal_error_m=out.goal_error_m, min_clearance_m=out.min_clearance_m,
+                           avoidance=out.avoidance,
                            bullet_m=pybullet_distance(world, out.positions, named),
                            within_limits=bool(robot.within_limits(out.positions).all()))
             row["_plan"] = (free, out, named)
@@ -320,6 +321,7 @@ def main(argv=None) -> int:
         "typed_refusals": {"count": len(refused), "rate": len(refused) / max(1, len(rows)),
                            "codes": sorted({r["code"] for r in refused})},
         "colliding_successes": len(colliding_successes),
+        "started_from": {k: sum(r.get("avoidance") == k for r in ok) for k in sorted({r.get("avoidance") for r in ok}, key=str)},
         "free_plans_colliding_in_pybullet": len([r for r in rows if r["free_plan_bullet_m"] <= 0.0]),
         "goal_error_m": {"max": max((r["goal_error_m"] for r in ok), default=None),
                          "median": percentile([r["goal_error_m"] for r in ok], 50)},

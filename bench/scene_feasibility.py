@@ -15,8 +15,9 @@ the swept margin between configurations), and nothing of the planner's method:
    waypoints; whether that trajectory passes the planner's certification is reported too (a stronger
    statement: a plan in the planner's own form exists).
 
-"Solvable" is proven by a path. "No path in the time bound" is evidence, not proof; "no collision-free
-goal configuration among N IK solutions" is stronger evidence (the goal region itself is blocked).
+"solvable": true is proven by a path; false only when the start posture itself collides; null otherwise
+("verdict" says why): no path in the time bound is evidence, not proof; no collision-free goal
+configuration among thousands of IK solutions is stronger evidence (the goal region itself is blocked).
 
     python -m bench.scene_feasibility --from bench/results/obstacles.json --failed-only \
         --seconds 30 --out bench/results/obstacles_feasibility.json
@@ -62,8 +63,10 @@ def check_scene(robot, arm, start, goal, obstacles, clearance, seconds, ik_seeds
     out["goal_configurations"] = int(len(reached))
     out["goal_configurations_free"] = int(len(goals))
     if not out["start_free"] or len(goals) == 0:
-        out.update(solvable=False, verdict="no collision-free goal configuration" if len(goals) == 0
-                   else "start in collision", seconds=time.perf_counter() - t0)
+        # a start in collision is proof; no clear goal posture among the IK solutions is evidence only
+        out.update(solvable=False if not out["start_free"] else None,
+                   verdict="start in collision" if not out["start_free"] else "no collision-free goal configuration",
+                   seconds=time.perf_counter() - t0)
         return out
     path = rrt_connect(checker, start, goals, rng, seconds=seconds)
     out["seconds_search"] = time.perf_counter() - t0
@@ -126,7 +129,7 @@ def main(argv=None) -> int:
         "solvable": sum(r["solvable"] is True for r in out_rows),
         "solvable_as_planner_waypoints": sum(bool(r.get("as_waypoints_certified")) for r in out_rows),
         "no_free_goal_configuration": sum(r["goal_configurations_free"] == 0 for r in out_rows),
-        "no_path_in_time": sum(r["solvable"] is None for r in out_rows),
+        "no_path_in_time": sum(r["verdict"].startswith("no path") for r in out_rows),
         "config": {"seconds": args.seconds, "ik_seeds": args.ik_seeds, "edge_step_rad": EDGE_STEP_RAD,
                    "extend_step_rad": EXTEND_STEP_RAD, "seed": args.seed, "source": str(args.source)},
         "rows": out_rows,
