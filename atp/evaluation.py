@@ -14,6 +14,12 @@ from atp.kinematics import Robot
 from atp.model import JointVAE
 
 INFORMATIVE_KL_NATS = 0.5      # a continuous channel with more KL than this carries information
+# The continuous code's values a user reaches (the tuning page's sliders span +-3): the shape check of a
+# report decodes each channel at these, the others 0.
+SHAPE_CHECK_Z = (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+# A joint change between two waypoints of a decode larger than this is a jump (to another IK branch, rad);
+# the paper's demonstrations' largest step is 0.13 rad.
+DECODE_JUMP_RAD = 1.0
 
 
 def demo_latents(model: JointVAE, demos: np.ndarray) -> dict:
@@ -50,6 +56,38 @@ def decode_per_code(model: JointVAE, goals: np.ndarray, codes) -> np.ndarray:
     """Decodes at z = 0 of every goal (G, 3) with every code -> (len(codes), G, T, D) rad."""
     zeros = np.zeros((len(goals), model.config.latent_continuous))
     return np.stack([decode(model, goals, np.full(len(goals), k), zeros) for k in codes])
+
+
+def decode_along_channels(model: JointVAE, goals: np.ndarray, codes, values=SHAPE_CHECK_Z) -> np.ndarray:
+    """Decodes of every goal (G, 3) with every code, one continuous channel at each of values (V,), the
+    others 0 -> (len(codes), Z, V, G, T, D) rad."""
+    goals = np.asarray(goals, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    zdim, g, v = model.config.latent_continuous, len(goals), len(values)
+    z = np.zeros((zdim, v, g, zdim))
+    z[np.arange(zdim), :, :, np.arange(zdim)] = values[None, :, None]
+    z = z.reshape(-1, zdim)
+    rep = np.tile(goals, (zdim * v, 1))
+    out = [decode(model, rep, np.full(len(rep), k), z) for k in codes]
+    return np.stack(out).reshape(len(out), zdim, v, g, *out[0].shape[1:])
+
+
+def largest_step(decodes: np.ndarray) -> tuple[float, tuple[int, ...]]:
+    """The largest joint change between two consecutive waypoints of decodes (..., T, D) rad, and where:
+    (its value rad, the index (..., t, d) of the step's first waypoint t and joint d)."""
+    steps = np.abs(np.diff(decodes, axis=-2))
+    idx = np.unravel_index(int(np.argmax(steps)), steps.shape)
+    return float(steps[idx]), tuple(int(i) for i in idx)
+
+
+def describe_jump(shape_check: dict, joint_names) -> str | None:
+    """A warning for a report's `decoded_max_step_over_z` whose step exceeds DECODE_JUMP_RAD, else None."""
+    s = shape_check
+    if s["max_rad"] <= DECODE_JUMP_RAD:
+        return None
+    return (f"the decoder jumps: joint {joint_names[s['joint']]} changes by {s['max_rad']:.2f} rad between "
+            f"waypoints {s['waypoint']} and {s['waypoint'] + 1} (c = {s['c']}, z{s['channel']} = {s['z']:+g}, "
+            f"goal {s['goal_m']} m): plans there break velocity limits (the demonstrations' steps are ~0.1 rad)")
 
 
 def raw_goal_errors(robot: Robot, decodes: np.ndarray, goals: np.ndarray) -> np.ndarray:

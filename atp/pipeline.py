@@ -15,7 +15,8 @@ from atp.augmentation import AugmentationConfig, augment
 from atp.demos import Demonstrations
 from atp.errors import InvalidArgumentError
 from atp.constants import GOAL_REGION_MARGIN_M
-from atp.evaluation import decode_per_code, demo_latents, informative_channels, paired_grouping, raw_goal_errors
+from atp.evaluation import (SHAPE_CHECK_Z, decode_along_channels, decode_per_code, demo_latents, informative_channels,
+                            largest_step, paired_grouping, raw_goal_errors)
 from atp.kinematics import Robot
 from atp.model import JointVAE, ModelConfig, Normalizer
 from atp.region import GoalRegion, region_from_goals
@@ -95,10 +96,22 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations, region: Goa
         },
         # Largest joint change between two waypoints of any decode over the region (z = 0, every code):
         # a plausibility check (the demonstrations' is ~0.1 rad; a jump to another IK branch is ~3).
-        "decoded_max_step_rad": round(float(np.abs(np.diff(decodes, axis=2)).max()), 4),
+        "decoded_max_step_rad": round(largest_step(decodes)[0], 4),
+        "decoded_max_step_over_z": _shape_check(result.model, grid),
         "training_seconds": round(result.history.seconds, 2),
         "restarts": result.restarts,
     }
+
+
+def _shape_check(model: JointVAE, grid: np.ndarray) -> dict:
+    """The largest joint step of any decode over the region's grid, every code, each continuous channel
+    at SHAPE_CHECK_Z (the others 0), and where it is: a decoder that jumps to another IK branch for some
+    z shows here (z = 0 alone, `decoded_max_step_rad`, can look smooth)."""
+    codes = range(model.config.latent_discrete)
+    step, (c, channel, v, g, t, d) = largest_step(decode_along_channels(model, grid, codes))
+    return {"max_rad": round(step, 4), "c": c, "channel": channel, "z": SHAPE_CHECK_Z[v],
+            "goal_m": np.round(grid[g], 4).tolist(), "waypoint": t, "joint": d,
+            "over": f"{len(grid)} grid goals, every code, each channel at {list(SHAPE_CHECK_Z)}"}
 
 
 def _sha(paths) -> list[str]:

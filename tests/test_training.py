@@ -98,6 +98,8 @@ def test_atp_train_cli_writes_versions_with_report(tmp_path):
     for key in ("demo_codes", "kl_per_channel", "informative_channels", "raw_goal_error_m"):
         assert key in report
     assert set(report["raw_goal_error_m"]) >= {"median", "max"}
+    shape = report["decoded_max_step_over_z"]                   # z = 0 is among its values
+    assert shape["max_rad"] >= report["decoded_max_step_rad"] and shape["z"] in (-3, -2, -1, 0, 1, 2, 3)
     for png in ("kl.png", "latent_table.png", "traversal_z0.png", "traversal_z1.png", "goal_error.png"):
         data = (folder / "report" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000
@@ -148,3 +150,47 @@ def test_restarts_keep_the_lowest_final_loss(lwr4):
     assert single.history.loss == best.history.loss
     with pytest.raises(InvalidArgumentError, match="restarts"):
         fit(lwr4, demos, aug, TrainConfig(seed=0, **SHORT), restarts=0)
+
+
+def test_largest_step_finds_a_jump_and_where_it_is():
+    from atp.evaluation import largest_step
+
+    t = np.linspace(0.0, 1.0, 10)
+    decodes = np.broadcast_to(0.3 * t[:, None], (2, 3, 4, 10, 7)).copy()      # smooth: 0.033 rad a step
+    assert largest_step(decodes)[0] == pytest.approx(0.3 / 9)
+    decodes[1, 2, 3, 8:, 0] += 2.8                                              # another IK branch at the end
+    step, where = largest_step(decodes)
+    assert step == pytest.approx(2.8 + 0.3 / 9) and where == (1, 2, 3, 7, 0)
+
+
+def test_decode_along_channels_is_each_channel_at_each_value(lwr4):
+    """The report's shape check decodes what it says: item (k, channel, value, goal) is the decode of that
+    goal with code k and z zero but for that channel."""
+    from atp.evaluation import decode, decode_along_channels
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4)
+    fitted = fit(lwr4, demos, AugmentationConfig(num_samples=SHORT_SAMPLES, seed=0), TrainConfig(seed=0, **SHORT))
+    model = fitted.model
+    goals = np.array([[0.0, -0.7, 0.2], [0.05, -0.65, 0.25]])
+    values = (-3.0, 0.5, 2.0)
+    out = decode_along_channels(model, goals, [1, 3], values)
+    zdim = model.config.latent_continuous
+    assert out.shape == (2, zdim, 3, 2, 50, 7)
+    for k_i, k in enumerate([1, 3]):
+        for ch in (0, zdim - 1):
+            z = np.zeros((len(goals), zdim))
+            z[:, ch] = values[2]
+            np.testing.assert_allclose(out[k_i, ch, 2], decode(model, goals, np.full(len(goals), k), z), atol=1e-6)
+    assert np.abs(out[:, 0, 0] - out[:, 0, 2]).max() > 1e-4     # the values differ, so do the decodes
+
+
+def test_a_jumping_decoder_is_described_and_a_smooth_one_is_not():
+    from atp.evaluation import DECODE_JUMP_RAD, describe_jump
+
+    # what a --goal-fk model of the paper's demonstrations reported (seed 0): joint 1 at the last step, z1 = +3
+    shape = {"max_rad": 2.9488, "c": 3, "channel": 1, "z": 3.0, "goal_m": [0.0028, -0.6492, -0.0138],
+             "waypoint": 48, "joint": 0}
+    names = [f"j{i}" for i in range(1, 8)]
+    text = describe_jump(shape, names)
+    assert "j1" in text and "2.95 rad" in text and "48 and 49" in text and "z1 = +3" in text
+    assert describe_jump(dict(shape, max_rad=DECODE_JUMP_RAD * 0.5), names) is None

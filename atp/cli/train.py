@@ -24,6 +24,7 @@ from atp.constants import (DEFAULT_NUM_SAMPLES, DEMO_START_TOLERANCE_RAD, GOAL_R
                            NUM_WAYPOINTS, PAPER_EPOCHS)
 from atp.demos import common_start, load_many
 from atp.errors import AtpError, InvalidArgumentError
+from atp.evaluation import describe_jump
 from atp.kinematics import ROBOT_NAMES, resolve_robot, with_home
 from atp.pipeline import evaluate, fit, report_to_tempdir, store_result
 from atp.training import TrainConfig, motion_types_overrides
@@ -143,6 +144,10 @@ def main(argv=None) -> int:
     except AtpError as e:
         print(f"atp-train: error: {e.message}", file=sys.stderr)
         return 2
+    shape = report["decoded_max_step_over_z"]
+    jump = describe_jump(shape, robot.joint_names)
+    if jump is not None:
+        print(f"atp-train: warning: {jump}", file=sys.stderr)
     print(json.dumps({"model": f"{args.name}/v{version}", "path": str(folder), "robot": robot.name,
                       "ee_link": robot.ee_link, "joint_names": list(robot.joint_names),
                       "home": [round(float(v), 4) for v in robot.home],
@@ -150,6 +155,7 @@ def main(argv=None) -> int:
                       "demo_codes": report["demo_codes"], "kl_per_channel": report["kl_per_channel"],
                       "informative_channels": report["informative_channels"],
                       "raw_goal_error_m": {k: report["raw_goal_error_m"][k] for k in ("median", "max")},
+                      "decoded_max_step_over_z_rad": shape["max_rad"],
                       "training_seconds": report["training_seconds"]}, indent=2))
     return 0
 
