@@ -159,6 +159,9 @@ def test_a_station_publishes_a_scene_the_service_plans_against(planner):
             time.sleep(0.2)
     assert [s["name"] for s in plan.scenes] == ["cellscene"] and plan.scenes[0]["version"] >= 1
     assert plan.min_clearance_m is not None and plan.min_clearance_m > 0.01
+    # atp/scenes passes too: the page draws a plan's scenes from it
+    held = planner.scenes("cellscene")
+    assert [sc["obstacles"] for sc in held] == [[obstacle]] and held[0]["version"] == plan.scenes[0]["version"]
 
 
 def test_planner_cannot_execute_or_reset_and_the_arm_does_not_move(planner, operator):

@@ -172,6 +172,43 @@ def test_published_scene_latest_put_wins(session, free_plan):
     assert err["code"] == "invalid_argument" and err["field"] == "scene" and "version 3" in err["message"]
 
 
+def _scenes(session, selector: str = "atp/scenes") -> tuple[str, dict]:
+    replies = list(session.get(selector, timeout=30.0))
+    assert len(replies) == 1
+    r = replies[0]
+    return ("ok", json.loads(r.ok.payload.to_bytes())) if r.ok is not None else ("err", json.loads(r.err.payload.to_bytes()))
+
+
+def test_scenes_key_answers_the_geometry_the_service_holds(service, session):
+    """atp/scenes: the service scene and the newest version of each published one, with their obstacles
+    (what a page draws a plan's scenes with); a refused put shows its reason and no obstacles."""
+    kind, body = _scenes(session)
+    assert kind == "ok" and body["instance"] == "obs"
+    cell = [sc for sc in body["scenes"] if sc["name"] == "cell"]
+    assert cell == [{"name": "cell", "version": 1, "source": "service", "model": None, "error": None,
+                     "obstacles": [{"shape": "cylinder", "center": [0.45, -0.45, 0.3], "radius": 0.04,
+                                    "height": 0.6, "name": "post"}]}]
+    table = [{"shape": "box", "center": [0.3, -0.6, 0.0], "half_extents": [0.2, 0.1, 0.02], "rpy": [0.0, 0.0, 0.5]},
+             {"shape": "sphere", "center": [0.1, -0.5, 0.4], "radius": 0.03, "name": "lamp"}]
+    _put(session, "table", json.dumps({"obstacles": table}).encode())
+    end = time.monotonic() + 10
+    while time.monotonic() < end and not (got := _scenes(session, "atp/scenes?name=table")[1]["scenes"]):
+        time.sleep(0.1)
+    assert got == [{"name": "table", "version": 1, "source": "published", "model": None, "error": None,
+                    "obstacles": table}]
+    _put(session, "table", b"[{\"shape\": \"cone\", \"center\": [0, 0, 0]}]")
+    while time.monotonic() < end and (got := _scenes(session, "atp/scenes?name=table")[1]["scenes"])[0]["version"] < 2:
+        time.sleep(0.1)
+    assert got[0]["version"] == 2 and got[0]["obstacles"] == [] and "shape" in got[0]["error"]
+    assert _scenes(session, "atp/scenes?name=nothing_put") == ("ok", {"instance": "obs", "scenes": []})
+    kind, err = _scenes(session, "atp/scenes?name=-bad")
+    assert kind == "err" and err["code"] == "invalid_argument" and err["field"] == "name"
+    from atp_client import Client
+    with Client(connect=[service.endpoint], multicast_scouting=False, timeout_s=30.0) as client:
+        assert [sc["name"] for sc in client.scenes()][0] == "cell"
+        assert client.scenes("table")[0]["version"] == 2
+
+
 def test_python_client_obstacle_arguments(service, free_plan):
     from atp_client import Client
     with Client(connect=[service.endpoint], multicast_scouting=False, timeout_s=30.0) as client:

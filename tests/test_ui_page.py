@@ -108,6 +108,44 @@ def test_a_version_the_service_loads_later_appears_in_the_selector(page, store):
     assert page.model_dd.value == shown              # what the user looks at stays
 
 
+def test_a_named_scene_is_planned_around_and_its_obstacles_drawn(page, lwr4):
+    """The `scene` field: plans go around the obstacles put on atp/scene/<name>, the page draws them (from
+    the service's atp/scenes), redraws when a newer version is put, clears them with the field, and shows
+    an unknown scene as the service's error."""
+    import json
+
+    from atp.arm_spheres import arm_spheres
+
+    page.model_dd.value = "lwr4-grasp/v1"
+    wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)
+    free = page.plan
+    q = np.asarray(free.positions)[30]
+    centre = arm_spheres(lwr4).world_centers(lwr4.chain.joint_transforms(q[None]))[0, 20]
+    ball = {"shape": "sphere", "center": (centre + [0.02, -0.01, 0.015]).tolist(), "radius": 0.05, "name": "ball"}
+    session = page.client.session                    # the page's own zenoh session stands in for a perception node
+    session.put("atp/scene/ui_shelf", json.dumps({"obstacles": [ball]}))
+    wait(lambda: page.client.scenes("ui_shelf", timeout_s=5.0), 10.0)
+    page.scene_field.value = "ui_shelf"
+    wait(lambda: page.plan is not None and any(s["name"] == "ui_shelf" for s in page.plan.scenes), 30.0)
+    assert page.obstacles == [ball] and len(page._obstacle_nodes) == 1
+    assert page.plan.min_clearance_m >= 0.01 and not np.allclose(page.plan.positions, free.positions)
+    assert "clearance" in page.status.content and "ui_shelf v1" in page.status.content
+    far = [{"shape": "sphere", "center": [2.0, 2.0, 2.0], "radius": 0.1},
+           {"shape": "box", "center": [-2.0, 2.0, 0.0], "half_extents": [0.1, 0.1, 0.1]}]
+    session.put("atp/scene/ui_shelf", json.dumps(far))
+    wait(lambda: page.client.scenes("ui_shelf", timeout_s=5.0)[0]["version"] == 2, 10.0)
+    page._z_sliders[1].value = 0.25                  # the next plan sees version 2
+    wait(lambda: page.obstacles == far, 30.0)
+    assert len(page._obstacle_nodes) == 2 and "ui_shelf v2" in page.status.content
+    page.scene_field.value = ""
+    wait(lambda: page.obstacles == [] and page.plan.scenes == (), 30.0)
+    assert page._obstacle_nodes == [] and "clearance" not in page.status.content
+    page.scene_field.value = "never_put"
+    wait(lambda: 'data-state="error"' in page.status.content, 30.0)
+    assert "never_put" in page.status.content and "invalid_argument" in page.status.content
+    page.scene_field.value = ""
+
+
 def test_without_a_service_the_page_says_so_and_keeps_trying():
     nowhere = f"tcp/127.0.0.1:{free_loopback_port()}"
     with running_page(nowhere, first_plan_timeout_s=None, timeout_s=0.5, plan_timeout_s=0.5) as p:

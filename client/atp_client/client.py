@@ -270,6 +270,11 @@ class Client:
         body = {**({"model": model} if model else {}), **({"version": int(version)} if version else {})}
         return self._one("model", body, timeout_s)
 
+    def scenes(self, name: str | None = None, timeout_s: float | None = None) -> list[dict]:
+        """The scenes one instance holds (`<prefix>/scenes`, wire.SceneInfo each): name, version, source,
+        model, obstacles (wire dicts), error; only those called name when given."""
+        return self._one("scenes", {"name": name} if name else {}, timeout_s)["scenes"]
+
     def model_file(self, path: str, model: str | None = None, version: int | None = None,
                    timeout_s: float | None = None) -> bytes:
         """The bytes of one robot file listed in model_detail()["robot"]["files"]."""

@@ -310,6 +310,33 @@ class ModelDetailQuery(_Strict):
     format: Literal["json", "msgpack"] | None = None
 
 
+class ScenesQuery(_Strict):
+    """`<prefix>/scenes`: the scenes an instance holds, with their obstacles (what a page draws a plan's
+    scenes with). Selector parameters `name` (only the scenes of that name), `format`."""
+
+    name: Annotated[str, Field(pattern=SCENE_NAME_PATTERN)] | None = None
+    format: Literal["json", "msgpack"] | None = None
+
+
+class SceneInfo(BaseModel):
+    """One scene as the instance holds it: `name`, `version` and `source` as in a plan's SceneRef;
+    `model`: the model a service scene applies to (None: every model; always None when published);
+    `obstacles`: the wire obstacles of that version; `error`: why the newest put was refused (then
+    `obstacles` is empty and plans naming the scene are refused until a valid put arrives)."""
+
+    name: str
+    version: int
+    source: Literal["published", "service"]
+    model: str | None = None
+    obstacles: list[dict]
+    error: str | None = None
+
+
+class ScenesReply(BaseModel):
+    instance: str
+    scenes: list[SceneInfo]
+
+
 class ModelFileQuery(_Strict):
     """`<prefix>/model/file`: the bytes of one of a version's robot files, by its `path` as listed in
     `robot.files` of the model reply (relative, POSIX separators)."""
@@ -381,6 +408,6 @@ SCHEMA_MODELS = {
     "plan_query": PlanQuery, "plan_reply": PlanReply, "encode_query": EncodeQuery, "encode_reply": EncodeReply,
     "models_reply": ModelsReply, "health_reply": HealthReply, "error_reply": ErrorReply,
     "model_detail_query": ModelDetailQuery, "model_file_query": ModelFileQuery, "model_detail_reply": ModelDetailReply,
-    "scene_message": SceneMessage,
+    "scene_message": SceneMessage, "scenes_query": ScenesQuery, "scenes_reply": ScenesReply,
 }
 

@@ -98,6 +98,14 @@ class SceneStore:
             self._published[name] = scene
         return scene
 
+    def held(self, name: str | None = None) -> list[tuple[str | None, Scene]]:
+        """(model or None, scene) of every scene held, service scenes first, published ones by name; only
+        those called `name` when given."""
+        with self._lock:
+            published = sorted(self._published.items())
+        out = [(model, s) for model, s in self._service.items()] + [(None, s) for _, s in published]
+        return [(m, s) for m, s in out if name is None or s.name == name]
+
     def service_scenes(self, model: str) -> list[Scene]:
         return [s for key, s in self._service.items() if key is None or key == model]
 

@@ -23,7 +23,8 @@ from atp.errors import AtpError, InvalidArgumentError
 from atp_client import codec
 from atp_client.codec import WireFormatError
 from atp_client.wire import (DEFAULT_PREFIX, EncodeQuery, HealthReply, ModelDetailQuery, ModelDetailReply,
-                             ModelFileQuery, ModelInfo, ModelsReply, PlanQuery, RefusedModel, alive_key,
+                             ModelFileQuery, ModelInfo, ModelsReply, PlanQuery, RefusedModel, SceneInfo, ScenesQuery,
+                             ScenesReply, alive_key,
                              instance_key, key, scene_key)
 from atp_client.zconfig import ZenohSettings
 
@@ -36,10 +37,11 @@ from atp_service.translate import encode_reply, expand, plan_reply
 
 log = logging.getLogger("atp_service.server")
 
-ENDPOINTS = ("plan", "encode", "models", "health", "model", "model/file")
+ENDPOINTS = ("plan", "encode", "models", "health", "model", "model/file", "scenes")
 # Selector parameters of `model` and `model/file` (codec.parse_parameters' table format).
 _MODEL_PARAMS = {"model": ("str", ("model",)), "version": ("int", ("version",)), "format": ("str", ("format",)),
                  "path": ("str", ("path",))}
+_SCENES_PARAMS = {"name": ("str", ("name",)), "format": ("str", ("format",))}
 OCTET_STREAM = "application/octet-stream"
 
 
@@ -130,7 +132,8 @@ class PlanningService:
         self.session = zenoh.open(self.zenoh_settings.to_config())
         p, iid = self.config.prefix, self.instance_id
         handlers = {"plan": self._on_plan, "encode": self._on_encode, "models": self._on_models,
-                    "health": self._on_health, "model": self._on_model, "model/file": self._on_model_file}
+                    "health": self._on_health, "model": self._on_model, "model/file": self._on_model_file,
+                    "scenes": self._on_scenes}
         for name in ENDPOINTS:
             for k in (key(p, name), instance_key(p, iid, name)):
                 self._queryables.append(self.session.declare_queryable(k, self._guard(handlers[name], k), complete=True))
@@ -319,6 +322,17 @@ class PlanningService:
         q = ModelFileQuery.model_validate(obj)
         folder, _ = self._detail(q.model, q.version)
         self._reply(query, reply_key, assets.robot_file_bytes(folder, q.path), OCTET_STREAM)
+        return False
+
+    def _on_scenes(self, query: zenoh.Query, reply_key: str) -> bool:
+        obj, fmt = self._read(query, lambda p: codec.parse_parameters(p, _SCENES_PARAMS))
+        q = ScenesQuery.model_validate(obj)
+        scenes = [SceneInfo(name=sc.name, version=sc.version, source=sc.source, model=model,
+                            obstacles=[o.to_dict() for o in sc.obstacles], error=sc.error)
+                  for model, sc in self.scenes.held(q.name)]
+        body = ScenesReply(instance=self.instance_id, scenes=scenes).model_dump()
+        data, enc = encode_payload(body, fmt)
+        self._reply(query, reply_key, data, enc)
         return False
 
     @staticmethod

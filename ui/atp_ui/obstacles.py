@@ -1,7 +1,7 @@
-"""Obstacles of a plan request's scene, drawn. The hook for the obstacles issue: DESIGN.md's format,
-`constraints.obstacles` = [{"shape": "sphere" | "box" | "cylinder", "center": [3], "radius"?,
-"half_extents"?, "height"?, "rpy"?, "name"?}] (base frame, m, rad). The page calls draw_obstacles with
-the obstacles of the request it plans (today none: the client and the service do not take them yet).
+"""Obstacles drawn in the page's 3-D scene, in the wire's format (docs/wire.md, "Obstacles and scenes"):
+[{"shape": "sphere" | "box" | "cylinder", "center": [3], "radius"?, "half_extents"?, "height"?, "rpy"?,
+"name"?}] (base frame, m, rad). The page draws those of the scenes its shown plan was checked against,
+read from the service's `atp/scenes`.
 """
 
 from __future__ import annotations

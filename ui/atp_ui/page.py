@@ -45,13 +45,18 @@ CAMERA_LOOK_AT_M = (0.0, -0.35, 0.3)
 
 @dataclass(frozen=True)
 class PlanRequest:
-    """What one plan query asks for: goal (3,) m, c index, z (Z,), the model version."""
+    """What one plan query asks for: goal (3,) m, c index, z (Z,), the model version, and the name of a
+    scene published on <prefix>/scene/<name> whose obstacles the plan goes around (None: no scene)."""
 
     model: str
     version: int
     goal: tuple[float, float, float]
     c: int
     z: tuple[float, ...]
+    scene: str | None = None
+
+    def constraints(self) -> dict:
+        return {} if self.scene is None else {"scene": self.scene}
 
 
 @dataclass(frozen=True)
@@ -62,8 +67,18 @@ class SweepRequest:
 
 @dataclass
 class PlanOutcome:
+    """A plan, its round trip, and the obstacles of the scenes it was checked against when those changed
+    since the last drawn (None: unchanged, nothing to redraw)."""
+
     plan: Plan
     round_trip_ms: float
+    obstacles: list[dict] | None = None
+
+
+def scene_refs(plan: Plan) -> tuple:
+    """((name, version, source), ...) of the scenes a plan was checked against: what is drawn changes
+    exactly when this does."""
+    return tuple((str(s["name"]), int(s["version"]), str(s["source"])) for s in plan.scenes)
 
 
 @dataclass
@@ -136,7 +151,8 @@ class TuningPage:
         self._sims: set[str] = set()
         self._executing = False
         self._sim_result: tuple[str, str] | None = None      # (state, html) of the last execution
-        self.obstacles: list[dict] = []         # the obstacles of the request's scene (hook: none yet)
+        self.obstacles: list[dict] = []         # the obstacles drawn: those of the shown plan's scenes
+        self._drawn_scenes: tuple = ()           # scene_refs of the plan whose obstacles are drawn
         self._plans = LatestWins(self._run_plan, self._show_plan, name="atp-ui-plan")
         self._sweeps = LatestWins(self._run_sweep, self._show_sweep, name="atp-ui-sweep")
         self._build_static()
@@ -170,6 +186,10 @@ class TuningPage:
             self.goal_fields = [g.add_number(f"goal {a}", 0.0, step=C.GOAL_STEP_M) for a in "xyz"]
         for f in self.goal_fields:
             f.on_update(lambda _: self._quiet_guard(self._on_goal_fields))
+        with g.add_folder("Obstacles"):
+            self.scene_field = g.add_text("scene", "", hint="plan around the obstacles put on "
+                                          f"{self.client.prefix}/scene/<name> (empty: none but the service's own)")
+        self.scene_field.on_update(lambda _: self._quiet_guard(self.request_plan))
         with g.add_folder("Playback and sweep"):
             self.phase = g.add_slider("phase", 0.0, 1.0, 0.01, 1.0, hint="where in the plan the arm is shown")
             self.play = g.add_checkbox("play", False)
@@ -378,9 +398,10 @@ class TuningPage:
         if view is None or not self._z_sliders:
             return None
         c = int(str(self.c_dd.value).split(":", 1)[0])
+        scene = str(self.scene_field.value).strip() or None
         return PlanRequest(model=view.name, version=view.version,
                            goal=tuple(float(f.value) for f in self.goal_fields), c=c,
-                           z=tuple(float(s.value) for s in self._z_sliders))
+                           z=tuple(float(s.value) for s in self._z_sliders), scene=scene)
 
     def request_plan(self) -> int | None:
         """Send a plan query for the controls' current state (latest wins); a sweep too when one is on."""
@@ -397,8 +418,26 @@ class TuningPage:
     def _run_plan(self, req: PlanRequest) -> PlanOutcome:
         t0 = time.perf_counter()
         plan = self.client.plan(req.goal, c=req.c, z=req.z, model=req.model, version=req.version,
-                                timeout_s=self.cfg.plan_timeout_s)
-        return PlanOutcome(plan=plan, round_trip_ms=(time.perf_counter() - t0) * 1e3)
+                                timeout_s=self.cfg.plan_timeout_s, **req.constraints())
+        out = PlanOutcome(plan=plan, round_trip_ms=(time.perf_counter() - t0) * 1e3)
+        refs = scene_refs(plan)
+        if refs != self._drawn_scenes:
+            out.obstacles = self._scene_obstacles(refs)
+        return out
+
+    def _scene_obstacles(self, refs: tuple) -> list[dict]:
+        """The obstacles of the scenes refs names, from the service's atp/scenes (one query). A scene the
+        service no longer holds at that version (a newer put arrived meanwhile) is drawn as it is now."""
+        if not refs:
+            return []
+        held = self.client.scenes(timeout_s=self.cfg.plan_timeout_s)
+        out: list[dict] = []
+        for name, _, source in refs:
+            for sc in held:
+                if sc["name"] == name and sc["source"] == source:
+                    out.extend(sc["obstacles"])
+                    break
+        return out
 
     def _show_plan(self, seq: int, req: PlanRequest, out: PlanOutcome | Exception) -> None:
         view = self.view
@@ -417,6 +456,9 @@ class TuningPage:
             self.plan, self.plan_seq = plan, seq
         # One message window, status last, sent now (viser otherwise holds outgoing messages up to 1/60 s).
         with self.server.atomic():
+            if out.obstacles is not None:
+                self.set_obstacles(out.obstacles)
+                self._drawn_scenes = scene_refs(plan)
             self._path.points = segments(path)
             self._path.visible = True
             self._show_arm()
@@ -432,7 +474,15 @@ class TuningPage:
                 f"<b>{plan.goal_error_m * 1e3:.4f} mm</b><br>"
                 f"latency: round trip <b>{round_trip_ms:.1f} ms</b> · service "
                 f"{t.get('decode', 0) + t.get('project', 0):.2f} ms planning, {t.get('queue', 0):.2f} ms queued · "
-                f"{plan.duration_s:.2f} s motion")
+                f"{plan.duration_s:.2f} s motion{self._obstacle_text(plan)}")
+
+    @staticmethod
+    def _obstacle_text(plan: Plan) -> str:
+        if plan.min_clearance_m is None:
+            return ""
+        scenes = ", ".join(f"{html.escape(s['name'])} v{int(s['version'])}" for s in plan.scenes) or "none"
+        return (f"<br>obstacles: {sum(int(s['obstacles']) for s in plan.scenes)} from scenes ({scenes}) · "
+                f"clearance <b>{plan.min_clearance_m * 1e3:.1f} mm</b> · avoidance: {html.escape(str(plan.avoidance))}")
 
     def _set_status(self, seq: int, state: str, text: str, code: str | None = None, plan: Plan | None = None,
                     round_trip_ms: float | None = None) -> None:
@@ -466,7 +516,7 @@ class TuningPage:
         b = req.base
         return list(self.client.plans(b.goal, c=b.c, z=b.z, z_channel=req.channel, z_values=C.SWEEP_VALUES,
                                       model=b.model, version=b.version, skip_errors=True,
-                                      timeout_s=self.cfg.plan_timeout_s))
+                                      timeout_s=self.cfg.plan_timeout_s, **b.constraints()))
 
     def _show_sweep(self, seq: int, req: SweepRequest, out: list[Plan] | Exception) -> None:
         view = self.view
@@ -483,10 +533,10 @@ class TuningPage:
             h.remove()
         self._sweep_lines = []
 
-    # --- obstacles (hook) --------------------------------------------------------------------------
+    # --- obstacles ---------------------------------------------------------------------------------
     def set_obstacles(self, obstacles: list[dict]) -> None:
-        """Draw the obstacles of the request's scene (DESIGN.md's `constraints.obstacles` format). Plans do
-        not carry them yet: the client and the service take obstacles once the obstacles issue lands."""
+        """Draw obstacles (the wire's `constraints.obstacles` format), replacing those drawn: the page
+        draws those of the shown plan's scenes (the service's own and the one named in `scene`)."""
         for h in self._obstacle_nodes:
             h.remove()
         self.obstacles = list(obstacles)
