@@ -170,3 +170,32 @@ def test_execute_on_the_simulator(page, ports):
     page.wait_for(lambda: page.dataset(SIM_STATUS_ID).get("alive") == "false", 30.0, "the simulator gone")
     assert page.button(EXECUTE_LABEL).get_attribute("disabled") is not None
     assert page.console_errors() == []
+
+
+def test_a_scene_is_planned_around_and_drawn(page, ports):
+    """A scene put on atp/scene/<name> and named in the page's `scene` field: the plan keeps its clearance
+    and the status says so; the screenshot shows the obstacle drawn."""
+    from atp.arm_spheres import arm_spheres
+    from atp.kinematics import get_robot
+    from atp_client import Client
+
+    shown = page.status()
+    goal = [float(v) for v in shown["goal"].split(",")]
+    z = [float(v) for v in shown["z"].split(",")]
+    with Client(connect=[endpoint(ports["service"])], multicast_scouting=False, timeout_s=30.0) as client:
+        free = client.plan(goal, c=int(shown["c"]), z=z)
+        robot = get_robot("lwr4")
+        centre = arm_spheres(robot).world_centers(robot.chain.joint_transforms(free.positions[30][None]))[0, 20]
+        ball = {"shape": "sphere", "center": (centre + [0.02, -0.01, 0.015]).tolist(), "radius": 0.05, "name": "ball"}
+        client.session.put("atp/scene/browser_shelf", json.dumps({"obstacles": [ball]}))
+        page.wait_for(lambda: client.scenes("browser_shelf"), 10.0, "the service holding the scene")
+    page.type_text("scene", "browser_shelf")
+    ok = page.wait_status(lambda s: s["state"] == "ok" and s.get("scenes") == "browser_shelf:1", 30.0,
+                          "a plan around the scene")
+    assert float(ok["minClearanceM"]) >= 0.01 and "clearance" in ok["text"]
+    assert page.console_errors() == []
+    page.dismiss_notifications()
+    page.scroll_panel_to_top()
+    page.screenshot(SHOTS / "scene.png")
+    page.type_text("scene", "")
+    page.wait_status(lambda s: s["state"] == "ok" and s.get("scenes") == "", 30.0, "a plan without the scene")

@@ -190,6 +190,19 @@ class PageDriver:
         box.send_keys(Keys.CONTROL, "a")
         box.send_keys(str(value))
 
+    def type_text(self, label: str, text: str) -> None:
+        """Replace a text field's content, as typed (empty text clears it)."""
+        from selenium.webdriver.common.keys import Keys
+
+        from selenium.webdriver.common.by import By
+
+        # viser's text input carries no id for its label: the input that follows the label
+        box = self.wait_for(lambda: self.d.find_elements(
+            By.XPATH, f"//label[normalize-space(.)='{label}']/following::input[1]"), 20.0, f"the field {label!r}")[0]
+        box.click()
+        box.send_keys(Keys.CONTROL, "a")
+        box.send_keys(text if text else Keys.BACKSPACE)
+
     def button(self, text: str):
         from selenium.webdriver.common.by import By
 

@@ -498,7 +498,10 @@ class TuningPage:
             attrs.update({"data-c": str(plan.c), "data-z": ",".join(f"{v:.4f}" for v in plan.z),
                           "data-goal": ",".join(f"{v:.4f}" for v in plan.goal),
                           "data-raw-goal-error-m": f"{plan.raw_goal_error_m:.6g}",
-                          "data-goal-error-m": f"{plan.goal_error_m:.6g}"})
+                          "data-goal-error-m": f"{plan.goal_error_m:.6g}",
+                          "data-scenes": ",".join(f"{sc['name']}:{int(sc['version'])}" for sc in plan.scenes)})
+            if plan.min_clearance_m is not None:
+                attrs["data-min-clearance-m"] = f"{plan.min_clearance_m:.6g}"
         if round_trip_ms is not None:
             attrs["data-round-trip-ms"] = f"{round_trip_ms:.3f}"
         a = " ".join(f'{k}="{html.escape(v, quote=True)}"' for k, v in attrs.items())
