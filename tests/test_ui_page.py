@@ -126,20 +126,20 @@ def test_a_named_scene_is_planned_around_and_its_obstacles_drawn(page, lwr4):
     session.put("atp/scene/ui_shelf", json.dumps({"obstacles": [ball]}))
     wait(lambda: page.client.scenes("ui_shelf", timeout_s=5.0), 10.0)
     page.scene_field.value = "ui_shelf"
-    wait(lambda: page.plan is not None and any(s["name"] == "ui_shelf" for s in page.plan.scenes), 30.0)
+    wait(lambda: "ui_shelf v1" in page.status.content, 30.0)       # the status is the last thing shown
+    assert any(s["name"] == "ui_shelf" for s in page.plan.scenes) and "clearance" in page.status.content
     assert page.obstacles == [ball] and len(page._obstacle_nodes) == 1
     assert page.plan.min_clearance_m >= 0.01 and not np.allclose(page.plan.positions, free.positions)
-    assert "clearance" in page.status.content and "ui_shelf v1" in page.status.content
     far = [{"shape": "sphere", "center": [2.0, 2.0, 2.0], "radius": 0.1},
            {"shape": "box", "center": [-2.0, 2.0, 0.0], "half_extents": [0.1, 0.1, 0.1]}]
     session.put("atp/scene/ui_shelf", json.dumps(far))
     wait(lambda: page.client.scenes("ui_shelf", timeout_s=5.0)[0]["version"] == 2, 10.0)
     page._z_sliders[1].value = 0.25                  # the next plan sees version 2
-    wait(lambda: page.obstacles == far, 30.0)
-    assert len(page._obstacle_nodes) == 2 and "ui_shelf v2" in page.status.content
+    wait(lambda: "ui_shelf v2" in page.status.content, 30.0)
+    assert page.obstacles == far and len(page._obstacle_nodes) == 2
     page.scene_field.value = ""
-    wait(lambda: page.obstacles == [] and page.plan.scenes == (), 30.0)
-    assert page._obstacle_nodes == [] and "clearance" not in page.status.content
+    wait(lambda: 'data-scenes=""' in page.status.content, 30.0)
+    assert page.obstacles == [] and page._obstacle_nodes == [] and "clearance" not in page.status.content
     page.scene_field.value = "never_put"
     wait(lambda: 'data-state="error"' in page.status.content, 30.0)
     assert "never_put" in page.status.content and "invalid_argument" in page.status.content
