@@ -81,6 +81,19 @@ SAMPLED_EXTENSIONS = 400
 SAMPLED_IK_SEEDS = 32
 SAMPLED_SHORTCUTS = 40
 SAMPLED_EXTRA_CLEARANCE_M = 0.0
+# Escalation, only for an item that would otherwise be refused (every track, the sampled one included,
+# ran out): collision-free goal postures by IK from up to ESCALATION_IK_SEEDS seeds uniform over the joint
+# range (ESCALATION_IK_CHUNK at a time, stopping once ESCALATION_GOALS_ENOUGH are clear), then
+# RRT-Connect to them with at most ESCALATION_EXTENSIONS extensions, iterated like a sampled track for
+# ESCALATION_ITERATIONS. Deterministic (budgets in seeds and extensions, not seconds); 0 seeds turns it off.
+ESCALATION_IK_SEEDS = 8192
+ESCALATION_IK_CHUNK = 1024
+ESCALATION_IK_ITERATIONS = 40     # measured: 81 % of uniform seeds reach the goal in 40, 82 % in 150
+ESCALATION_GOALS_ENOUGH = 8
+ESCALATION_EXTENSIONS = 3000
+ESCALATION_ITERATIONS = 40
+ESCALATION_EXTRA_CLEARANCE_M = 0.0
+ESCALATION_SHORTCUTS = 40
 
 
 @dataclass
@@ -97,6 +110,19 @@ class AvoidanceResult:
     via_errors: list[float] = field(default_factory=list)
     reason: str = ""
     start: str = ""            # what the track that came out clear started from: one of TRACK_KINDS
+    escalation: "Escalation | None" = None     # the escalation's findings, if it ran
+
+
+@dataclass(frozen=True)
+class Escalation:
+    """What the escalation of one item found: IK solutions with the hand at the goal checked, how many
+    of them keep the clearance, and per obstacle of the item how many of the colliding ones it was the
+    closest obstacle of (O,); found: whether a sampled path to a clear one was found."""
+
+    solutions: int
+    clear: int
+    blocking: np.ndarray
+    found: bool
 
 
 # What a track starts from: the item's own trajectory, that trajectory bent onto another final posture
@@ -395,6 +421,30 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
     return resample(shortcut(check, path, rng, SAMPLED_SHORTCUTS), t_count)
 
 
+def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, xi: np.ndarray,
+                    goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray, upper: np.ndarray,
+                    seed: int = RESTART_SEED) -> tuple[np.ndarray | None, Escalation]:
+    """sampled_start with the escalation's budget: goal postures from up to ESCALATION_IK_SEEDS uniform IK
+    seeds (atp.sampling.clear_goal_postures), RRT-Connect with ESCALATION_EXTENSIONS. -> (a trajectory
+    (T, D) or None, what was found). Deterministic."""
+    from atp.sampling import SceneCheck, clear_goal_postures, resample_through, rrt_connect, shortcut
+
+    t_count, dof = xi.shape
+    rng = np.random.default_rng(seed)
+    check = SceneCheck(robot, arm, obstacles, clearance + ESCALATION_EXTRA_CLEARANCE_M, lower, upper)
+    goals, solutions, blocking = clear_goal_postures(robot, check, goal, target_rot, rng, ESCALATION_IK_SEEDS,
+                                                     ESCALATION_IK_CHUNK, ESCALATION_GOALS_ENOUGH,
+                                                     ESCALATION_IK_ITERATIONS)
+    path = None
+    if len(goals):
+        goals = goals[np.argsort(np.abs(goals - xi[-1]).sum(axis=1), kind="stable")]
+        path = rrt_connect(check, xi[0], goals, rng, max_extensions=ESCALATION_EXTENSIONS)
+    info = Escalation(solutions, len(goals), blocking, path is not None)
+    if path is None:
+        return None, info
+    return resample_through(shortcut(check, path, rng, ESCALATION_SHORTCUTS), t_count), info
+
+
 @lru_cache(maxsize=8)
 def _row_basis(num_waypoints: int, subsamples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The time weights a row can have, as rows of one matrix E (T + N + 1, T): a waypoint's (one-hot,
@@ -461,7 +511,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     general = np.array([bool(vias[i]) or targets[i] is not None for i in range(b)])
     results: list[AvoidanceResult | None] = [None] * b
     best: list[tuple[float, np.ndarray, int, float] | None] = [None] * b
-    stage = np.zeros(b, dtype=int)       # 0: first track alone, 1: goal postures joined, 2: restarts joined
+    # 0: first track alone, 1: goal postures joined, 2: restarts joined, 3: sampled, 4: escalated
+    stage = np.zeros(b, dtype=int)
+    escalations: list[Escalation | None] = [None] * b
     total = np.zeros(b, dtype=int)
     first_budget = max_iterations if restarts == 0 else min(max_iterations, GOAL_POSTURE_AFTER)
     tr = _Tracks.join([_Tracks.new(xi[i:i + 1], i, first_budget, 0) for i in range(b)])
@@ -501,7 +553,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
                                              _clearance_value(float(min_e[j]), float(c.bound_e[j]), clearance[i]),
                                              int(c.worst[j]), float(goal_err[j]), via_err.get(j, []),
-                                             start=TRACK_KINDS[tr.kind[j]])
+                                             start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
                 alive[j] = False
         alive &= np.array([results[i] is None for i in tr.item])
         joining: list[_Tracks] = []
@@ -534,11 +586,21 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             # an item whose every track ran out: one more from a sampling-based path, if one is found
             going = set(tr.item[alive].tolist()) | {int(p.item[0]) for p in joining}
             for i in sorted(set(tr.item.tolist()) - going):
-                if results[i] is None and stage[i] == 2:
+                if results[i] is not None:
+                    continue
+                path = None
+                if stage[i] == 2:
                     stage[i] = 3
                     path = sampled_start(robot, arm, obstacles[i], clearance[i], xi[i], goal[i], targets[i], lo, hi)
                     if path is not None:
                         joining.append(_Tracks.new(path[None], i, RESTART_BUDGET, 3))
+                if path is None and stage[i] == 3 and ESCALATION_IK_SEEDS > 0:
+                    # the plan would be refused: the escalation, once
+                    stage[i] = 4
+                    path, escalations[i] = escalated_start(robot, arm, obstacles[i], clearance[i], xi[i], goal[i],
+                                                           targets[i], lo, hi)
+                    if path is not None:
+                        joining.append(_Tracks.new(path[None], i, ESCALATION_ITERATIONS, 3))
         # --- one update of every live track
         mine = alive[c.b]
         # a sampled track is clear by construction but for the waypoints' swept margins: the cost's push
@@ -596,7 +658,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         if results[i] is None:
             bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
             results[i] = AvoidanceResult(bx, False, int(total[i]), _clearance_value(bm, np.inf, clearance[i]), bw,
-                                         ge, [], reason="no collision-free motion found")
+                                         ge, [], reason="no collision-free motion found", escalation=escalations[i])
     return results  # type: ignore[return-value]
 
 
@@ -691,12 +753,35 @@ def avoid_obstacles(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints:
             obs = constraints[i].obstacles
             err = None
             if not r.success:
-                o = obs[r.worst] if r.worst >= 0 else None
-                pen = max(0.0, clearance[i] - r.min_clearance_m)
-                err = InfeasibleConstraintsError(
-                    f"no collision-free motion found in {r.iterations} iterations: the arm stays "
-                    f"{pen * 1000:.1f} mm inside the clearance ({clearance[i]:.3f} m) of obstacle "
-                    f"{o.label if o else '?'}", best_distance_m=pen, field=o.field if o else "constraints.obstacles")
+                err = _refusal(r, list(obs), float(clearance[i]))
             out[i] = ObstacleOutcome(r.positions, r.min_clearance_m, r.iterations, err, r.goal_error_m, r.via_errors,
                                      r.start if r.success else None)
     return out  # type: ignore[return-value]
+
+
+def _refusal(r: AvoidanceResult, obs: list, clearance: float) -> InfeasibleConstraintsError:
+    """The typed refusal of an item avoid could not make clear: the penetration left and the closest
+    obstacle; when the escalation found no clear posture at the goal at all, that, and the obstacles
+    that block the most postures (field: the first of them)."""
+    o = obs[r.worst] if r.worst >= 0 else None
+    pen = max(0.0, clearance - r.min_clearance_m)
+    esc = r.escalation
+    if esc is not None and esc.solutions > 0 and esc.clear == 0:
+        order = [int(k) for k in np.argsort(-esc.blocking, kind="stable") if esc.blocking[k] > 0][:3]
+        named = ", ".join(f"{obs[k].label} for {int(esc.blocking[k])}" for k in order)
+        top = obs[order[0]] if order else o
+        return InfeasibleConstraintsError(
+            f"no collision-free posture of the arm with the hand at the goal among {esc.solutions} IK solutions "
+            f"(seeds uniform over the joint range): every one is within the clearance ({clearance:.3f} m) of an "
+            f"obstacle, the closest being {named}; the obstacles block the goal itself (the best motion found "
+            f"stays {pen * 1000:.1f} mm inside the clearance)", best_distance_m=pen,
+            field=top.field if top else "constraints.obstacles")
+    found = ""
+    if esc is not None:
+        found = (f"; {esc.clear} collision-free postures at the goal among {esc.solutions} IK solutions, no "
+                 f"path to them within {ESCALATION_EXTENSIONS} extensions" if not esc.found else
+                 "; a sampled path to a clear goal posture did not pass the certification")
+    return InfeasibleConstraintsError(
+        f"no collision-free motion found in {r.iterations} iterations: the arm stays {pen * 1000:.1f} mm inside "
+        f"the clearance ({clearance:.3f} m) of obstacle {o.label if o else '?'}{found}", best_distance_m=pen,
+        field=o.field if o else "constraints.obstacles")

@@ -189,3 +189,84 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     u = np.linspace(0.0, s[-1], count)
     return np.stack([np.interp(u, s, path[:, d]) for d in range(path.shape[1])], axis=1)
+
+
+def ik_positions(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray, iterations: int = IK_ITERATIONS) -> np.ndarray:
+    """goal_configurations' damped least-squares IK without the clearance check, each seed stopping once
+    it has converged (the many seeds of the escalation: most converge in ~15 iterations, the rest are
+    out of reach from where they started) -> the configurations (R, D) within IK_TOLERANCE_M (and rad)
+    of the goal (3,) (and target_rot (3, 3) if held), from seeds (K, D), kept within [lower, upper]."""
+    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
+    k = 3 if target_rot is None else 6
+    active = np.arange(len(q))
+    for _ in range(iterations):
+        pose, jac = robot.fk_and_jacobian(q[active])
+        err = goal - pose[:, :3, 3]
+        if target_rot is not None:
+            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
+        moving = np.abs(err).max(axis=1) >= IK_TOLERANCE_M * 1e-2
+        if not moving.any():
+            break
+        active, err, j = active[moving], err[moving], jac[moving, :k]
+        jjt = j @ np.swapaxes(j, 1, 2)
+        jjt[:, np.arange(k), np.arange(k)] += IK_DAMPING**2
+        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
+                            lower, upper)
+    pose = robot.fk_pose(q)
+    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < IK_TOLERANCE_M
+    if target_rot is not None:
+        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < IK_TOLERANCE_M
+    return q[ok]
+
+
+def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, target_rot: np.ndarray | None,
+                        rng: np.random.Generator, max_seeds: int, chunk: int, enough: int,
+                        iterations: int = IK_ITERATIONS) -> tuple[np.ndarray, int, np.ndarray]:
+    """Collision-free postures of the arm with the hand at the goal, by IK from seeds uniform over the
+    allowed joint range, chunk at a time, until `enough` are found or max_seeds are spent.
+    -> (the clear postures (G, D), how many IK solutions were checked, and for each obstacle of the
+    scene how many of those solutions it was the closest (most penetrated) obstacle of (O,))."""
+    from atp.avoidance import evaluate
+
+    dof = robot.dof
+    found: list[np.ndarray] = []
+    solutions = 0
+    blocking = np.zeros(len(check.batch.bound[0]), dtype=int)
+    spent = 0
+    while spent < max_seeds and sum(len(g) for g in found) < enough:
+        n = min(chunk, max_seeds - spent)
+        spent += n
+        q = ik_positions(robot, goal, target_rot, rng.uniform(check.lower, check.upper, size=(n, dof)),
+                         check.lower, check.upper, iterations)
+        if len(q) == 0:
+            continue
+        c = evaluate(robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
+                     q[:, None, :], buffer_m=0.0, with_jacobian=False)
+        check.checks += len(q)
+        solutions += len(q)
+        hit = c.min_e < 0
+        blocking += np.bincount(c.worst[hit], minlength=len(blocking))[:len(blocking)]
+        found.append(q[~hit])
+    return np.concatenate(found) if found else np.zeros((0, dof)), solutions, blocking
+
+
+def resample_through(path: np.ndarray, count: int) -> np.ndarray:
+    """count configurations along the joint-space polyline path (N, D) that keep its vertices (so the
+    joint-linear motion through them is the polyline itself, certified edge by edge, instead of cutting
+    its corners): the count - 1 intervals shared among the N - 1 edges by length (at least one each,
+    largest remainders first), equally spaced within an edge -> (count, D). Needs N <= count; otherwise
+    resample's equal spacing."""
+    edges = len(path) - 1
+    if edges < 1 or edges > count - 1:
+        return resample(path, count)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    spare = count - 1 - edges
+    share = seg / max(seg.sum(), 1e-300) * spare
+    extra = np.floor(share).astype(int)
+    left = spare - int(extra.sum())
+    extra[np.argsort(-(share - extra), kind="stable")[:left]] += 1
+    pieces = [path[:1]]
+    for a, b, n in zip(path[:-1], path[1:], extra + 1):
+        pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
+    return np.concatenate(pieces)
