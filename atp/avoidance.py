@@ -90,6 +90,8 @@ ESCALATION_IK_SEEDS = 8192
 ESCALATION_IK_CHUNK = 1024
 ESCALATION_IK_ITERATIONS = 40     # measured: 81 % of uniform seeds reach the goal in 40, 82 % in 150
 ESCALATION_GOALS_ENOUGH = 8
+ESCALATION_GROW_SEEDS = 64        # IK seeds around each clear goal posture found, for more goal-tree roots
+ESCALATION_GROW_SCALE_RAD = 0.1   # their noise (0.3 rad: 5 clear instead of 57 on the hardest scene)
 ESCALATION_EXTENSIONS = 3000
 ESCALATION_ITERATIONS = 40
 ESCALATION_EXTRA_CLEARANCE_M = 0.0
@@ -427,7 +429,8 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
     """sampled_start with the escalation's budget: goal postures from up to ESCALATION_IK_SEEDS uniform IK
     seeds (atp.sampling.clear_goal_postures), RRT-Connect with ESCALATION_EXTENSIONS. -> (a trajectory
     (T, D) or None, what was found). Deterministic."""
-    from atp.sampling import SceneCheck, clear_goal_postures, resample_through, rrt_connect, shortcut
+    from atp.sampling import (SceneCheck, clear_goal_postures, ik_positions, place_by_clearance, rrt_connect,
+                               shortcut)
 
     t_count, dof = xi.shape
     rng = np.random.default_rng(seed)
@@ -437,12 +440,18 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
                                                      ESCALATION_IK_ITERATIONS)
     path = None
     if len(goals):
+        # the clear region at the goal can be small (one benchmark scene: 6 clear among ~16000 solutions, all
+        # near a joint limit): more roots for the goal tree from IK around the ones found
+        seeds = goals[:, None, :] + ESCALATION_GROW_SCALE_RAD * rng.standard_normal((len(goals), ESCALATION_GROW_SEEDS, dof))
+        near = ik_positions(robot, goal, target_rot, seeds.reshape(-1, dof), check.lower, check.upper,
+                            ESCALATION_IK_ITERATIONS)
+        goals = np.concatenate([goals, near[check.configs_free(near)]])
         goals = goals[np.argsort(np.abs(goals - xi[-1]).sum(axis=1), kind="stable")]
         path = rrt_connect(check, xi[0], goals, rng, max_extensions=ESCALATION_EXTENSIONS)
     info = Escalation(solutions, len(goals), blocking, path is not None)
     if path is None:
         return None, info
-    return resample_through(shortcut(check, path, rng, ESCALATION_SHORTCUTS), t_count), info
+    return place_by_clearance(check, shortcut(check, path, rng, ESCALATION_SHORTCUTS), t_count), info
 
 
 @lru_cache(maxsize=8)

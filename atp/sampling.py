@@ -270,3 +270,57 @@ def resample_through(path: np.ndarray, count: int) -> np.ndarray:
     for a, b, n in zip(path[:-1], path[1:], extra + 1):
         pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
     return np.concatenate(pieces)
+
+
+FINE_STEP_RAD = 0.01          # the polyline's sampling when placing the waypoints by clearance
+PLACEMENT_FLOOR_M = 1e-4      # slack below this counts as this (a sample at the certificate's edge)
+
+
+def place_by_clearance(check: SceneCheck, path: np.ndarray, count: int) -> np.ndarray:
+    """count configurations along the certified polyline path (N, D), its vertices among them (N <= count,
+    else resample_through), spaced by the room the arm has: the planner certifies waypoint n when every
+    sphere keeps its clearance plus half the chord its centre travels to the neighbouring waypoints, so
+    where a sphere moving at v m/rad passes with slack e (m) the step there can be at most ~2 e / v.
+    The density 1 / that step (at FINE_STEP_RAD samples; v from the samples' centres) is integrated along
+    the polyline; each edge gets intervals by its share (at least one, largest remainders first) and
+    places them at equal increments of the density within it. -> (count, D)."""
+    from atp.avoidance import ARC_FACTOR, evaluate
+
+    edges = len(path) - 1
+    if edges < 1 or edges > count - 1:
+        return resample_through(path, count)
+    fine, edge_of = [path[:1]], [0]
+    for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / FINE_STEP_RAD)))
+        fine.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
+        edge_of.extend([k] * n)
+    q = np.concatenate(fine)                                                 # (F, D)
+    edge_of = np.array(edge_of)
+    du = np.linalg.norm(np.diff(q, axis=0), axis=1)                          # (F - 1,) rad
+    centers = check.arm.world_centers(check.robot.chain.joint_transforms(q))  # (F, S, 3)
+    speed = np.linalg.norm(np.diff(centers, axis=0), axis=-1) / np.maximum(du, 1e-300)[:, None]   # (F - 1, S)
+    c = evaluate(check.robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
+                 q[:, None, :], buffer_m=1.0, with_jacobian=False)
+    slack = np.full((len(q), check.arm.count), np.inf)                      # (F, S): e with no swept margin
+    np.minimum.at(slack, (c.b, c.s), c.e)
+    slack = np.maximum(np.minimum(slack[:-1], slack[1:]), PLACEMENT_FLOOR_M)                  # (F - 1, S)
+    density = (ARC_FACTOR * speed / (2.0 * slack)).max(axis=1) * du        # intervals needed per fine step
+    density = np.maximum(density, 1e-9)
+    per_edge = np.bincount(edge_of[1:], weights=density, minlength=edges)
+    spare = count - 1 - edges
+    share = per_edge / per_edge.sum() * spare
+    extra = np.floor(share).astype(int)
+    left = spare - int(extra.sum())
+    extra[np.argsort(-(share - extra), kind="stable")[:left]] += 1
+    out = [path[:1]]
+    for k in range(edges):
+        sel = np.flatnonzero(edge_of[1:] == k)                               # fine steps of edge k
+        cum = np.concatenate([[0.0], np.cumsum(density[sel])])
+        pts = np.concatenate([q[sel[:1]], q[sel + 1]])                       # the edge's fine samples
+        u = np.linspace(0.0, cum[-1], extra[k] + 2)[1:]
+        idx = np.clip(np.searchsorted(cum, u, side="right") - 1, 0, len(sel) - 1)
+        f = ((u - cum[idx]) / np.maximum(cum[idx + 1] - cum[idx], 1e-300))[:, None]
+        step = pts[idx] + f * (pts[idx + 1] - pts[idx])
+        step[-1] = path[k + 1]
+        out.append(step)
+    return np.concatenate(out)
