@@ -474,3 +474,99 @@ def test_sampled_start_is_a_clear_motion_from_the_start_to_the_goal(planner):
     np.testing.assert_allclose(xi[0], free.positions[0])
     assert np.linalg.norm(robot.fk(xi[-1]) - PAPER_GOAL_M) < 1e-6
     assert SceneCheck(robot, arm_spheres(robot), obs, 0.01, lo, hi).motion_free(xi)
+
+
+# --- the escalation of an item that would otherwise be refused (atp/avoidance.py, escalated_start) --------
+# bench_obstacles' scene 57 (seed 0): a ball next to the goal's arm postures and a box over the path; every
+# track of the avoidance and the sampled last resort run out, only 199 of ~16000 IK solutions at the goal
+# are clear (bench/results/obstacles_feasibility.json).
+SCENE_57_GOAL = (0.15, -0.75, 0.05)
+SCENE_57 = (
+    Obstacle("sphere", (0.07834075677680304, -0.5819229338613539, 0.12276667679290164), radius=0.04457562917083718,
+             name="o0", field="constraints.obstacles.0"),
+    Obstacle("box", (0.032426728362026945, -0.42418645481526407, 0.3804287647106643),
+             half_extents=(0.04854106795498367, 0.03985695870465409, 0.03990227052675074),
+             rpy=(2.8333858592926706, 1.1459838776567137, -3.0981466093450014), name="o1",
+             field="constraints.obstacles.1"),
+)
+
+
+def test_only_the_escalation_plans_a_hard_scene(planner, monkeypatch):
+    import atp.avoidance
+    req = PlanRequest(goal=SCENE_57_GOAL, c=1, constraints=Constraints(obstacles=SCENE_57))
+    with monkeypatch.context() as m:
+        m.setattr(atp.avoidance, "ESCALATION_IK_SEEDS", 0)
+        without = planner.plan_batch([req])[0]
+    assert isinstance(without, InfeasibleConstraintsError), without
+    res = planner.plan_batch([req])[0]
+    assert not isinstance(res, Exception), res
+    assert res.avoidance == "sampled"
+    assert res.goal_error_m < GOAL_TOLERANCE_M and res.min_clearance_m >= 0.01
+    np.testing.assert_allclose(res.positions[0], planner.home, atol=1e-12)
+    assert planner.robot.within_limits(res.positions).all()
+    # the planner's certificate as returned, and PyBullet on the URDF's geometry between waypoints too
+    clear, _ = certified_clearance(planner.robot, arm_spheres(planner.robot), res.positions[None], [list(SCENE_57)],
+                                   np.array([0.01]))
+    assert clear[0] >= 0.01
+    assert pybullet_min_distance(planner.robot, res.positions, SCENE_57) > 0.005
+    # deterministic: the same plan again
+    np.testing.assert_array_equal(planner.plan_batch([req])[0].positions, res.positions)
+
+
+def _shell(center, inner, wall, first=0):
+    """Six boxes closing a cubic room of half size `inner` (m) around center: nothing outside reaches in."""
+    out = []
+    for axis in range(3):
+        for sign in (-1, 1):
+            c = np.array(center, dtype=float)
+            c[axis] += sign * (inner + wall)
+            half = [inner + 2 * wall] * 3
+            half[axis] = wall
+            k = first + len(out)
+            out.append(Obstacle("box", tuple(c), half_extents=tuple(half), name=f"wall{k}",
+                                field=f"constraints.obstacles.{k}"))
+    return tuple(out)
+
+
+def test_a_goal_no_posture_reaches_is_refused_saying_so(planner):
+    from atp.sampling import SceneCheck, goal_configurations
+    robot = planner.robot
+    goal = np.array([0.0, -0.65, 0.25])
+    walls = _shell(goal, 0.06, 0.01)
+    assert certified_clearance(robot, arm_spheres(robot), planner.home[None, None], [list(walls)],
+                               np.array([0.01]))[0][0] >= 0.01                     # the start is clear
+    res = planner.plan_batch([PlanRequest(goal=tuple(goal), c=1, constraints=Constraints(obstacles=walls))])[0]
+    assert isinstance(res, InfeasibleConstraintsError), res
+    assert res.code == "infeasible_constraints"
+    assert "no collision-free posture of the arm with the hand at the goal among" in res.message
+    n = int(res.message.split(" among ")[1].split()[0])
+    assert n > 1000
+    k = int(res.field.rsplit(".", 1)[1])
+    assert res.field == walls[k].field and walls[k].label in res.message
+    # the claim, independently: IK solutions at that goal exist, and none of them keeps the clearance
+    check = SceneCheck(robot, arm_spheres(robot), list(walls), 0.01, robot.lower + 1e-3, robot.upper - 1e-3)
+    reached, free = goal_configurations(robot, check, goal, None,
+                                        np.random.default_rng(1).uniform(check.lower, check.upper, (256, robot.dof)))
+    assert len(reached) > 100 and len(free) == 0
+
+
+def test_place_by_clearance_keeps_the_vertices_and_the_certificate(planner):
+    """A certified RRT path of scene 57 as T waypoints: placed by clearance it passes the planner's
+    T-waypoint certificate (the swept margins of its steps), equally spaced it does not."""
+    from atp.sampling import SceneCheck, clear_goal_postures, place_by_clearance, resample, rrt_connect, shortcut
+    robot = planner.robot
+    t_count = planner.loaded.model.config.num_waypoints
+    check = SceneCheck(robot, arm_spheres(robot), list(SCENE_57), 0.01, robot.lower + 1e-3, robot.upper - 1e-3)
+    rng = np.random.default_rng(0)
+    goals, solutions, blocking = clear_goal_postures(robot, check, np.asarray(SCENE_57_GOAL), None, rng, 4096, 1024, 8)
+    assert len(goals) >= 1 and solutions > len(goals) and blocking.sum() == solutions - len(goals)
+    path = rrt_connect(check, planner.home, goals, rng, max_extensions=3000)
+    assert path is not None
+    path = shortcut(check, path, rng, 40)
+    assert check.motion_free(path)
+    xi = place_by_clearance(check, path, t_count)
+    assert xi.shape == (t_count, robot.dof)
+    for v in path:
+        assert np.abs(xi - v).max(axis=1).min() < 1e-12                    # every vertex is a waypoint
+    assert check.trajectory_free(xi)
+    assert not check.trajectory_free(resample(path, t_count))
