@@ -11,6 +11,11 @@ Every edge is certified as the planner certifies a plan (avoidance.evaluate: sph
 swept margin between configurations) after subdividing it so that no joint moves more than
 EDGE_STEP_RAD. Deterministic for a given seed and budget (counted in extensions, not seconds).
 
+The escalation (atp/avoidance.py, escalated_start) uses the same search with a larger budget, goal
+postures from many uniform IK seeds (clear_goal_postures), and puts the path's T waypoints where the arm
+has room (place_by_clearance): the planner certifies T waypoints with the swept margin of their steps,
+which an RRT path hugging an obstacle only keeps when the steps there are short.
+
 Shapes: q (K, D) rad; path (N, D) rad; goal (3,) m.
 """
 
@@ -29,6 +34,8 @@ EXTEND_STEP_RAD = 0.4         # RRT's largest step (joint-space Euclidean)
 IK_ITERATIONS = 150
 IK_TOLERANCE_M = 1e-6         # goal postures: position (m) and, when held, orientation (rad)
 IK_DAMPING = 1e-2
+FINE_STEP_RAD = 0.01          # the polyline's sampling when placing the waypoints by clearance
+PLACEMENT_FLOOR_M = 1e-4      # slack below this counts as this (a sample at the certificate's edge)
 
 
 class SceneCheck:
@@ -85,25 +92,7 @@ def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     """Damped least-squares IK for the goal position (and orientation target_rot (3, 3) if held) from
     seeds (K, D) within the allowed range -> (the configurations that reach it (R, D), those of them that
     keep the clearance (G, D))."""
-    q = np.clip(np.array(seeds, dtype=np.float64), check.lower, check.upper)
-    k = 3 if target_rot is None else 6
-    for _ in range(IK_ITERATIONS):
-        pose, jac = robot.fk_and_jacobian(q)
-        err = goal - pose[:, :3, 3]
-        if target_rot is not None:
-            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        if len(q) and np.abs(err).max() < IK_TOLERANCE_M * 1e-2:
-            break
-        j = jac[:, :k]
-        jjt = j @ np.swapaxes(j, 1, 2)
-        jjt[:, np.arange(k), np.arange(k)] += IK_DAMPING**2
-        q = np.clip(q + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
-                    check.lower, check.upper)
-    pose = robot.fk_pose(q)
-    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < IK_TOLERANCE_M
-    if target_rot is not None:
-        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < IK_TOLERANCE_M
-    q = q[ok]
+    q = ik_positions(robot, goal, target_rot, seeds, check.lower, check.upper)
     return q, q[check.configs_free(q)]
 
 
@@ -193,10 +182,10 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
 
 def ik_positions(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, iterations: int = IK_ITERATIONS) -> np.ndarray:
-    """goal_configurations' damped least-squares IK without the clearance check, each seed stopping once
-    it has converged (the many seeds of the escalation: most converge in ~15 iterations, the rest are
-    out of reach from where they started) -> the configurations (R, D) within IK_TOLERANCE_M (and rad)
-    of the goal (3,) (and target_rot (3, 3) if held), from seeds (K, D), kept within [lower, upper]."""
+    """Damped least-squares IK for the goal (3,) position (all six rows with target_rot (3, 3)) from seeds
+    (K, D), kept within [lower, upper], each seed stopping once it has converged (the escalation's many
+    seeds: most converge in ~15 iterations, the rest are out of reach from where they started) -> the
+    configurations (R, D) within IK_TOLERANCE_M (and rad) of the goal."""
     q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
     k = 3 if target_rot is None else 6
     active = np.arange(len(q))
@@ -271,9 +260,6 @@ def resample_through(path: np.ndarray, count: int) -> np.ndarray:
         pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
     return np.concatenate(pieces)
 
-
-FINE_STEP_RAD = 0.01          # the polyline's sampling when placing the waypoints by clearance
-PLACEMENT_FLOOR_M = 1e-4      # slack below this counts as this (a sample at the certificate's edge)
 
 
 def place_by_clearance(check: SceneCheck, path: np.ndarray, count: int) -> np.ndarray:
