@@ -26,7 +26,8 @@ goal, orientation, via points and limits are within tolerance and every e >= 0.
 
 Several trajectories (tracks) per item are iterated together in one batch: the item's own, then, when
 that is stuck, the same motion bent onto other final postures of the arm at the goal, smooth-noise
-restarts, and as a last resort a sampling-based path (atp/sampling.py); see `avoid`.
+restarts, and as a last resort a sampling-based path (atp/sampling.py); an item that would still be
+refused gets one escalation (many more goal postures, a larger search; see `escalated_start`); see `avoid`.
 
 Shapes: xi (B, T, D) rad; N configurations; S spheres; O obstacles (padded per batch).
 """
@@ -505,8 +506,10 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     GOAL_POSTURE_AFTER iterations and its final posture collides, tracks towards other final postures
     join (goal_postures; the trajectory bent onto each by the goal ramp, the minimum-M-norm change that
     moves the last waypoint there); after RESTART_AFTER iterations, `restarts` tracks of smooth noise around the first
-    track join too. Every track of every item is iterated together in one batch; an item's result is its
-    first track to come out clear (the first track before the others of the same iteration)."""
+    track join too. When every track of an item has run out, a sampled track (sampled_start) joins; when
+    that is missing or has run out too, the escalation (escalated_start) gives one more, once. Every track
+    of every item is iterated together in one batch; an item's result is its first track to come out clear
+    (the first track before the others of the same iteration)."""
     b, t_count, dof = xi.shape
     xi = np.array(xi, dtype=np.float64)
     batch = BatchObstacles.of(obstacles)
