@@ -82,6 +82,7 @@ SAMPLED_EXTENSIONS = 400
 SAMPLED_IK_SEEDS = 32
 SAMPLED_SHORTCUTS = 40
 SAMPLED_EXTRA_CLEARANCE_M = 0.0
+SAMPLED_PLACE_BY_CLEARANCE = False   # the waypoints as the escalation places them, instead of equally spaced
 # Escalation, only for an item that would otherwise be refused (every track, the sampled one included,
 # ran out): collision-free goal postures by IK from up to ESCALATION_IK_SEEDS seeds uniform over the joint
 # range (ESCALATION_IK_CHUNK at a time, stopping once ESCALATION_GOALS_ENOUGH are clear), then
@@ -406,7 +407,7 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
     """A trajectory (T, D) from xi's start (xi (T, D)) to a collision-free goal posture along a certified
     RRT-Connect path (shortened, resampled to T waypoints equally spaced in joint space), or None when
     none is found within SAMPLED_EXTENSIONS. Deterministic."""
-    from atp.sampling import SceneCheck, goal_configurations, resample, rrt_connect, shortcut
+    from atp.sampling import SceneCheck, goal_configurations, place_by_clearance, resample, rrt_connect, shortcut
 
     t_count, dof = xi.shape
     rng = np.random.default_rng(seed)
@@ -421,7 +422,8 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
     path = rrt_connect(check, xi[0], goals, rng, max_extensions=SAMPLED_EXTENSIONS)
     if path is None:
         return None
-    return resample(shortcut(check, path, rng, SAMPLED_SHORTCUTS), t_count)
+    path = shortcut(check, path, rng, SAMPLED_SHORTCUTS)
+    return place_by_clearance(check, path, t_count) if SAMPLED_PLACE_BY_CLEARANCE else resample(path, t_count)
 
 
 def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, xi: np.ndarray,

@@ -24,6 +24,7 @@ typed: tests/test_obstacles.py). Whether a way around exists is not known for ev
          of collision-free plans and of the obstacle-free plan that ignored the scene.
 
     python -m bench.bench_obstacles [--scenes 100] [--slsqp 20] [--out bench/results/obstacles.json]
+    python -m bench.bench_obstacles --slsqp 0 --sim 0 --only 33,57,77      # a few scenes of the same set
 """
 
 from __future__ import annotations
@@ -224,8 +225,12 @@ def main(argv=None) -> int:
     ap.add_argument("--slsqp", type=int, default=20, help="scenes also solved by SLSQP")
     ap.add_argument("--sim", type=int, default=3, help="scenes also executed on the simulated arm")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", type=str, default=None, metavar="N,N,...",
+                    help="plan only these scenes (numbers as in the rows; the others are drawn, not planned, so "
+                         "the scenes are the same as in a full run with this seed)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
+    only = None if args.only is None else {int(n) for n in args.only.split(",")}
 
     import torch
     torch.set_num_threads(1)
@@ -244,10 +249,11 @@ def main(argv=None) -> int:
 
     rows = []
     skipped = 0
+    drawn = 0
     world = World(robot, with_objects=False)
     try:
         i = -1
-        while len(rows) < args.scenes and i < 10 * args.scenes:
+        while drawn < args.scenes and i < 10 * args.scenes:
             i += 1
             goal = goals[rng.integers(len(goals))]
             c = i % 2
@@ -259,6 +265,9 @@ def main(argv=None) -> int:
             obstacles = make_scene(rng, planner, arm, free.positions, goal, count)
             if obstacles is None:
                 skipped += 1
+                continue
+            drawn += 1
+            if only is not None and i not in only:
                 continue
             named = tuple(Obstacle(o.shape, o.center, radius=o.radius, half_extents=o.half_extents, height=o.height,
                                    rpy=o.rpy, name=o.name, field=f"constraints.obstacles.{k}")
@@ -338,7 +347,7 @@ def main(argv=None) -> int:
                     "slsqp_speedup": TARGET_SLSQP_SPEEDUP},
         "rows": [{k: v for k, v in r.items() if k != "_plan"} for r in rows],
         "config": {"clearance_m": CLEARANCE_M, "check_samples_per_interval": CHECK_PER_INTERVAL, "seed": args.seed,
-                   "arm_spheres": arm.count},
+                   "arm_spheres": arm.count, "only": sorted(only) if only is not None else None},
     }
     emit(result, args.out)
     return 0
