@@ -782,16 +782,20 @@ def _refusal(r: AvoidanceResult, obs: list, clearance: float) -> InfeasibleConst
     esc = r.escalation
     if esc is not None and esc.solutions > 0 and esc.clear == 0:
         order = [int(k) for k in np.argsort(-esc.blocking, kind="stable") if esc.blocking[k] > 0][:3]
-        named = ", ".join(f"{obs[k].label} for {int(esc.blocking[k])}" for k in order)
         top = obs[order[0]] if order else o
+        named = "; ".join([f"obstacle {obs[order[0]].label} blocks {int(esc.blocking[order[0]])} of them (the closest "
+                           f"obstacle of each)"] + [f"{obs[k].label} {int(esc.blocking[k])}" for k in order[1:]]
+                          if order else [])
         return InfeasibleConstraintsError(
             f"no collision-free posture of the arm with the hand at the goal among {esc.solutions} IK solutions "
             f"(seeds uniform over the joint range): every one is within the clearance ({clearance:.3f} m) of an "
-            f"obstacle, the closest being {named}; the obstacles block the goal itself (the best motion found "
-            f"stays {pen * 1000:.1f} mm inside the clearance)", best_distance_m=pen,
+            f"obstacle; {named}. The obstacles appear to block the goal itself (the best motion found stays "
+            f"{pen * 1000:.1f} mm inside the clearance)", best_distance_m=pen,
             field=top.field if top else "constraints.obstacles")
     found = ""
-    if esc is not None:
+    if esc is not None and esc.solutions == 0:
+        found = f"; none of {ESCALATION_IK_SEEDS} IK seeds uniform over the joint range reached the goal"
+    elif esc is not None:
         found = (f"; {esc.clear} collision-free postures at the goal among {esc.solutions} IK solutions, no "
                  f"path to them within {ESCALATION_EXTENSIONS} extensions" if not esc.found else
                  "; a sampled path to a clear goal posture did not pass the certification")
