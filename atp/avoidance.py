@@ -41,7 +41,6 @@ import numpy as np
 
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
-from atp.ik import orientation_error
 from atp.kinematics import Robot
 from atp.metric import metric
 from atp.obstacles import PackedObstacles, pack, signed_distance
@@ -361,31 +360,14 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
     IK (the position rows, or all six) from q_end (D,) plus Gaussian noise of GOAL_POSTURE_SCALES_RAD,
     within [lower, upper]; nearest to q_end first (joint-space L1), at least
     GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
+    from atp.sampling import ik_positions
+
     count = GOAL_POSTURES if count is None else count
     rng = np.random.default_rng(seed)
     dof = len(q_end)
     scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-GOAL_POSTURE_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
-    k = 3 if target_rot is None else 6
-    q = np.clip(q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower, upper)
-    active = np.arange(len(q))
-    for _ in range(GOAL_POSTURE_IK_ITERATIONS):
-        pose, jac = robot.fk_and_jacobian(q[active])
-        err = goal - pose[:, :3, 3]
-        if target_rot is not None:
-            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        moving = np.abs(err).max(axis=1) >= GOAL_POSTURE_IK_TOLERANCE_M * 1e-2     # converged seeds stop
-        if not moving.any():
-            break
-        active, err, j = active[moving], err[moving], jac[moving, :k]
-        jjt = j @ np.swapaxes(j, 1, 2)
-        jjt[:, np.arange(k), np.arange(k)] += PSEUDO_INVERSE_DAMPING**2
-        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
-                            lower, upper)
-    pose = robot.fk_pose(q)
-    reached = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < GOAL_POSTURE_IK_TOLERANCE_M
-    if target_rot is not None:
-        reached &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < GOAL_POSTURE_IK_TOLERANCE_M
-    q = q[reached]
+    q = ik_positions(robot, goal, target_rot, q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower,
+                     upper, GOAL_POSTURE_IK_ITERATIONS, GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
     c = evaluate(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],

@@ -181,11 +181,12 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
 
 
 def ik_positions(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
-                 lower: np.ndarray, upper: np.ndarray, iterations: int = IK_ITERATIONS) -> np.ndarray:
+                 lower: np.ndarray, upper: np.ndarray, iterations: int = IK_ITERATIONS,
+                 tolerance_m: float = IK_TOLERANCE_M, damping: float = IK_DAMPING) -> np.ndarray:
     """Damped least-squares IK for the goal (3,) position (all six rows with target_rot (3, 3)) from seeds
-    (K, D), kept within [lower, upper], each seed stopping once it has converged (the escalation's many
-    seeds: most converge in ~15 iterations, the rest are out of reach from where they started) -> the
-    configurations (R, D) within IK_TOLERANCE_M (and rad) of the goal."""
+    (K, D), kept within [lower, upper], each seed stopping once it is within tolerance_m / 100 (the
+    escalation's many seeds: most converge in ~15 iterations, the rest are out of reach from where they
+    started) -> the configurations (R, D) within tolerance_m (and rad) of the goal."""
     q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
     k = 3 if target_rot is None else 6
     active = np.arange(len(q))
@@ -194,18 +195,18 @@ def ik_positions(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, 
         err = goal - pose[:, :3, 3]
         if target_rot is not None:
             err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        moving = np.abs(err).max(axis=1) >= IK_TOLERANCE_M * 1e-2
+        moving = np.abs(err).max(axis=1) >= tolerance_m * 1e-2
         if not moving.any():
             break
         active, err, j = active[moving], err[moving], jac[moving, :k]
         jjt = j @ np.swapaxes(j, 1, 2)
-        jjt[:, np.arange(k), np.arange(k)] += IK_DAMPING**2
+        jjt[:, np.arange(k), np.arange(k)] += damping**2
         q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
                             lower, upper)
     pose = robot.fk_pose(q)
-    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < IK_TOLERANCE_M
+    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < tolerance_m
     if target_rot is not None:
-        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < IK_TOLERANCE_M
+        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < tolerance_m
     return q[ok]
 
 
