@@ -11,6 +11,11 @@ Every edge is certified as the planner certifies a plan (avoidance.evaluate: sph
 swept margin between configurations) after subdividing it so that no joint moves more than
 EDGE_STEP_RAD. Deterministic for a given seed and budget (counted in extensions, not seconds).
 
+The escalation (atp/avoidance.py, escalated_start) uses the same search with a larger budget, goal
+postures from many uniform IK seeds (clear_goal_postures), and puts the path's T waypoints where the arm
+has room (place_by_clearance): the planner certifies T waypoints with the swept margin of their steps,
+which an RRT path hugging an obstacle only keeps when the steps there are short.
+
 Shapes: q (K, D) rad; path (N, D) rad; goal (3,) m.
 """
 
@@ -29,6 +34,8 @@ EXTEND_STEP_RAD = 0.4         # RRT's largest step (joint-space Euclidean)
 IK_ITERATIONS = 150
 IK_TOLERANCE_M = 1e-6         # goal postures: position (m) and, when held, orientation (rad)
 IK_DAMPING = 1e-2
+FINE_STEP_RAD = 0.01          # the polyline's sampling when placing the waypoints by clearance
+PLACEMENT_FLOOR_M = 1e-4      # slack below this counts as this (a sample at the certificate's edge)
 
 
 class SceneCheck:
@@ -85,25 +92,7 @@ def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     """Damped least-squares IK for the goal position (and orientation target_rot (3, 3) if held) from
     seeds (K, D) within the allowed range -> (the configurations that reach it (R, D), those of them that
     keep the clearance (G, D))."""
-    q = np.clip(np.array(seeds, dtype=np.float64), check.lower, check.upper)
-    k = 3 if target_rot is None else 6
-    for _ in range(IK_ITERATIONS):
-        pose, jac = robot.fk_and_jacobian(q)
-        err = goal - pose[:, :3, 3]
-        if target_rot is not None:
-            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        if len(q) and np.abs(err).max() < IK_TOLERANCE_M * 1e-2:
-            break
-        j = jac[:, :k]
-        jjt = j @ np.swapaxes(j, 1, 2)
-        jjt[:, np.arange(k), np.arange(k)] += IK_DAMPING**2
-        q = np.clip(q + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
-                    check.lower, check.upper)
-    pose = robot.fk_pose(q)
-    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < IK_TOLERANCE_M
-    if target_rot is not None:
-        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < IK_TOLERANCE_M
-    q = q[ok]
+    q = ik_positions(robot, goal, target_rot, seeds, check.lower, check.upper)
     return q, q[check.configs_free(q)]
 
 
@@ -189,3 +178,136 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     u = np.linspace(0.0, s[-1], count)
     return np.stack([np.interp(u, s, path[:, d]) for d in range(path.shape[1])], axis=1)
+
+
+def ik_positions(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray, iterations: int = IK_ITERATIONS,
+                 tolerance_m: float = IK_TOLERANCE_M, damping: float = IK_DAMPING) -> np.ndarray:
+    """Damped least-squares IK for the goal (3,) position (all six rows with target_rot (3, 3)) from seeds
+    (K, D), kept within [lower, upper], each seed stopping once it is within tolerance_m / 100 (the
+    escalation's many seeds: most converge in ~15 iterations, the rest are out of reach from where they
+    started) -> the configurations (R, D) within tolerance_m (and rad) of the goal."""
+    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
+    k = 3 if target_rot is None else 6
+    active = np.arange(len(q))
+    for _ in range(iterations):
+        pose, jac = robot.fk_and_jacobian(q[active])
+        err = goal - pose[:, :3, 3]
+        if target_rot is not None:
+            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
+        moving = np.abs(err).max(axis=1) >= tolerance_m * 1e-2
+        if not moving.any():
+            break
+        active, err, j = active[moving], err[moving], jac[moving, :k]
+        jjt = j @ np.swapaxes(j, 1, 2)
+        jjt[:, np.arange(k), np.arange(k)] += damping**2
+        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
+                            lower, upper)
+    pose = robot.fk_pose(q)
+    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < tolerance_m
+    if target_rot is not None:
+        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < tolerance_m
+    return q[ok]
+
+
+def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, target_rot: np.ndarray | None,
+                        rng: np.random.Generator, max_seeds: int, chunk: int, enough: int,
+                        iterations: int = IK_ITERATIONS) -> tuple[np.ndarray, int, np.ndarray]:
+    """Collision-free postures of the arm with the hand at the goal, by IK from seeds uniform over the
+    allowed joint range, chunk at a time, until `enough` are found or max_seeds are spent.
+    -> (the clear postures (G, D), how many IK solutions were checked, and for each obstacle of the
+    scene how many of those solutions it was the closest (most penetrated) obstacle of (O,))."""
+    from atp.avoidance import evaluate
+
+    dof = robot.dof
+    found: list[np.ndarray] = []
+    solutions = 0
+    blocking = np.zeros(len(check.batch.bound[0]), dtype=int)
+    spent = 0
+    while spent < max_seeds and sum(len(g) for g in found) < enough:
+        n = min(chunk, max_seeds - spent)
+        spent += n
+        q = ik_positions(robot, goal, target_rot, rng.uniform(check.lower, check.upper, size=(n, dof)),
+                         check.lower, check.upper, iterations)
+        if len(q) == 0:
+            continue
+        c = evaluate(robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
+                     q[:, None, :], buffer_m=0.0, with_jacobian=False)
+        check.checks += len(q)
+        solutions += len(q)
+        hit = c.min_e < 0
+        blocking += np.bincount(c.worst[hit], minlength=len(blocking))[:len(blocking)]
+        found.append(q[~hit])
+    return np.concatenate(found) if found else np.zeros((0, dof)), solutions, blocking
+
+
+def resample_through(path: np.ndarray, count: int) -> np.ndarray:
+    """count configurations along the joint-space polyline path (N, D) that keep its vertices (so the
+    joint-linear motion through them is the polyline itself, certified edge by edge, instead of cutting
+    its corners): the count - 1 intervals shared among the N - 1 edges by length (at least one each,
+    largest remainders first), equally spaced within an edge -> (count, D). Needs N <= count; otherwise
+    resample's equal spacing."""
+    edges = len(path) - 1
+    if edges < 1 or edges > count - 1:
+        return resample(path, count)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    spare = count - 1 - edges
+    share = seg / max(seg.sum(), 1e-300) * spare
+    extra = np.floor(share).astype(int)
+    left = spare - int(extra.sum())
+    extra[np.argsort(-(share - extra), kind="stable")[:left]] += 1
+    pieces = [path[:1]]
+    for a, b, n in zip(path[:-1], path[1:], extra + 1):
+        pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
+    return np.concatenate(pieces)
+
+
+
+def place_by_clearance(check: SceneCheck, path: np.ndarray, count: int) -> np.ndarray:
+    """count configurations along the certified polyline path (N, D), its vertices among them (N <= count,
+    else resample_through), spaced by the room the arm has: the planner certifies waypoint n when every
+    sphere keeps its clearance plus half the chord its centre travels to the neighbouring waypoints, so
+    where a sphere moving at v m/rad passes with slack e (m) the step there can be at most ~2 e / v.
+    The density 1 / that step (at FINE_STEP_RAD samples; v from the samples' centres) is integrated along
+    the polyline; each edge gets intervals by its share (at least one, largest remainders first) and
+    places them at equal increments of the density within it. -> (count, D)."""
+    from atp.avoidance import ARC_FACTOR, evaluate
+
+    edges = len(path) - 1
+    if edges < 1 or edges > count - 1:
+        return resample_through(path, count)
+    fine, edge_of = [path[:1]], [0]
+    for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / FINE_STEP_RAD)))
+        fine.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
+        edge_of.extend([k] * n)
+    q = np.concatenate(fine)                                                 # (F, D)
+    edge_of = np.array(edge_of)
+    du = np.linalg.norm(np.diff(q, axis=0), axis=1)                          # (F - 1,) rad
+    centers = check.arm.world_centers(check.robot.chain.joint_transforms(q))  # (F, S, 3)
+    speed = np.linalg.norm(np.diff(centers, axis=0), axis=-1) / np.maximum(du, 1e-300)[:, None]   # (F - 1, S)
+    c = evaluate(check.robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
+                 q[:, None, :], buffer_m=1.0, with_jacobian=False)
+    slack = np.full((len(q), check.arm.count), np.inf)                      # (F, S): e with no swept margin
+    np.minimum.at(slack, (c.b, c.s), c.e)
+    slack = np.maximum(np.minimum(slack[:-1], slack[1:]), PLACEMENT_FLOOR_M)                  # (F - 1, S)
+    density = (ARC_FACTOR * speed / (2.0 * slack)).max(axis=1) * du        # intervals needed per fine step
+    density = np.maximum(density, 1e-9)
+    per_edge = np.bincount(edge_of[1:], weights=density, minlength=edges)
+    spare = count - 1 - edges
+    share = per_edge / per_edge.sum() * spare
+    extra = np.floor(share).astype(int)
+    left = spare - int(extra.sum())
+    extra[np.argsort(-(share - extra), kind="stable")[:left]] += 1
+    out = [path[:1]]
+    for k in range(edges):
+        sel = np.flatnonzero(edge_of[1:] == k)                               # fine steps of edge k
+        cum = np.concatenate([[0.0], np.cumsum(density[sel])])
+        pts = np.concatenate([q[sel[:1]], q[sel + 1]])                       # the edge's fine samples
+        u = np.linspace(0.0, cum[-1], extra[k] + 2)[1:]
+        idx = np.clip(np.searchsorted(cum, u, side="right") - 1, 0, len(sel) - 1)
+        f = ((u - cum[idx]) / np.maximum(cum[idx + 1] - cum[idx], 1e-300))[:, None]
+        step = pts[idx] + f * (pts[idx + 1] - pts[idx])
+        step[-1] = path[k + 1]
+        out.append(step)
+    return np.concatenate(out)
