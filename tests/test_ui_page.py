@@ -50,8 +50,11 @@ def test_a_burst_of_changes_ends_on_the_last_and_never_goes_back(page):
     for v in values:                               # as fast as a drag can go: each assignment plans
         page._z_sliders[1].value = v
         seen.append(page.plan_seq)
-    wait(lambda: page.plan is not None and page.plan.z[1] == pytest.approx(values[-1]), 20.0)
-    assert page.plan_seq == page._plans.last_submitted     # the last request is the one shown
+    last = page._plans.last_submitted
+    # the status is written last, after the plan is drawn: wait for it (page.plan is set before)
+    wait(lambda: f'data-seq="{last}"' in page.status.content, 20.0)
+    assert page.plan.z[1] == pytest.approx(values[-1])
+    assert page.plan_seq == last                            # the last request is the one shown
     assert seen == sorted(seen)                             # what was shown only ever moved forward
     assert page._plans.dropped > 0                          # some were overtaken before they ran
     assert page.status.content != orig
