@@ -240,3 +240,44 @@ def test_scene_argument_names_a_model_or_every_model(tmp_path):
     store = SceneStore({"lwr4-grasp": load_scene_file(f)})
     assert [s.name for s in store.for_plan("lwr4-grasp", None)] == ["cell"]
     assert store.for_plan("other-model", None) == []
+
+
+def _walls(goal, inner=0.06, wall=0.01) -> list[dict]:
+    """Six boxes closing a cubic room of half size inner (m) around goal: no posture of the arm reaches in."""
+    out = []
+    for axis in range(3):
+        for sign in (-1, 1):
+            c = list(goal)
+            c[axis] += sign * (inner + wall)
+            half = [inner + 2 * wall] * 3
+            half[axis] = wall
+            out.append({"shape": "box", "center": c, "half_extents": half, "name": f"wall{len(out)}"})
+    return out
+
+
+def test_plans_without_obstacles_are_not_queued_behind_plans_around_them(tmp_path):
+    """Two lanes: a plain plan sent while a slow obstacle plan (a walled-in goal, refused after the
+    escalation's search) is being worked on is answered first."""
+    import threading
+
+    goal = [0.0, -0.65, 0.25]
+    with running_service(tmp_path, instance_id="lanes") as svc:
+        with zenoh.open(zenoh_config(connect=[svc.endpoint])) as s:
+            assert query(s, {"goal": GOAL, "c": 1})[0] == "ok"            # warm: model loaded, first plan done
+            arrived: dict[str, tuple[float, str, dict]] = {}
+
+            def ask(name: str, body: dict) -> None:
+                kind, out = query(s, body)
+                arrived[name] = (time.perf_counter(), kind, out)
+
+            slow = threading.Thread(target=ask, args=("walled", {"goal": goal, "c": 1,
+                                                                 "constraints": {"obstacles": _walls(goal)}}))
+            slow.start()
+            time.sleep(0.1)                                                  # the walled-in plan is being worked on
+            ask("plain", {"goal": GOAL, "c": 1})
+            slow.join(60)
+    t_plain, kind_plain, _ = arrived["plain"]
+    t_walled, kind_walled, err = arrived["walled"]
+    assert kind_plain == "ok" and kind_walled == "err" and err["code"] == "infeasible_constraints", err
+    assert "no collision-free posture" in err["message"]
+    assert t_plain < t_walled

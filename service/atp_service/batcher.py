@@ -51,7 +51,7 @@ class Job:
 
 
 class Batcher:
-    def __init__(self, max_batch: int = DEFAULT_MAX_BATCH, window_s: float = 0.0):
+    def __init__(self, max_batch: int = DEFAULT_MAX_BATCH, window_s: float = 0.0, name: str = "atp-batcher"):
         if max_batch < 1:
             raise ValueError("max_batch must be >= 1")
         if window_s < 0:
@@ -65,7 +65,7 @@ class Batcher:
         self._queued_plans = 0
         self.plans_done = 0
         self.batches_done = 0
-        self._thread = threading.Thread(target=self._run, name="atp-batcher", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
     @property

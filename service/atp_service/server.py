@@ -2,7 +2,9 @@
 
 Only this module touches zenoh. Each handler reads the query (selector parameters or a JSON / msgpack
 payload), validates it against the wire models, and either replies at once (errors, models, health,
-encode) or queues a job for the batcher, whose sink replies and finalizes the query.
+encode) or queues a job for a batcher, whose sink replies and finalizes the query. Plans go to one of
+two batchers (lanes, each its own worker thread): with obstacles, or without, so that a slow plan
+around obstacles never holds up a plain one.
 """
 
 from __future__ import annotations
@@ -98,7 +100,10 @@ class PlanningService:
         # Read at construction, so a bad scene file fails `atp-service up` before it serves.
         self.scenes = SceneStore({model: load_scene_file(path) for model, path in config.scene_files})
         self._scene_subscriber = None
+        # Two lanes, each its own worker: plans without obstacles (about a millisecond) are never queued
+        # behind plans around obstacles (tens of ms, up to ~1.5 s for one that escalates or is refused).
         self.batcher: Batcher | None = None
+        self.obstacle_batcher: Batcher | None = None
         self.session: zenoh.Session | None = None
         self._queryables: list = []
         self._token = None
@@ -129,6 +134,8 @@ class PlanningService:
         if not self.registry.entries():
             log.warning("no model could be loaded from %s; serving errors until one appears", self.config.store)
         self.batcher = Batcher(max_batch=self.config.max_batch, window_s=self.config.batch_window_s)
+        self.obstacle_batcher = Batcher(max_batch=self.config.max_batch, window_s=self.config.batch_window_s,
+                                        name="atp-batcher-obstacles")
         self.session = zenoh.open(self.zenoh_settings.to_config())
         p, iid = self.config.prefix, self.instance_id
         handlers = {"plan": self._on_plan, "encode": self._on_encode, "models": self._on_models,
@@ -158,8 +165,9 @@ class PlanningService:
         self._queryables.clear()
         if self._scene_subscriber is not None:
             self._scene_subscriber.undeclare()
-        if self.batcher is not None:
-            self.batcher.close(self.config.drain_timeout_s)
+        for b in (self.batcher, self.obstacle_batcher):
+            if b is not None:
+                b.close(self.config.drain_timeout_s)
         self.registry.stop()
         if self.session is not None:
             self.session.close()
@@ -244,8 +252,8 @@ class PlanningService:
         entry = self.registry.resolve(q.model, q.version)
         scenes = self.scenes.for_plan(entry.name, q.scene)
         reqs = expand(q, entry, scenes)
-        self.batcher.submit(Job(entry=entry, requests=reqs,
-                                sink=_QuerySink(self, query, reply_key, fmt, entry, reqs, scenes)))
+        lane = self.obstacle_batcher if any(r.constraints.obstacles for r in reqs) else self.batcher
+        lane.submit(Job(entry=entry, requests=reqs, sink=_QuerySink(self, query, reply_key, fmt, entry, reqs, scenes)))
         return True
 
     def _on_encode(self, query: zenoh.Query, reply_key: str) -> bool:
@@ -284,7 +292,7 @@ class PlanningService:
         status = "stopping" if self._stopping else ("ok" if entries else "no_models")
         body = HealthReply(status=status, instance=self.instance_id, uptime_s=time.monotonic() - self._started_s,
                            models=[f"{e.name}/v{e.version}" for e in entries],
-                           queued_plans=self.batcher.queued_plans if self.batcher else 0,
+                           queued_plans=sum(b.queued_plans for b in (self.batcher, self.obstacle_batcher) if b),
                            plans_served=self.plans_served, errors_replied=self.errors_replied).model_dump()
         data, enc = encode_payload(body, self._reply_format(query))
         self._reply(query, reply_key, data, enc)
