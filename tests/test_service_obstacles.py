@@ -207,6 +207,13 @@ def test_scenes_key_answers_the_geometry_the_service_holds(service, session):
     with Client(connect=[service.endpoint], multicast_scouting=False, timeout_s=30.0) as client:
         assert [sc["name"] for sc in client.scenes()][0] == "cell"
         assert client.scenes("table")[0]["version"] == 2
+    cli = [sys.executable, "-m", "atp_client.cli", "scenes", "--connect", service.endpoint, "--no-multicast-scouting"]
+    out = subprocess.run(cli, capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "cell v1 (service): 1 obstacles" in out.stdout and "cylinder post at [0.45, -0.45, 0.3]" in out.stdout
+    assert "table v2 (published): refused:" in out.stdout
+    out = subprocess.run(cli + ["--name", "nothing_put"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0 and "no scene named 'nothing_put'" in out.stdout
 
 
 def test_python_client_obstacle_arguments(service, free_plan):

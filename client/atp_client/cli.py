@@ -3,6 +3,7 @@
     atp plan --goal 0,-0.7,0.2 --c 1 --z 0,1.2,0,0,0          a readable summary
     atp plan --goal 0,-0.7,0.2 --codes all --json              one JSON object per line
     atp models | atp health [--robot lwr4]      health also lists which keys this session reaches
+    atp scenes [--name shelf]                   the obstacle scenes the service holds
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--png", metavar="FILE", help="draw the plan (and its execution) as a PNG, by the simulator")
 
     common(sub.add_parser("models", help="the service's models"))
+    scenes = sub.add_parser("scenes", help="the obstacle scenes the service holds (its --scene, and the newest "
+                                           "put on <prefix>/scene/<name>)")
+    common(scenes)
+    scenes.add_argument("--name", help="only the scenes of this name")
     health = sub.add_parser("health", help="the service's health, and which keys this session reaches")
     common(health)
     health.add_argument("--robot", default="lwr4", help="the arm whose keys to check (default lwr4); '' for none")
@@ -70,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _plan(client, args)
             if args.command == "health":
                 return _health(client, args)
+            if args.command == "scenes":
+                return _scenes(client, args)
             reply = client.models()
             if args.json:
                 print(json.dumps(reply))
@@ -90,6 +97,24 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:     # the zenoh settings (a config file, a --cfg value)
         print(f"atp: {e}", file=sys.stderr)
         return 2
+
+
+def _scenes(client: Client, args) -> int:
+    held = client.scenes(args.name)
+    if args.json:
+        print(json.dumps(held))
+        return 0
+    if not held:
+        print(f"no scene{' named ' + repr(args.name) if args.name else ''} is held by the service")
+    for sc in held:
+        where = f", for model {sc['model']}" if sc.get("model") else ""
+        state = f"refused: {sc['error']}" if sc.get("error") else f"{len(sc['obstacles'])} obstacles"
+        print(f"{sc['name']} v{sc['version']} ({sc['source']}{where}): {state}")
+        for i, ob in enumerate(sc["obstacles"]):
+            size = {k: ob[k] for k in ("radius", "half_extents", "height") if k in ob}
+            label = " ".join(v for v in (ob["shape"], ob.get("name")) if v)
+            print(f"  {i}: {label} at {ob['center']} {size}")
+    return 0
 
 
 def _health(client: Client, args) -> int:
