@@ -41,6 +41,7 @@ import numpy as np
 
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
+from atp.ik import reach_batch
 from atp.kinematics import Robot
 from atp.metric import metric
 from atp.obstacles import PackedObstacles, pack, signed_distance
@@ -360,13 +361,12 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
     IK (the position rows, or all six) from q_end (D,) plus Gaussian noise of GOAL_POSTURE_SCALES_RAD,
     within [lower, upper]; nearest to q_end first (joint-space L1), at least
     GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
-    from atp.sampling import ik_positions
 
     count = GOAL_POSTURES if count is None else count
     rng = np.random.default_rng(seed)
     dof = len(q_end)
     scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-GOAL_POSTURE_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
-    q = ik_positions(robot, goal, target_rot, q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower,
+    q = reach_batch(robot, goal, target_rot, q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower,
                      upper, GOAL_POSTURE_IK_ITERATIONS, GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
@@ -414,7 +414,7 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
     """sampled_start with the escalation's budget: goal postures from up to ESCALATION_IK_SEEDS uniform IK
     seeds (atp.sampling.clear_goal_postures), RRT-Connect with ESCALATION_EXTENSIONS. -> (a trajectory
     (T, D) or None, what was found). Deterministic."""
-    from atp.sampling import (SceneCheck, clear_goal_postures, ik_positions, place_by_clearance, rrt_connect,
+    from atp.sampling import (SceneCheck, clear_goal_postures, place_by_clearance, rrt_connect,
                                shortcut)
 
     t_count, dof = xi.shape
@@ -428,7 +428,7 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
         # the clear region at the goal can be small (one benchmark scene: 6 clear among ~16000 solutions, all
         # near a joint limit): more roots for the goal tree from IK around the ones found
         seeds = goals[:, None, :] + ESCALATION_GROW_SCALE_RAD * rng.standard_normal((len(goals), ESCALATION_GROW_SEEDS, dof))
-        near = ik_positions(robot, goal, target_rot, seeds.reshape(-1, dof), check.lower, check.upper,
+        near = reach_batch(robot, goal, target_rot, seeds.reshape(-1, dof), check.lower, check.upper,
                             ESCALATION_IK_ITERATIONS)
         goals = np.concatenate([goals, near[check.configs_free(near)]])
         goals = goals[np.argsort(np.abs(goals - xi[-1]).sum(axis=1), kind="stable")]

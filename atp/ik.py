@@ -10,6 +10,10 @@ IK_POSITION_TOL_M = 1e-7
 IK_ORIENTATION_TOL_RAD = 1e-6
 IK_DAMPING = 1e-3
 IK_NULLSPACE_GAIN = 0.1
+# reach_batch: goal postures from many seeds (the avoidance's other final postures, the sampled starts)
+REACH_ITERATIONS = 150
+REACH_TOLERANCE_M = 1e-6      # position (m) and, when held, orientation (rad)
+REACH_DAMPING = 1e-2
 
 
 def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -103,3 +107,35 @@ def solve_ik_batch(
         dq = np.einsum("bij,bj->bi", j_pinv, e) + nullspace_gain * np.einsum("bij,bj->bi", null, q_rest[todo] - q[todo])
         q[todo] = np.clip(q[todo] + dq, robot.lower, robot.upper)
     return q, err_p, err_r
+
+
+def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray, iterations: int = REACH_ITERATIONS,
+                 tolerance_m: float = REACH_TOLERANCE_M, damping: float = REACH_DAMPING) -> np.ndarray:
+    """Damped least-squares IK for the goal (3,) position (all six rows with target_rot (3, 3)) from seeds
+    (K, D), kept within [lower, upper], each seed stopping once it is within tolerance_m / 100 (the
+    escalation's many seeds: most converge in ~15 iterations, the rest are out of reach from where they
+    started) -> the configurations (R, D) within tolerance_m (and rad) of the goal. Unlike solve_ik_batch:
+    one goal for every seed, no pull in the null space (the seeds' spread is the point), and the solutions
+    that miss are dropped."""
+    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
+    k = 3 if target_rot is None else 6
+    active = np.arange(len(q))
+    for _ in range(iterations):
+        pose, jac = robot.fk_and_jacobian(q[active])
+        err = goal - pose[:, :3, 3]
+        if target_rot is not None:
+            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
+        moving = np.abs(err).max(axis=1) >= tolerance_m * 1e-2
+        if not moving.any():
+            break
+        active, err, j = active[moving], err[moving], jac[moving, :k]
+        jjt = j @ np.swapaxes(j, 1, 2)
+        jjt[:, np.arange(k), np.arange(k)] += damping**2
+        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
+                            lower, upper)
+    pose = robot.fk_pose(q)
+    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < tolerance_m
+    if target_rot is not None:
+        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < tolerance_m
+    return q[ok]

@@ -26,14 +26,11 @@ import time
 import numpy as np
 
 from atp.arm_spheres import ArmSpheres
-from atp.ik import orientation_error
+from atp.ik import REACH_ITERATIONS, reach_batch
 from atp.kinematics import Robot
 
 EDGE_STEP_RAD = 0.04          # largest joint change between two checked configurations of an edge
 EXTEND_STEP_RAD = 0.4         # RRT's largest step (joint-space Euclidean)
-IK_ITERATIONS = 150
-IK_TOLERANCE_M = 1e-6         # goal postures: position (m) and, when held, orientation (rad)
-IK_DAMPING = 1e-2
 FINE_STEP_RAD = 0.01          # the polyline's sampling when placing the waypoints by clearance
 PLACEMENT_FLOOR_M = 1e-4      # slack below this counts as this (a sample at the certificate's edge)
 
@@ -92,7 +89,7 @@ def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     """Damped least-squares IK for the goal position (and orientation target_rot (3, 3) if held) from
     seeds (K, D) within the allowed range -> (the configurations that reach it (R, D), those of them that
     keep the clearance (G, D))."""
-    q = ik_positions(robot, goal, target_rot, seeds, check.lower, check.upper)
+    q = reach_batch(robot, goal, target_rot, seeds, check.lower, check.upper)
     return q, q[check.configs_free(q)]
 
 
@@ -180,39 +177,9 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
     return np.stack([np.interp(u, s, path[:, d]) for d in range(path.shape[1])], axis=1)
 
 
-def ik_positions(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
-                 lower: np.ndarray, upper: np.ndarray, iterations: int = IK_ITERATIONS,
-                 tolerance_m: float = IK_TOLERANCE_M, damping: float = IK_DAMPING) -> np.ndarray:
-    """Damped least-squares IK for the goal (3,) position (all six rows with target_rot (3, 3)) from seeds
-    (K, D), kept within [lower, upper], each seed stopping once it is within tolerance_m / 100 (the
-    escalation's many seeds: most converge in ~15 iterations, the rest are out of reach from where they
-    started) -> the configurations (R, D) within tolerance_m (and rad) of the goal."""
-    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
-    k = 3 if target_rot is None else 6
-    active = np.arange(len(q))
-    for _ in range(iterations):
-        pose, jac = robot.fk_and_jacobian(q[active])
-        err = goal - pose[:, :3, 3]
-        if target_rot is not None:
-            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        moving = np.abs(err).max(axis=1) >= tolerance_m * 1e-2
-        if not moving.any():
-            break
-        active, err, j = active[moving], err[moving], jac[moving, :k]
-        jjt = j @ np.swapaxes(j, 1, 2)
-        jjt[:, np.arange(k), np.arange(k)] += damping**2
-        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
-                            lower, upper)
-    pose = robot.fk_pose(q)
-    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < tolerance_m
-    if target_rot is not None:
-        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < tolerance_m
-    return q[ok]
-
-
 def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, target_rot: np.ndarray | None,
                         rng: np.random.Generator, max_seeds: int, chunk: int, enough: int,
-                        iterations: int = IK_ITERATIONS) -> tuple[np.ndarray, int, np.ndarray]:
+                        iterations: int = REACH_ITERATIONS) -> tuple[np.ndarray, int, np.ndarray]:
     """Collision-free postures of the arm with the hand at the goal, by IK from seeds uniform over the
     allowed joint range, chunk at a time, until `enough` are found or max_seeds are spent.
     -> (the clear postures (G, D), how many IK solutions were checked, and for each obstacle of the
@@ -227,7 +194,7 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     while spent < max_seeds and sum(len(g) for g in found) < enough:
         n = min(chunk, max_seeds - spent)
         spent += n
-        q = ik_positions(robot, goal, target_rot, rng.uniform(check.lower, check.upper, size=(n, dof)),
+        q = reach_batch(robot, goal, target_rot, rng.uniform(check.lower, check.upper, size=(n, dof)),
                          check.lower, check.upper, iterations)
         if len(q) == 0:
             continue
