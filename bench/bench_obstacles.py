@@ -40,13 +40,12 @@ from scipy.optimize import minimize
 from atp.arm_spheres import arm_spheres
 from atp.avoidance import BatchObstacles, certified_clearance, evaluate, interpolation
 from atp.errors import AtpError
-from atp.metric import chomp_metric
 from atp.obstacles import Obstacle
 from atp.planner import Planner, PlanRequest
 from atp.projection import Constraints
 from atp.region import GoalRegion
 from atp.store import load_model
-from bench.common import emit
+from bench.common import emit, slsqp_goal_problem
 
 STORE = Path(__file__).resolve().parent.parent / "model_store"
 TARGET_PLANNED_RATE = 0.95
@@ -119,27 +118,14 @@ def slsqp_plan(planner: Planner, arm, xi_decoded: np.ndarray, xi0: np.ndarray, g
     """SLSQP on the same problem, from xi0 (T, D) (the projected obstacle-free plan). -> (xi, seconds, ok)."""
     robot = planner.robot
     t_count, dof = xi0.shape
-    k = chomp_metric(t_count)[1:, 1:]
-    a = np.kron(k, np.eye(dof))
     ref = xi_decoded[1:].ravel()
+    obj, goal_c, goal_j, bounds = slsqp_goal_problem(robot, t_count, goal, ref)
     start = xi0[0]
     batch = BatchObstacles.of([list(obstacles)])
     n_obs = len(obstacles)
 
     def full(x):
         return np.vstack([start, x.reshape(t_count - 1, dof)])
-
-    def obj(x):
-        d = x - ref
-        return 0.5 * d @ a @ d, a @ d
-
-    def goal_c(x):
-        return robot.fk(x[-dof:]) - goal
-
-    def goal_j(x):
-        jac = np.zeros((3, x.size))
-        jac[:, -dof:] = robot.jacobian(x[-dof:])[:3]
-        return jac
 
     def coll(x):
         c = evaluate(robot, arm, batch, np.array([0]), np.array([CLEARANCE_M]), full(x)[None], buffer_m=np.inf,
@@ -154,19 +140,19 @@ def slsqp_plan(planner: Planner, arm, xi_decoded: np.ndarray, xi0: np.ndarray, g
 
     cache = {}
 
-    def coll_val(x):
+    def coll_cached(x):
+        """coll(x), kept for the last x: SLSQP asks for the value and the Jacobian at the same point."""
         key = x.tobytes()
         if key not in cache:
             cache.clear()
             cache[key] = coll(x)
-        return cache[key][0][1:].ravel()
+        return cache[key]
+
+    def coll_val(x):
+        return coll_cached(x)[0][1:].ravel()
 
     def coll_jac(x):
-        key = x.tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = coll(x)
-        _, arg, c = cache[key]
+        _, arg, c = coll_cached(x)
         jac = np.zeros(((t_count - 1) * n_obs, x.size))
         for n in range(1, t_count):
             for o in range(n_obs):
@@ -192,7 +178,6 @@ def slsqp_plan(planner: Planner, arm, xi_decoded: np.ndarray, xi0: np.ndarray, g
             first["t"] = t - t0 - paused[0]
         paused[0] += time.perf_counter() - t
 
-    bounds = [(lo, hi) for _ in range(t_count - 1) for lo, hi in zip(robot.lower, robot.upper)]
     t0 = time.perf_counter()
     res = minimize(obj, xi0[1:].ravel(), jac=True, method="SLSQP", bounds=bounds,
                    constraints=[{"type": "eq", "fun": goal_c, "jac": goal_j},

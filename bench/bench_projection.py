@@ -21,9 +21,8 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
-from bench.common import emit
+from bench.common import emit, slsqp_goal_problem
 from atp.constants import PAPER_WORKSPACE_BOX_M
-from atp.metric import chomp_metric
 from atp.projection import project
 from atp.store import load_model
 
@@ -45,23 +44,8 @@ def decoded(loaded, goals: np.ndarray, codes: np.ndarray) -> np.ndarray:
 def slsqp(robot, xi0: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, float]:
     """The same problem for a general optimizer. xi0 (T, D) -> (xi (T, D), seconds)."""
     t_count, dof = xi0.shape
-    k = chomp_metric(t_count)[1:, 1:]
-    a = np.kron(k, np.eye(dof))
     x0 = xi0[1:].ravel()
-
-    def obj(x):
-        d = x - x0
-        return 0.5 * d @ a @ d, a @ d
-
-    def cons(x):
-        return robot.fk(x[-dof:]) - goal
-
-    def cons_jac(x):
-        jac = np.zeros((3, x.size))
-        jac[:, -dof:] = robot.jacobian(x[-dof:])[:3]
-        return jac
-
-    bounds = list(zip(np.tile(robot.lower, t_count - 1), np.tile(robot.upper, t_count - 1)))
+    obj, cons, cons_jac, bounds = slsqp_goal_problem(robot, t_count, goal, x0)
     t0 = time.perf_counter()
     res = minimize(obj, x0, jac=True, method="SLSQP", bounds=bounds,
                    constraints=[{"type": "eq", "fun": cons, "jac": cons_jac}],
