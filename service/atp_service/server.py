@@ -165,9 +165,12 @@ class PlanningService:
         self._queryables.clear()
         if self._scene_subscriber is not None:
             self._scene_subscriber.undeclare()
+        # both lanes drain within one drain_timeout_s: the second gets what the first left of it (it kept
+        # planning meanwhile)
+        deadline = time.monotonic() + self.config.drain_timeout_s
         for b in (self.batcher, self.obstacle_batcher):
             if b is not None:
-                b.close(self.config.drain_timeout_s)
+                b.close(max(0.0, deadline - time.monotonic()))
         self.registry.stop()
         if self.session is not None:
             self.session.close()
