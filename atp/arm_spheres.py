@@ -71,6 +71,16 @@ class ArmSpheres:
         object.__setattr__(self, "_frames", frames)
         object.__setattr__(self, "_padded", padded)
         object.__setattr__(self, "_slot", slot)
+        # The broad phase's groups (atp.collision_kernels.near_pairs): the spheres of one frame, in order
+        # (members (S,), group g = members[start[g]:start[g + 1]]), and a sphere about each group's
+        # centroid containing all of them (frame (G,), local centre (G, 3), radius (G,)).
+        members = np.argsort(self.joint, kind="stable").astype(np.int64)
+        start = np.searchsorted(self.joint[members], frames).astype(np.int64)
+        start = np.append(start, len(members))
+        g_local = np.array([self.centers[members[a:b]].mean(axis=0) for a, b in zip(start[:-1], start[1:])])
+        g_radius = np.array([np.max(np.linalg.norm(self.centers[members[a:b]] - g_local[g], axis=1)
+                                    + self.radii[members[a:b]]) for g, (a, b) in enumerate(zip(start[:-1], start[1:]))])
+        object.__setattr__(self, "groups", (members, start, frames.astype(np.int64), g_local, g_radius))
 
     def world_centers(self, acc: np.ndarray) -> np.ndarray:
         """acc (B, D, 4, 4) from CompiledChain.joint_transforms -> centres (B, S, 3) m, base frame."""

@@ -39,6 +39,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
+from atp import chain_kernels, collision_kernels as kernels
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
 from atp.ik import reach_batch
@@ -155,8 +156,8 @@ def interpolation(num_waypoints: int, subsamples: int = SUBSAMPLES) -> np.ndarra
 class Contacts:
     """The near pairs of one evaluation of a batch. Each pair k: item b, configuration n, sphere s,
     obstacle o (index into the item's obstacles); e (m); pts (K, 3) the sphere centre; normal (K, 3) the
-    unit gradient of sd there (None without Jacobians); acc (B N, D, 4, 4) the chain's joint transforms
-    of every configuration (for Jacobians and the end-effector frames)."""
+    unit gradient of sd there; acc (B N, D, 4, 4) the chain's joint transforms of every configuration (for
+    the end-effector frames); origins, axes (B N, D, 3) the joints' origins and axes in the base frame."""
 
     b: np.ndarray
     n: np.ndarray
@@ -164,7 +165,7 @@ class Contacts:
     o: np.ndarray
     e: np.ndarray
     pts: np.ndarray
-    normal: np.ndarray | None
+    normal: np.ndarray
     min_e: np.ndarray          # (B,) smallest e of the item (inf if nothing near)
     worst: np.ndarray          # (B,) obstacle of the smallest e (-1 if nothing near)
     bound_e: np.ndarray        # (B,) when nothing is near: a lower bound of every e (bounding spheres, >= buffer)
@@ -172,30 +173,19 @@ class Contacts:
     n_cfg: int
     robot: Robot = field(repr=False)
     arm: ArmSpheres = field(repr=False)
+    origins: np.ndarray = field(repr=False, default=None)
+    axes: np.ndarray = field(repr=False, default=None)
 
     def jtv_of(self, sel: np.ndarray) -> np.ndarray:
         """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): how each joint moves the pair's distance,
         (a_i x (c - o_i)) . g for the joints before the sphere's frame, 0 after."""
-        dof = self.robot.dof
-        if len(sel) == 0:
-            return np.zeros((0, dof))
-        flat = self.b[sel] * self.n_cfg + self.n[sel]
-        origins, axes = self.frames
-        a, o = axes[flat], origins[flat]                                   # (R, D, 3)
-        c = self.pts[sel][:, None, :]
-        g = self.normal[sel][:, None, :]
-        lx, ly, lz = c[..., 0] - o[..., 0], c[..., 1] - o[..., 1], c[..., 2] - o[..., 2]
-        ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-        jtv = (ay * lz - az * ly) * g[..., 0] + (az * lx - ax * lz) * g[..., 1] + (ax * ly - ay * lx) * g[..., 2]
-        jtv[np.arange(dof)[None, :] > self.arm.joint[self.s[sel]][:, None]] = 0.0
-        return jtv
+        return kernels.distance_jacobians(self.b, self.n, self.s, self.pts, self.normal, self.arm.joint, self.origins,
+                                          self.axes, self.n_cfg, np.asarray(sel, dtype=np.int64))
 
-    @cached_property
+    @property
     def frames(self) -> tuple[np.ndarray, np.ndarray]:
         """(joint origins, world joint axes), each (B N, D, 3), of every configuration."""
-        acc, axes = self.acc, self.robot.chain.axes
-        world = acc[..., :3, 0] * axes[:, 0, None] + acc[..., :3, 1] * axes[:, 1, None] + acc[..., :3, 2] * axes[:, 2, None]
-        return acc[..., :3, 3], world
+        return self.origins, self.axes
 
     @cached_property
     def jtv(self) -> np.ndarray:
@@ -229,53 +219,24 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
              xi: np.ndarray, buffer_m: float = BUFFER_M, subsamples: int | None = None,
              with_jacobian: bool = True) -> Contacts:
     """The pairs with e < buffer_m over the swept motion of xi (B, T, D), the trajectories of the batch's
-    items (B,) (indices into `obstacles`); clearance (B,) m. with_jacobian: the pairs' normals too."""
+    items (B,) (indices into `obstacles`); clearance (B,) m. with_jacobian: kept for the callers that need
+    no normals (the compiled kernel computes them anyway, at no measurable cost)."""
     b, t_count, dof = xi.shape
     w = interpolation(t_count, subsamples or SUBSAMPLES)
     q = xi if w.shape[0] == t_count else w @ xi                            # (B, N, D); W = I for 1 subsample
     n_cfg = q.shape[1]
-    acc = robot.chain.joint_transforms(q.reshape(-1, dof))                # (B N, D, 4, 4)
-    centers = arm.world_centers(acc).reshape(b, n_cfg, arm.count, 3)      # (B, N, S, 3)
-    step = np.diff(centers, axis=1)
-    chord = np.sqrt((step * step).sum(axis=-1)) * (ARC_FACTOR / 2)       # (B, N - 1, S)
-    margin = np.zeros((b, n_cfg, arm.count))
-    if n_cfg > 1:
-        margin[:, 0] = chord[:, 0]
-        margin[:, -1] = chord[:, -1]
-        np.maximum(chord[:, 1:], chord[:, :-1], out=margin[:, 1:-1])
-    # Broad phase: e >= |c - o| - bound_o - slack (bounding spheres). Squared distances by one product
-    # per item, |c|^2 + |o|^2 - 2 c.o, instead of a (B, N, S, O, 3) difference array.
-    o_center = obstacles.center[items]                                    # (B, O, 3)
-    o_bound = obstacles.bound[items]                                      # (B, O)
-    slack = margin + arm.radii + clearance[:, None, None]                 # (B, N, S)
-    flat = centers.reshape(b, -1, 3)
-    d2 = ((flat * flat).sum(-1)[:, :, None] + (o_center * o_center).sum(-1)[:, None, :]
-          - 2.0 * flat @ np.swapaxes(o_center, 1, 2)).reshape(b, n_cfg, arm.count, -1)
-    reach = slack[..., None] + o_bound[:, None, None, :] + buffer_m       # near when |c - o| < reach
-    bi, ni, si, oi = np.nonzero(d2 < reach * reach)
-    min_e = np.full(b, np.inf)
-    worst = np.full(b, -1)
-    bound_e = np.full(b, np.nan)
-    near_any = np.zeros(b, dtype=bool)
-    near_any[bi] = True
-    far = np.flatnonzero(~near_any)
-    if len(far):
-        lower = np.sqrt(np.maximum(d2[far], 0.0)) - reach[far] + buffer_m
-        bound_e[far] = lower.reshape(len(far), -1).min(axis=1)
-    pts = centers[bi, ni, si]
-    if len(bi) == 0:
-        return Contacts(bi, ni, si, oi, np.zeros(0), pts, np.zeros((0, 3)) if with_jacobian else None, min_e,
-                        worst, bound_e, acc, n_cfg, robot, arm)
-    sd, grad = signed_distance(obstacles.packed, pts, items[bi] * obstacles.per_item + oi, with_gradient=with_jacobian)
-    e = sd - slack[bi, ni, si]
-    if b == 1:
-        k = int(np.argmin(e))
-        min_e[0], worst[0] = e[k], oi[k]
-    else:
-        np.minimum.at(min_e, bi, e)
-        hit = np.flatnonzero(e == min_e[bi])
-        worst[bi[hit]] = oi[hit]
-    return Contacts(bi, ni, si, oi, e, pts, grad, min_e, worst, bound_e, acc, n_cfg, robot, arm)
+    chain = robot.chain
+    acc, origins, axes = chain_kernels.joint_transforms(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, dof),
+                                                  chain._base, chain._sin_part, chain._cos_part, chain.axes)
+    centers = kernels.sphere_centers(acc, arm.joint, arm.centers).reshape(b, n_cfg, arm.count, 3)
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    g_centers = kernels.sphere_centers(acc, g_frame, g_local).reshape(b, n_cfg, len(g_radius), 3)
+    per = obstacles.per_item
+    bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e = kernels.near_pairs(
+        centers, arm.radii, g_centers, g_radius, members, g_start, obstacles.packed.table, obstacles.packed.bound,
+        np.asarray(items, dtype=np.int64) * per, per, np.asarray(clearance, dtype=np.float64), float(buffer_m),
+        ARC_FACTOR / 2)
+    return Contacts(bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e, acc, n_cfg, robot, arm, origins, axes)
 
 
 def chomp_cost_gradient(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
@@ -288,55 +249,20 @@ def chomp_cost(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
 
 
 def cost_gradient(c: Contacts, b_count: int, weight: np.ndarray) -> np.ndarray:
-    """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D), without a Jacobian per
-    pair: the pairs' forces f_k = weight_k normal_k and their moments about the base are summed per
-    configuration and sphere frame, then from the tip down (F_i, M_i: of everything joint i moves), and
-    joint i's share is a_i . (M_i - o_i x F_i). weight (K,)."""
-    dof = c.robot.dof
-    frame = c.arm.joint[c.s]
-    use = np.flatnonzero((frame >= 0) & (weight != 0))
-    out = np.zeros((b_count, c.n_cfg, dof))
-    if len(use) == 0:
-        return out
-    wk, g, p = weight[use], c.normal[use], c.pts[use]
-    fx, fy, fz = wk * g[:, 0], wk * g[:, 1], wk * g[:, 2]
-    six = np.stack([fx, fy, fz, p[:, 1] * fz - p[:, 2] * fy, p[:, 2] * fx - p[:, 0] * fz, p[:, 0] * fy - p[:, 1] * fx],
-                   axis=1)                                                # (K', 6): force, moment
-    slot = (c.b[use] * c.n_cfg + c.n[use]) * dof + frame[use]
-    size = b_count * c.n_cfg * dof
-    acc6 = np.bincount((slot[:, None] * 6 + np.arange(6)).ravel(), six.ravel(), minlength=size * 6)
-    acc6 = acc6.reshape(-1, dof, 6)[:, ::-1].cumsum(axis=1)[:, ::-1]     # (B N, D, 6): joint i and beyond
-    origins, axes = c.frames
-    f, m = acc6[..., :3], acc6[..., 3:]
-    ox, oy, oz = origins[..., 0], origins[..., 1], origins[..., 2]
-    tx = m[..., 0] - (oy * f[..., 2] - oz * f[..., 1])
-    ty = m[..., 1] - (oz * f[..., 0] - ox * f[..., 2])
-    tz = m[..., 2] - (ox * f[..., 1] - oy * f[..., 0])
-    out[:] = (axes[..., 0] * tx + axes[..., 1] * ty + axes[..., 2] * tz).reshape(b_count, c.n_cfg, dof)
-    return out
+    """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D); weight (K,)."""
+    return kernels.cost_gradient(c.b, c.n, c.s, c.pts, c.normal, np.asarray(weight, dtype=np.float64), c.arm.joint,
+                                 c.origins, c.axes, b_count, c.n_cfg)
 
 
-def collision_rows(c: Contacts, target: float) -> np.ndarray:
-    """For each track, obstacle and run of consecutive configurations where that obstacle is closer than
-    the target (penetrated, or about to be: an active set with a margin, so that a pair just pushed out
-    is held out while the other constraints are met), the deepest pair -> pair indices (R,), grouped by
-    track."""
-    sel = np.flatnonzero(c.e < target)
-    if len(sel) == 0:
-        return sel
-    bb, o, n, e = c.b[sel], c.o[sel], c.n[sel], c.e[sel]
-    order = np.lexsort((n, o, bb))
-    bb, o, n, e, sel = bb[order], o[order], n[order], e[order], sel[order]
-    # a new run starts at a new track or obstacle, or after a gap of configurations
-    new_run = np.ones(len(sel), dtype=bool)
-    new_run[1:] = (bb[1:] != bb[:-1]) | (o[1:] != o[:-1]) | (n[1:] - n[:-1] > 1)
-
-    run = np.cumsum(new_run)
-    deepest = np.lexsort((e, run))
-    first = np.ones(len(sel), dtype=bool)
-    first[1:] = run[deepest][1:] != run[deepest][:-1]
-    rows = sel[deepest[first]]
-    return rows[np.argsort(c.b[rows], kind="stable")]
+def collision_rows(c: Contacts, target: float, use: np.ndarray | None = None) -> np.ndarray:
+    """For each track (of those with use (B,) True; all by default), obstacle and run of consecutive
+    configurations where that obstacle is closer than the target (penetrated, or about to be: an active
+    set with a margin, so that a pair just pushed out is held out while the other constraints are met),
+    the deepest pair -> pair indices (R,), grouped by track."""
+    b_count = len(c.min_e)
+    use = np.ones(b_count, dtype=bool) if use is None else np.asarray(use, dtype=bool)
+    per = int(c.o.max()) + 1 if len(c.o) else 1
+    return kernels.collision_rows(c.b, c.n, c.o, c.e, float(target), b_count, per, c.n_cfg, use)
 
 
 def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.ndarray:
@@ -499,7 +425,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     batch = BatchObstacles.of(obstacles)
     ebasis, egram, ekw, kwt = _row_basis(t_count, SUBSAMPLES)
     n_cfg = interpolation(t_count, SUBSAMPLES).shape[0]
-    pad_row = ebasis.shape[0] - 1
     eye = np.eye(dof)
     ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
     lo, hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
@@ -518,9 +443,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         c = evaluate(robot, arm, batch, tr.item, clearance[tr.item], tr.xi)
         # --- the other constraints: goal rows from this evaluation's frames; general tracks (via points,
         # held orientation) and tracks at their joint limits through projection.constraint_rows
-        end = c.acc.reshape(nb, n_cfg, dof, 4, 4)[:, -1]
-        pose, jac = robot.fk_and_jacobian_of(end)
-        dx = goal[tr.item] - pose[:, :3, 3]
+        last = np.arange(1, nb + 1) * n_cfg - 1
+        ee, jac = chain_kernels.ee_position_jacobian(c.acc[last], c.origins[last], c.axes[last], robot.chain.tail)
+        dx = goal[tr.item] - ee
         goal_err = np.sqrt((dx * dx).sum(axis=1))
         inside = ((tr.xi[:, 1:] >= lo) & (tr.xi[:, 1:] <= hi)).all(axis=(1, 2))
         ok = (goal_err < goal_tolerance_m) & inside
@@ -598,49 +523,29 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                     if path is not None:
                         joining.append(_Tracks.new(path[None], i, ESCALATION_ITERATIONS, 3))
         # --- one update of every live track
-        mine = alive[c.b]
         # a sampled track is clear by construction but for the waypoints' swept margins: the cost's push
         # on everything in its buffer (it hugs the obstacles) made it worse; its rows alone take it out
-        c_w = np.where(mine & (tr.kind[c.b] != 3), chomp_cost_gradient(c.e), 0.0)
+        pushed = alive & (tr.kind != 3)
+        c_w = np.where(pushed[c.b], chomp_cost_gradient(c.e), 0.0)
         grad = cost_gradient(c, nb, c_w)                                  # (B, N, D)
-        step = -CHOMP_STEP * (kwt @ grad)                                 # K^-1 W^T g, (B, T, D)
-        biggest = np.abs(step).max(axis=(1, 2))
-        step *= np.minimum(1.0, CHOMP_MAX_STEP_RAD / np.maximum(biggest, 1e-300))[:, None, None]
-        crow = collision_rows(c, TARGET_M)
-        crow = crow[mine[crow]]
-        n_c = np.bincount(c.b[crow], minlength=nb)
+        crow = collision_rows(c, TARGET_M, alive)
         n_k = np.full(nb, 3)
         for j in slow:
             n_k[j] = len(rows_of[j].t)
-        r_max = int((n_k + n_c).max())
-        idx = np.full((nb, r_max), pad_row)
-        wd = np.zeros((nb, r_max, dof))
-        resid = np.zeros((nb, r_max))
-        damp = np.ones((nb, r_max))
-        idx[:, :3] = t_count - 1
-        wd[:, :3] = jac[:, :3]
-        resid[:, :3] = dx
-        damp[:, :3] = PSEUDO_INVERSE_DAMPING**2
+        r_max = int(n_k.max())
+        row_t = np.full((nb, r_max), t_count - 1)
+        row_w = np.zeros((nb, r_max, dof))
+        row_r = np.zeros((nb, r_max))
+        row_w[:, :3] = jac
+        row_r[:, :3] = dx
         for j in slow:
             r = rows_of[j]
             k = len(r.t)
-            idx[j, :3] = pad_row
-            idx[j, :k], wd[j, :k], resid[j, :k], damp[j, :k] = r.t, r.w, r.resid, PSEUDO_INVERSE_DAMPING**2
-        if len(crow):
-            cb = c.b[crow]
-            pos = n_k[cb] + np.arange(len(crow)) - np.searchsorted(cb, cb)
-            idx[cb, pos] = t_count + c.n[crow]
-            wd[cb, pos] = c.jtv_of(crow)
-            resid[cb, pos] = TARGET_M - c.e[crow]
-            damp[cb, pos] = PSEUDO_INVERSE_DAMPING**2 + COLLISION_DAMPING
-        # rows: wd_a . (E[idx_a] dxi) = resid_a; dxi = step + K^-1 E^T (lam * wd), the smallest M-norm change
-        resid -= np.einsum("brt,btd,brd->br", ebasis[idx], step, wd)
-        gram = egram[idx[:, :, None], idx[:, None, :]] * (wd @ np.swapaxes(wd, 1, 2))
-        gram[:, np.arange(r_max), np.arange(r_max)] += damp
-        lam = np.linalg.solve(gram, resid[..., None])[..., 0]
-        step += np.einsum("btr,brd->btd", ekw[:, idx].transpose(1, 0, 2), lam[..., None] * wd)
-        biggest = np.abs(step).max(axis=(1, 2))
-        step *= np.minimum(1.0, MAX_STEP_RAD / np.maximum(biggest, 1e-300))[:, None, None]
+            row_t[j, :k], row_w[j, :k], row_r[j, :k] = r.t, r.w, r.resid
+        step = kernels.covariant_update(grad, kwt, CHOMP_STEP, CHOMP_MAX_STEP_RAD, row_t, row_w, row_r, n_k, crow,
+                                        c.b[crow], c.n[crow], c.e[crow], c.jtv_of(crow), t_count,
+                                        TARGET_M, PSEUDO_INVERSE_DAMPING**2, COLLISION_DAMPING, ebasis, egram, ekw,
+                                        MAX_STEP_RAD)
         tr.xi += step
         polish = np.flatnonzero(alive & ~general[tr.item])
         if len(polish):
@@ -662,12 +567,10 @@ def _polish_goal(robot: Robot, xi: np.ndarray, tracks: np.ndarray, goal: np.ndar
     """One goal-only Gauss-Newton step on the tracks (K,) of xi (B, T, D) in place (projection.py's ramp
     update), goal (K, 3): the linearised step leaves the goal ~1e-4 m off after a large move; this takes
     it to ~1e-8 m for the price of one FK of K configurations, instead of another collision evaluation."""
-    pose, jac = robot.fk_and_jacobian(xi[tracks, -1])
-    dx = goal - pose[:, :3, 3]
-    jp = jac[:, :3]
-    jjt = jp @ np.swapaxes(jp, 1, 2)
-    jjt[:, [0, 1, 2], [0, 1, 2]] += PSEUDO_INVERSE_DAMPING**2
-    dq = np.einsum("bji,bj->bi", jp, np.linalg.solve(jjt, dx[..., None])[..., 0])
+    chain = robot.chain
+    dq = chain_kernels.goal_steps(np.ascontiguousarray(xi[tracks, -1]), np.ascontiguousarray(goal, dtype=np.float64),
+                                  PSEUDO_INVERSE_DAMPING, chain._base, chain._sin_part, chain._cos_part, chain.axes,
+                                  chain.tail)
     xi[tracks] += ramp[None, :, None] * dq[:, None, :]
 
 

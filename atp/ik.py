@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from atp import chain_kernels
 from atp.kinematics import Robot
 
 IK_POSITION_TOL_M = 1e-7
@@ -118,24 +119,12 @@ def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, s
     started) -> the configurations (R, D) within tolerance_m (and rad) of the goal. Unlike solve_ik_batch:
     one goal for every seed, no pull in the null space (the seeds' spread is the point), and the solutions
     that miss are dropped."""
-    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
-    k = 3 if target_rot is None else 6
-    active = np.arange(len(q))
-    for _ in range(iterations):
-        pose, jac = robot.fk_and_jacobian(q[active])
-        err = goal - pose[:, :3, 3]
-        if target_rot is not None:
-            err = np.concatenate([err, orientation_error(pose[:, :3, :3], target_rot)], axis=1)
-        moving = np.abs(err).max(axis=1) >= tolerance_m * 1e-2
-        if not moving.any():
-            break
-        active, err, j = active[moving], err[moving], jac[moving, :k]
-        jjt = j @ np.swapaxes(j, 1, 2)
-        jjt[:, np.arange(k), np.arange(k)] += damping**2
-        q[active] = np.clip(q[active] + np.einsum("bji,bj->bi", j, np.linalg.solve(jjt, err[..., None])[..., 0]),
-                            lower, upper)
-    pose = robot.fk_pose(q)
-    ok = np.linalg.norm(pose[:, :3, 3] - goal, axis=1) < tolerance_m
-    if target_rot is not None:
-        ok &= np.linalg.norm(orientation_error(pose[:, :3, :3], target_rot), axis=1) < tolerance_m
+    chain = robot.chain
+    held = target_rot is not None
+    q, ok = chain_kernels.reach(np.ascontiguousarray(seeds, dtype=np.float64).reshape(-1, robot.dof),
+                                np.asarray(goal, dtype=np.float64), np.asarray(target_rot if held else np.eye(3),
+                                                                               dtype=np.float64),
+                                held, np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64),
+                                int(iterations), float(tolerance_m), float(damping), chain._base, chain._sin_part,
+                                chain._cos_part, chain.axes, chain.tail)
     return q[ok]

@@ -1,0 +1,249 @@
+"""Compiled kernels (numba) over the kinematic chain: joint transforms and frames of many configurations,
+and the damped least-squares IK of atp.ik.reach_batch (one goal, many seeds).
+
+The formulas are atp.kinematics.CompiledChain's (S_i R_i(q) = base_i + sin q sin_part_i + (1 - cos q)
+cos_part_i, accumulated along the chain) and atp.ik's; tests check them against those numpy versions.
+Loops over small arrays: at one to a few hundred configurations of a 7-joint arm numpy's per-call
+overhead was most of the time. Compiled on first use, cached on disk (numba's `cache=True`).
+
+Shapes: q (M, D) rad; base, sin_part, cos_part (D, 4, 4); axes (D, 3) in the joint frames; tail (4, 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world):
+    """One configuration q (D,) -> acc (D, 4, 4), origins (D, 3), world axes (D, 3), filled in place."""
+    d = q.shape[0]
+    loc = np.empty((3, 4))
+    for i in range(d):
+        s = np.sin(q[i])
+        c1 = 1.0 - np.cos(q[i])
+        for r in range(3):
+            for col in range(4):
+                loc[r, col] = base[i, r, col] + s * sin_part[i, r, col] + c1 * cos_part[i, r, col]
+        if i == 0:
+            for r in range(3):
+                for col in range(4):
+                    acc[0, r, col] = loc[r, col]
+        else:
+            for r in range(3):
+                for col in range(4):
+                    v = acc[i - 1, r, 0] * loc[0, col] + acc[i - 1, r, 1] * loc[1, col] + acc[i - 1, r, 2] * loc[2, col]
+                    if col == 3:
+                        v += acc[i - 1, r, 3]
+                    acc[i, r, col] = v
+        acc[i, 3, 0], acc[i, 3, 1], acc[i, 3, 2], acc[i, 3, 3] = 0.0, 0.0, 0.0, 1.0
+        for r in range(3):
+            origins[i, r] = acc[i, r, 3]
+            world[i, r] = acc[i, r, 0] * axes[i, 0] + acc[i, r, 1] * axes[i, 1] + acc[i, r, 2] * axes[i, 2]
+
+
+@njit(cache=True)
+def joint_transforms(q, base, sin_part, cos_part, axes):
+    """q (M, D) -> (acc (M, D, 4, 4), origins (M, D, 3), world axes (M, D, 3)): acc[:, i] = S_0 R_0(q_0) ...
+    S_i R_i(q_i) (CompiledChain.joint_transforms); each joint's origin and axis in the base frame."""
+    m, d = q.shape
+    acc = np.empty((m, d, 4, 4))
+    origins = np.empty((m, d, 3))
+    world = np.empty((m, d, 3))
+    for k in range(m):
+        _chain_into(q[k], base, sin_part, cos_part, axes, acc[k], origins[k], world[k])
+    return acc, origins, world
+
+
+@njit(cache=True)
+def _ee(acc, tail, pos, rot):
+    """End-effector position (3,) and rotation (3, 3) from acc (D, 4, 4) and tail, in place."""
+    last = acc.shape[0] - 1
+    for r in range(3):
+        pos[r] = acc[last, r, 0] * tail[0, 3] + acc[last, r, 1] * tail[1, 3] + acc[last, r, 2] * tail[2, 3] + acc[last, r, 3]
+        for col in range(3):
+            rot[r, col] = acc[last, r, 0] * tail[0, col] + acc[last, r, 1] * tail[1, col] + acc[last, r, 2] * tail[2, col]
+
+
+@njit(cache=True)
+def _errors(pos, rot, goal, target_rot, held, err):
+    """err (3 or 6,): goal - pos, then (held) the rotation vector taking rot to target_rot (atp.ik.
+    orientation_error), in place; -> the largest |err|."""
+    for r in range(3):
+        err[r] = goal[r] - pos[r]
+    if held:
+        m = np.empty((3, 3))
+        for r in range(3):
+            for col in range(3):
+                m[r, col] = target_rot[r, 0] * rot[col, 0] + target_rot[r, 1] * rot[col, 1] + target_rot[r, 2] * rot[col, 2]
+        cos_a = min(1.0, max(-1.0, (m[0, 0] + m[1, 1] + m[2, 2] - 1.0) / 2.0))
+        angle = np.arccos(cos_a)
+        s = np.sin(angle)
+        scale = angle / (2.0 * s) if s > 1e-9 else 0.5
+        err[3] = (m[2, 1] - m[1, 2]) * scale
+        err[4] = (m[0, 2] - m[2, 0]) * scale
+        err[5] = (m[1, 0] - m[0, 1]) * scale
+    worst = 0.0
+    for r in range(err.shape[0]):
+        worst = max(worst, abs(err[r]))
+    return worst
+
+
+@njit(cache=True)
+def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, damping, base, sin_part, cos_part,
+          axes, tail):
+    """Damped least-squares IK of every seed (K, D) for the goal position (3,) (and, held, the rotation
+    target_rot (3, 3): all six rows), clipped to [lower, upper] after each step, a seed stopping once every
+    error is below tolerance_m / 100 -> (q (K, D), ok (K,): within tolerance_m, and rad, of the goal).
+    The step: dq = J^T (J J^T + damping^2 I)^-1 err (atp.ik.reach_batch)."""
+    k_count, d = seeds.shape
+    rows = 6 if held else 3
+    q_out = np.empty((k_count, d))
+    ok = np.zeros(k_count, dtype=np.bool_)
+    acc = np.empty((d, 4, 4))
+    origins = np.empty((d, 3))
+    world = np.empty((d, 3))
+    pos = np.empty(3)
+    rot = np.empty((3, 3))
+    err = np.empty(rows)
+    jac = np.empty((rows, d))
+    gram = np.empty((rows, rows))
+    sol = np.empty(rows)
+    for k in range(k_count):
+        q = np.minimum(np.maximum(seeds[k].copy(), lower), upper)
+        for _ in range(iterations):
+            _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world)
+            _ee(acc, tail, pos, rot)
+            if _errors(pos, rot, goal, target_rot, held, err) < tolerance_m * 1e-2:
+                break
+            for i in range(d):
+                lx, ly, lz = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
+                ax, ay, az = world[i, 0], world[i, 1], world[i, 2]
+                jac[0, i] = ay * lz - az * ly
+                jac[1, i] = az * lx - ax * lz
+                jac[2, i] = ax * ly - ay * lx
+                if held:
+                    jac[3, i], jac[4, i], jac[5, i] = ax, ay, az
+            for r in range(rows):
+                for col in range(rows):
+                    v = 0.0
+                    for i in range(d):
+                        v += jac[r, i] * jac[col, i]
+                    gram[r, col] = v
+                gram[r, r] += damping * damping
+            _cholesky_solve(gram, err, sol)
+            for i in range(d):
+                v = q[i]
+                for r in range(rows):
+                    v += jac[r, i] * sol[r]
+                q[i] = min(max(v, lower[i]), upper[i])
+        _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world)
+        _ee(acc, tail, pos, rot)
+        _errors(pos, rot, goal, target_rot, held, err)
+        pe = np.sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2])
+        good = pe < tolerance_m
+        if held:
+            good = good and np.sqrt(err[3] * err[3] + err[4] * err[4] + err[5] * err[5]) < tolerance_m
+        ok[k] = good
+        q_out[k] = q
+    return q_out, ok
+
+
+@njit(cache=True)
+def _cholesky_solve(a, b, x):
+    """x = a^-1 b for a symmetric positive definite (n, n) (small n), in place into x (n,); a is overwritten
+    by its Cholesky factor."""
+    n = a.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        a[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / a[j, j]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= a[i, k] * x[k]
+        x[i] = s / a[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= a[k, i] * x[k]
+        x[i] = s / a[i, i]
+
+
+@njit(cache=True)
+def ee_position_jacobian(acc, origins, world, tail):
+    """From joint transforms acc (K, D, 4, 4), origins and world axes (K, D, 3) -> (end-effector positions
+    (K, 3), their Jacobians (K, 3, D): a_i x (p - o_i))."""
+    k_count, d = origins.shape[0], origins.shape[1]
+    pos = np.empty((k_count, 3))
+    jac = np.empty((k_count, 3, d))
+    rot = np.empty((3, 3))
+    for k in range(k_count):
+        _ee(acc[k], tail, pos[k], rot)
+        for i in range(d):
+            lx, ly, lz = pos[k, 0] - origins[k, i, 0], pos[k, 1] - origins[k, i, 1], pos[k, 2] - origins[k, i, 2]
+            ax, ay, az = world[k, i, 0], world[k, i, 1], world[k, i, 2]
+            jac[k, 0, i] = ay * lz - az * ly
+            jac[k, 1, i] = az * lx - ax * lz
+            jac[k, 2, i] = ax * ly - ay * lx
+    return pos, jac
+
+
+@njit(cache=True)
+def goal_steps(q, goal, damping, base, sin_part, cos_part, axes, tail):
+    """One damped least-squares position step of each configuration q (K, D) towards its goal (K, 3):
+    dq = J^T (J J^T + damping^2 I)^-1 (goal - p) -> dq (K, D)."""
+    k_count, d = q.shape
+    acc = np.empty((d, 4, 4))
+    origins = np.empty((d, 3))
+    world = np.empty((d, 3))
+    pos = np.empty(3)
+    rot = np.empty((3, 3))
+    jac = np.empty((3, d))
+    gram = np.empty((3, 3))
+    err = np.empty(3)
+    sol = np.empty(3)
+    dq = np.empty((k_count, d))
+    for k in range(k_count):
+        _chain_into(q[k], base, sin_part, cos_part, axes, acc, origins, world)
+        _ee(acc, tail, pos, rot)
+        for i in range(d):
+            lx, ly, lz = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
+            ax, ay, az = world[i, 0], world[i, 1], world[i, 2]
+            jac[0, i] = ay * lz - az * ly
+            jac[1, i] = az * lx - ax * lz
+            jac[2, i] = ax * ly - ay * lx
+        for r in range(3):
+            err[r] = goal[k, r] - pos[r]
+            for col in range(3):
+                v = 0.0
+                for i in range(d):
+                    v += jac[r, i] * jac[col, i]
+                gram[r, col] = v
+            gram[r, r] += damping * damping
+        _cholesky_solve(gram, err, sol)
+        for i in range(d):
+            dq[k, i] = jac[0, i] * sol[0] + jac[1, i] * sol[1] + jac[2, i] * sol[2]
+    return dq
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel, on tiny inputs."""
+    d = 2
+    eye = np.broadcast_to(np.eye(4), (d, 4, 4)).copy()
+    zero = np.zeros((d, 4, 4))
+    axes = np.tile([0.0, 0.0, 1.0], (d, 1))
+    joint_transforms(np.zeros((1, d)), eye, zero, zero, axes)
+    for held in (False, True):
+        reach(np.zeros((1, d)), np.zeros(3), np.eye(3), held, np.full(d, -1.0), np.ones(d), 2, 1e-6, 1e-2, eye, zero,
+              zero, axes, np.eye(4))
+    acc, origins, world = joint_transforms(np.zeros((1, d)), eye, zero, zero, axes)
+    ee_position_jacobian(acc, origins, world, np.eye(4))
+    goal_steps(np.zeros((1, d)), np.zeros((1, 3)), 1e-2, eye, zero, zero, axes, np.eye(4))

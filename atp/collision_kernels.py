@@ -1,0 +1,390 @@
+"""Compiled kernels (numba) of the collision-free projection's inner loop: the arm's sphere centres, the near sphere-obstacle pairs with their signed distances and normals, the
+CHOMP cost's joint-space gradient, the pairs' distance Jacobians and the collision rows.
+
+They compute exactly the formulas that atp/avoidance.py documents (and atp/obstacles.signed_distance,
+the numpy reference for the distances, which tests compare them with). Written as loops over small
+arrays: at planning sizes (one to a few dozen trajectories of 50 configurations, 26 spheres, up to 10
+obstacles) numpy's per-call overhead was most of a plan's time (~1.2 ms per evaluation, ~25 calls),
+the arithmetic a few microseconds.
+
+Compiled on first use and cached on disk next to this file (numba's `cache=True`); `warm_up()` does it
+ahead of a first request. Pure functions of float64 / int64 arrays; shapes in each docstring. M
+configurations, D joints, S spheres, R obstacle rows (atp.obstacles.PackedObstacles.table, 17 columns),
+B trajectories of N configurations, K pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from atp.chain_kernels import _cholesky_solve, joint_transforms
+
+
+@njit(cache=True)
+def sphere_centers(acc, frame, local):
+    """acc (M, D, 4, 4), frame (S,) the joint each sphere moves with (-1: the base), local (S, 3) its
+    centre in that frame -> centres (M, S, 3), base frame."""
+    m = acc.shape[0]
+    s_count = frame.shape[0]
+    out = np.empty((m, s_count, 3))
+    for k in range(m):
+        for s in range(s_count):
+            f = frame[s]
+            if f < 0:
+                for r in range(3):
+                    out[k, s, r] = local[s, r]
+            else:
+                for r in range(3):
+                    out[k, s, r] = (acc[k, f, r, 0] * local[s, 0] + acc[k, f, r, 1] * local[s, 1]
+                                    + acc[k, f, r, 2] * local[s, 2] + acc[k, f, r, 3])
+    return out
+
+
+@njit(cache=True)
+def _signed_distance(t, px, py, pz):
+    """One point's signed distance (m) to the obstacle of table row t (17,) and its unit gradient:
+    atp.obstacles.signed_distance for one pair, the same formula and the same tie rules."""
+    dx, dy, dz = px - t[0], py - t[1], pz - t[2]
+    lx = t[3] * dx + t[6] * dy + t[9] * dz
+    ly = t[4] * dx + t[7] * dy + t[10] * dz
+    lz = t[5] * dx + t[8] * dy + t[11] * dz
+    cyl = t[16] > 0.5
+    rho = np.sqrt(lx * lx + ly * ly)
+    if cyl:
+        ux, uy = rho, 0.0
+    else:
+        ux, uy = abs(lx), abs(ly)
+    uz = abs(lz)
+    qx, qy, qz = ux - t[12], uy - t[13], uz - t[14]
+    ppx, ppy, ppz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+    out_len = np.sqrt(ppx * ppx + ppy * ppy + ppz * ppz)
+    qmax = max(max(qx, qy), qz)
+    sd = out_len + min(qmax, 0.0) - t[15]
+    if out_len > 0:
+        gx, gy, gz = ppx / out_len, ppy / out_len, ppz / out_len
+    elif qx >= qy and qx >= qz:
+        gx, gy, gz = 1.0, 0.0, 0.0
+    elif qy >= qz:
+        gx, gy, gz = 0.0, 1.0, 0.0
+    else:
+        gx, gy, gz = 0.0, 0.0, 1.0
+    sx = 1.0 if lx >= 0 else -1.0
+    sy = 1.0 if ly >= 0 else -1.0
+    sz = 1.0 if lz >= 0 else -1.0
+    if cyl:
+        if rho <= 1e-12:
+            rx, ry = 1.0, 0.0
+        else:
+            rx, ry = lx / rho, ly / rho
+        glx, gly = gx * rx, gx * ry
+    else:
+        glx, gly = gx * sx, gy * sy
+    glz = gz * sz
+    return (sd, t[3] * glx + t[4] * gly + t[5] * glz, t[6] * glx + t[7] * gly + t[8] * glz,
+            t[9] * glx + t[10] * gly + t[11] * glz)
+
+
+@njit(cache=True)
+def signed_distances(table, points, index):
+    """points (K, 3), index (K,) rows of table -> (sd (K,) m, gradient (K, 3))."""
+    k_count = points.shape[0]
+    sd = np.empty(k_count)
+    grad = np.empty((k_count, 3))
+    for k in range(k_count):
+        sd[k], grad[k, 0], grad[k, 1], grad[k, 2] = _signed_distance(table[index[k]], points[k, 0], points[k, 1],
+                                                                     points[k, 2])
+    return sd, grad
+
+
+@njit(cache=True)
+def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bound, row0, per_item, clearance,
+               buffer_m, arc_half):
+    """The sphere-obstacle pairs with excess clearance e < buffer_m over the swept motions of B
+    trajectories: centres (B, N, S, 3), radii (S,); the spheres in groups (group g: the spheres
+    members[g_start[g]:g_start[g + 1]]) each inside a sphere of centre g_centers (B, N, G, 3) and radius
+    g_radius (G,); obstacle rows table (R, 17) and bound (R,) (the radius of a sphere about each centre
+    containing it), trajectory b's obstacles the rows row0[b] .. row0[b] + per_item - 1, clearance (B,)
+    m; arc_half: ARC_FACTOR / 2.
+
+    e = sd - radius - clearance - margin, margin = arc_half * max(adjacent chords of the centre). Broad
+    phase: a group is skipped for an obstacle when its sphere, grown by the group's largest margin, keeps
+    clear of the obstacle's bounding sphere by clearance + buffer (no pair of it can be near, by the
+    triangle inequality); then a pair's sd is computed when |c - o| < slack + bound + buffer.
+    -> (b, n, s, o (K,) int; e (K,); pts (K, 3); normal (K, 3); min_e (B,) inf when nothing is near;
+    worst (B,) the obstacle of min_e, -1; bound_e (B,) when nothing is near, a lower bound of every e by
+    the bounding spheres, else nan). Pairs in (b, n, group, sphere, o) order."""
+    b_count, n_cfg, s_count, _ = centers.shape
+    g_count = g_radius.shape[0]
+    margin = np.zeros((b_count, n_cfg, s_count))
+    g_margin = np.zeros((b_count, n_cfg, g_count))
+    for b in range(b_count):
+        for n in range(n_cfg - 1):
+            for s in range(s_count):
+                ddx = centers[b, n + 1, s, 0] - centers[b, n, s, 0]
+                ddy = centers[b, n + 1, s, 1] - centers[b, n, s, 1]
+                ddz = centers[b, n + 1, s, 2] - centers[b, n, s, 2]
+                ch = np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) * arc_half
+                if ch > margin[b, n, s]:
+                    margin[b, n, s] = ch
+                if ch > margin[b, n + 1, s]:
+                    margin[b, n + 1, s] = ch
+        for n in range(n_cfg):
+            for g in range(g_count):
+                for a in range(g_start[g], g_start[g + 1]):
+                    g_margin[b, n, g] = max(g_margin[b, n, g], margin[b, n, members[a]])
+    # pass 1: the groups near each obstacle, the pairs near (counted), and the bound of the tracks with none
+    near_group = np.zeros((b_count, n_cfg, g_count, per_item), dtype=np.bool_)
+    count = 0
+    bound_e = np.full(b_count, np.nan)
+    for b in range(b_count):
+        own = 0
+        lower = np.inf
+        for n in range(n_cfg):
+            for g in range(g_count):
+                g_slack = g_radius[g] + g_margin[b, n, g] + clearance[b]
+                for o in range(per_item):
+                    r = row0[b] + o
+                    ddx = g_centers[b, n, g, 0] - table[r, 0]
+                    ddy = g_centers[b, n, g, 1] - table[r, 1]
+                    ddz = g_centers[b, n, g, 2] - table[r, 2]
+                    d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                    reach = g_slack + bound[r] + buffer_m
+                    if d2 >= reach * reach:
+                        if own == 0:
+                            lower = min(lower, np.sqrt(d2) - g_slack - bound[r])
+                        continue
+                    for a in range(g_start[g], g_start[g + 1]):
+                        s = members[a]
+                        slack = margin[b, n, s] + radii[s] + clearance[b]
+                        ddx = centers[b, n, s, 0] - table[r, 0]
+                        ddy = centers[b, n, s, 1] - table[r, 1]
+                        ddz = centers[b, n, s, 2] - table[r, 2]
+                        d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                        reach = slack + bound[r] + buffer_m
+                        if d2 < reach * reach:
+                            own += 1
+                            near_group[b, n, g, o] = True
+                        elif own == 0:
+                            lower = min(lower, np.sqrt(d2) - slack - bound[r])
+        count += own
+        if own == 0:
+            bound_e[b] = lower
+    bi = np.empty(count, dtype=np.int64)
+    ni = np.empty(count, dtype=np.int64)
+    si = np.empty(count, dtype=np.int64)
+    oi = np.empty(count, dtype=np.int64)
+    e = np.empty(count)
+    pts = np.empty((count, 3))
+    normal = np.empty((count, 3))
+    min_e = np.full(b_count, np.inf)
+    worst = np.full(b_count, -1, dtype=np.int64)
+    k = 0
+    for b in range(b_count):
+        for n in range(n_cfg):
+            for g in range(g_count):
+                for a in range(g_start[g], g_start[g + 1]):
+                    s = members[a]
+                    slack = margin[b, n, s] + radii[s] + clearance[b]
+                    cx, cy, cz = centers[b, n, s, 0], centers[b, n, s, 1], centers[b, n, s, 2]
+                    for o in range(per_item):
+                        if not near_group[b, n, g, o]:
+                            continue
+                        r = row0[b] + o
+                        ddx, ddy, ddz = cx - table[r, 0], cy - table[r, 1], cz - table[r, 2]
+                        reach = slack + bound[r] + buffer_m
+                        if ddx * ddx + ddy * ddy + ddz * ddz >= reach * reach:
+                            continue
+                        sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
+                        bi[k], ni[k], si[k], oi[k] = b, n, s, o
+                        e[k] = sd - slack
+                        pts[k, 0], pts[k, 1], pts[k, 2] = cx, cy, cz
+                        normal[k, 0], normal[k, 1], normal[k, 2] = gx, gy, gz
+                        if e[k] < min_e[b]:
+                            min_e[b] = e[k]
+                            worst[b] = o
+                        k += 1
+    return bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e
+
+
+@njit(cache=True)
+def distance_jacobians(b, n, s, pts, normal, frame, origins, axes, n_cfg, sel):
+    """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): (a_i x (c - o_i)) . g for the joints i up to
+    the sphere's frame, 0 after. b, n, s (K,); pts, normal (K, 3); frame (S,); origins, axes (B N, D, 3)."""
+    dof = origins.shape[1]
+    out = np.zeros((sel.shape[0], dof))
+    for r in range(sel.shape[0]):
+        k = sel[r]
+        flat = b[k] * n_cfg + n[k]
+        for i in range(frame[s[k]] + 1):
+            ax, ay, az = axes[flat, i, 0], axes[flat, i, 1], axes[flat, i, 2]
+            lx = pts[k, 0] - origins[flat, i, 0]
+            ly = pts[k, 1] - origins[flat, i, 1]
+            lz = pts[k, 2] - origins[flat, i, 2]
+            out[r, i] = ((ay * lz - az * ly) * normal[k, 0] + (az * lx - ax * lz) * normal[k, 1]
+                         + (ax * ly - ay * lx) * normal[k, 2])
+    return out
+
+
+@njit(cache=True)
+def cost_gradient(b, n, s, pts, normal, weight, frame, origins, axes, b_count, n_cfg):
+    """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D); weight (K,), the rest as
+    in distance_jacobians."""
+    dof = origins.shape[1]
+    out = np.zeros((b_count, n_cfg, dof))
+    for k in range(b.shape[0]):
+        w = weight[k]
+        if w == 0.0:
+            continue
+        flat = b[k] * n_cfg + n[k]
+        gx, gy, gz = w * normal[k, 0], w * normal[k, 1], w * normal[k, 2]
+        for i in range(frame[s[k]] + 1):
+            ax, ay, az = axes[flat, i, 0], axes[flat, i, 1], axes[flat, i, 2]
+            lx = pts[k, 0] - origins[flat, i, 0]
+            ly = pts[k, 1] - origins[flat, i, 1]
+            lz = pts[k, 2] - origins[flat, i, 2]
+            out[b[k], n[k], i] += (ay * lz - az * ly) * gx + (az * lx - ax * lz) * gy + (ax * ly - ay * lx) * gz
+    return out
+
+
+@njit(cache=True)
+def collision_rows(b, n, o, e, target, b_count, per_item, n_cfg, use):
+    """For each trajectory b with use[b], obstacle and run of consecutive configurations where that
+    obstacle's closest pair has e < target, the deepest pair -> pair indices (R,), by trajectory, then
+    obstacle, then configuration. b, n, o (K,) int; e (K,) m; use (B,) bool."""
+    best = np.full((b_count, per_item, n_cfg), np.inf)
+    arg = np.full((b_count, per_item, n_cfg), -1, dtype=np.int64)
+    for k in range(b.shape[0]):
+        if use[b[k]] and e[k] < target and e[k] < best[b[k], o[k], n[k]]:
+            best[b[k], o[k], n[k]] = e[k]
+            arg[b[k], o[k], n[k]] = k
+    rows = np.empty(b_count * per_item * n_cfg, dtype=np.int64)
+    r = 0
+    for bb in range(b_count):
+        if not use[bb]:
+            continue
+        for oo in range(per_item):
+            deepest = -1
+            for nn in range(n_cfg + 1):
+                if nn < n_cfg and arg[bb, oo, nn] >= 0:
+                    if deepest < 0 or best[bb, oo, nn] < e[deepest]:
+                        deepest = arg[bb, oo, nn]
+                elif deepest >= 0:
+                    rows[r] = deepest
+                    r += 1
+                    deepest = -1
+    return rows[:r]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel, on tiny inputs."""
+    d = 2
+    eye = np.broadcast_to(np.eye(4), (d, 4, 4)).copy()
+    zero = np.zeros((d, 4, 4))
+    axes = np.tile([0.0, 0.0, 1.0], (d, 1))
+    acc, origins, world = joint_transforms(np.zeros((2, d)), eye, zero, zero, axes)
+    frame = np.array([-1, 1])
+    centers = sphere_centers(acc, frame, np.zeros((2, 3)))
+    table = np.zeros((1, 17))
+    table[0, 3], table[0, 7], table[0, 11], table[0, 15] = 1.0, 1.0, 1.0, 0.1
+    bi, ni, si, oi, e, pts, normal, *_ = near_pairs(centers.reshape(1, 2, 2, 3), np.full(2, 0.05),
+                                                    centers.reshape(1, 2, 2, 3), np.full(2, 0.05),
+                                                    np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), table,
+                                                    np.array([0.1]), np.zeros(1, dtype=np.int64), 1, np.zeros(1),
+                                                    1.0, 0.5)
+    signed_distances(table, pts, np.zeros(len(pts), dtype=np.int64))
+    distance_jacobians(bi, ni, si, pts, normal, frame, origins, world, 2, np.arange(len(bi)))
+    cost_gradient(bi, ni, si, pts, normal, np.ones(len(bi)), frame, origins, world, 1, 2)
+    collision_rows(bi, ni, oi, e, 0.0, 1, 1, 2, np.ones(1, dtype=np.bool_))
+
+
+@njit(cache=True)
+def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r, row_count, crow, cb, cn, ce, jtv,
+                     n_offset, target, damping2, collision_damping, ebasis, egram, ekw, max_step):
+    """One iteration's change of B trajectories (B, T, D) (atp/avoidance.py's module docstring):
+
+        dxi_cost = -chomp_step K^-1 W^T grad   (scaled to at most chomp_max_step rad per joint)
+        dxi = dxi_cost + K^-1 E^T (lam * w),  lam = (G + damping)^-1 (r - w . E dxi_cost)
+
+    scaled to at most max_step rad. grad (B, N, D) the cost's gradient per configuration; kwt (T, N) =
+    K^-1 W^T. The rows of track b: row_count[b] constraint rows row_t[b, :k] (waypoints), row_w[b, :k]
+    (B, R, D), row_r[b, :k] (B, R) (damping2), then its collision rows: the pairs crow (C,) of track cb
+    (C,) (grouped by track), configuration cn (C,), row index n_offset + cn into E, resid target - ce,
+    weights jtv (C, D) (damping2 + collision_damping). E = ebasis (T + N + 1, T), egram = E K^-1 E^T,
+    ekw = K^-1 E^T (T, T + N + 1)."""
+    b_count, n_cfg, dof = grad.shape
+    t_count = kwt.shape[0]
+    out = np.zeros((b_count, t_count, dof))
+    c = 0
+    c_total = crow.shape[0]
+    for b in range(b_count):
+        step = out[b]
+        for t in range(t_count):
+            for n in range(n_cfg):
+                k = kwt[t, n]
+                if k != 0.0:
+                    for i in range(dof):
+                        step[t, i] -= chomp_step * k * grad[b, n, i]
+        biggest = 0.0
+        for t in range(t_count):
+            for i in range(dof):
+                biggest = max(biggest, abs(step[t, i]))
+        if biggest > chomp_max_step:
+            f = chomp_max_step / biggest
+            for t in range(t_count):
+                for i in range(dof):
+                    step[t, i] *= f
+        c0 = c
+        while c < c_total and cb[c] == b:
+            c += 1
+        k_rows = row_count[b]
+        r_count = k_rows + (c - c0)
+        idx = np.empty(r_count, dtype=np.int64)
+        w = np.empty((r_count, dof))
+        resid = np.empty(r_count)
+        damp = np.empty(r_count)
+        for a in range(k_rows):
+            idx[a] = row_t[b, a]
+            w[a] = row_w[b, a]
+            resid[a] = row_r[b, a]
+            damp[a] = damping2
+        for a in range(c - c0):
+            idx[k_rows + a] = n_offset + cn[c0 + a]
+            w[k_rows + a] = jtv[c0 + a]
+            resid[k_rows + a] = target - ce[c0 + a]
+            damp[k_rows + a] = damping2 + collision_damping
+        for a in range(r_count):
+            v = 0.0
+            for t in range(t_count):
+                e_at = ebasis[idx[a], t]
+                if e_at != 0.0:
+                    for i in range(dof):
+                        v += e_at * step[t, i] * w[a, i]
+            resid[a] -= v
+        gram = np.empty((r_count, r_count))
+        for a in range(r_count):
+            for a2 in range(a, r_count):
+                dot = 0.0
+                for i in range(dof):
+                    dot += w[a, i] * w[a2, i]
+                gram[a, a2] = gram[a2, a] = egram[idx[a], idx[a2]] * dot
+            gram[a, a] += damp[a]
+        lam = np.empty(r_count)
+        if r_count:
+            _cholesky_solve(gram, resid, lam)
+        for a in range(r_count):
+            for t in range(t_count):
+                f = ekw[t, idx[a]] * lam[a]
+                if f != 0.0:
+                    for i in range(dof):
+                        step[t, i] += f * w[a, i]
+        biggest = 0.0
+        for t in range(t_count):
+            for i in range(dof):
+                biggest = max(biggest, abs(step[t, i]))
+        if biggest > max_step:
+            f = max_step / biggest
+            for t in range(t_count):
+                for i in range(dof):
+                    step[t, i] *= f
+    return out
