@@ -135,6 +135,14 @@ class Escalation:
 TRACK_KINDS = ("decoded", "other_final_posture", "restart", "sampled")
 
 
+@lru_cache(maxsize=1)
+def warm_up() -> None:
+    """Compile the numba kernels, or load them from numba's on-disk cache, once per process (measured
+    here: ~1 s from the cache, ~10 s to compile after a fresh install), so that no request pays for it."""
+    chain_kernels.warm_up()
+    kernels.warm_up()
+
+
 @lru_cache(maxsize=8)
 def interpolation(num_waypoints: int, subsamples: int = SUBSAMPLES) -> np.ndarray:
     """W (N, T): configuration n = sum_t W[n, t] xi_t, N = (T - 1) subsamples + 1."""

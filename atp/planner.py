@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from atp import avoidance
 from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.projection import Constraints, ProjectionConfig, apply_start, project
 from atp.region import GoalRegion
@@ -115,6 +116,7 @@ class Planner:
         self.decoder = NumpyDecoder(self.model)
         self.home = np.asarray(loaded.manifest.get("home", self.robot.home), dtype=np.float64)
         self.region = GoalRegion.from_manifest(loaded.manifest)
+        avoidance.warm_up()
 
     def validate(self, req: PlanRequest) -> None:
         goal = np.asarray(req.goal, dtype=np.float64)

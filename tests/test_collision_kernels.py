@@ -1,0 +1,227 @@
+"""The compiled kernels (atp/collision_kernels.py, atp/chain_kernels.py) against the numpy formulas they
+replace in the planning loop: the chain's transforms (CompiledChain), the signed distances
+(atp.obstacles.signed_distance), the near pairs (a brute force over every sphere-obstacle pair), the
+distance Jacobians and the cost gradient (finite differences), the collision rows, the covariant update
+(the dense linear algebra written out), the goal step and the IK (numpy FK)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from atp import chain_kernels, collision_kernels as kernels
+from atp.arm_spheres import arm_spheres
+from atp.avoidance import ARC_FACTOR, BatchObstacles, _row_basis, evaluate
+from atp.ik import reach_batch
+from atp.obstacles import Obstacle, pack, signed_distance
+
+EXACT = 1e-12          # m or rad: the same arithmetic in another order
+FD_STEP = 1e-6         # rad or m: central differences
+FD_TOL = 1e-6          # agreement of a derivative with its central difference
+
+
+def _scene(rng, count, around=(0.0, -0.4, 0.5), spread=0.35):
+    out = []
+    for k in range(count):
+        c = tuple(np.asarray(around) + rng.uniform(-spread, spread, 3))
+        rpy = tuple(rng.uniform(-np.pi, np.pi, 3))
+        shape = ("sphere", "box", "cylinder")[k % 3]
+        if shape == "sphere":
+            out.append(Obstacle("sphere", c, radius=float(rng.uniform(0.03, 0.1)), name=f"o{k}"))
+        elif shape == "box":
+            out.append(Obstacle("box", c, half_extents=tuple(rng.uniform(0.02, 0.1, 3)), rpy=rpy, name=f"o{k}"))
+        else:
+            out.append(Obstacle("cylinder", c, radius=float(rng.uniform(0.02, 0.08)),
+                                height=float(rng.uniform(0.05, 0.2)), rpy=rpy, name=f"o{k}"))
+    return out
+
+
+def _on_path(robot, arm, xi, rng, count):
+    """count obstacles centred on sphere centres of the motions xi (B, N, D): they collide."""
+    centers = arm.world_centers(robot.chain.joint_transforms(xi.reshape(-1, robot.dof)))
+    moving = np.flatnonzero(arm.joint >= 0)
+    picks = [centers[rng.integers(len(centers)), rng.choice(moving)] for _ in range(count)]
+    return [Obstacle("sphere", tuple(p), radius=0.04, name=f"p{k}") for k, p in enumerate(picks)]
+
+
+def _trajectories(robot, rng, count, t_count=12):
+    a = rng.uniform(robot.lower, robot.upper, (count, 1, robot.dof)) * 0.6
+    b = rng.uniform(robot.lower, robot.upper, (count, 1, robot.dof)) * 0.6
+    f = np.linspace(0.0, 1.0, t_count)[None, :, None]
+    return a + f * (b - a)
+
+
+def test_joint_transforms_match_the_numpy_chain(lwr4, rng):
+    q = rng.uniform(lwr4.lower, lwr4.upper, (64, lwr4.dof))
+    acc, origins, axes = chain_kernels.joint_transforms(q, lwr4.chain._base, lwr4.chain._sin_part,
+                                                        lwr4.chain._cos_part, lwr4.chain.axes)
+    ref = lwr4.chain.joint_transforms(q)
+    _, ref_o, ref_a = lwr4.chain.frames_of(ref)
+    assert np.abs(acc - ref).max() < EXACT
+    assert np.abs(origins - ref_o).max() < EXACT and np.abs(axes - ref_a).max() < EXACT
+    pos, jac = chain_kernels.ee_position_jacobian(acc, origins, axes, lwr4.chain.tail)
+    assert np.abs(pos - lwr4.fk(q)).max() < EXACT
+    assert np.abs(jac - lwr4.jacobian(q)[:, :3]).max() < EXACT
+
+
+def test_signed_distances_match_the_numpy_reference(rng):
+    obs = _scene(rng, 9)
+    packed = pack(obs)
+    # points inside, on and around every obstacle, on a cylinder's axis too
+    pts = np.concatenate([np.asarray(o.center) + rng.normal(0, 0.08, (200, 3)) for o in obs]
+                         + [np.asarray(obs[2].center)[None]])
+    idx = np.concatenate([np.full(200, k) for k in range(len(obs))] + [np.array([2])])
+    sd, grad = kernels.signed_distances(packed.table, pts, idx)
+    ref_sd, ref_grad = signed_distance(packed, pts, idx)
+    assert (ref_sd < 0).sum() > 100 and (ref_sd > 0).sum() > 100
+    assert np.abs(sd - ref_sd).max() < EXACT
+    assert np.abs(grad - ref_grad).max() < EXACT
+
+
+def _brute_force(robot, arm, obs, clearance, xi):
+    """Every (b, n, s, o) excess clearance of xi (B, N, D) by numpy: FK, centres, margins, signed_distance."""
+    b, n_cfg, dof = xi.shape
+    centers = arm.world_centers(robot.chain.joint_transforms(xi.reshape(-1, dof))).reshape(b, n_cfg, arm.count, 3)
+    chord = np.linalg.norm(np.diff(centers, axis=1), axis=-1) * (ARC_FACTOR / 2)
+    margin = np.zeros((b, n_cfg, arm.count))
+    margin[:, :-1] = chord
+    margin[:, 1:] = np.maximum(margin[:, 1:], chord)
+    packed = pack(obs)
+    e = np.empty((b, n_cfg, arm.count, len(obs)))
+    for o in range(len(obs)):
+        sd, _ = signed_distance(packed, centers.reshape(-1, 3), np.full(centers[..., 0].size, o), with_gradient=False)
+        e[..., o] = sd.reshape(b, n_cfg, arm.count) - arm.radii - clearance - margin
+    return e
+
+
+@pytest.mark.parametrize("buffer_m", [0.0, 0.03])
+def test_near_pairs_are_every_pair_within_the_buffer(lwr4, rng, buffer_m):
+    arm = arm_spheres(lwr4)
+    obs = _scene(rng, 7)
+    xi = _trajectories(lwr4, rng, 6)
+    clearance = 0.01
+    c = evaluate(lwr4, arm, BatchObstacles.of([obs]), np.zeros(len(xi), dtype=int), np.full(len(xi), clearance), xi,
+                 buffer_m=buffer_m)
+    e = _brute_force(lwr4, arm, obs, clearance, xi)
+    want = set(zip(*np.nonzero(e < buffer_m)))
+    got = set(zip(c.b.tolist(), c.n.tolist(), c.s.tolist(), c.o.tolist()))
+    assert len(want) > 20
+    assert want <= got                                  # the broad phase loses none
+    assert np.abs(c.e - e[c.b, c.n, c.s, c.o]).max() < EXACT
+    for b in range(len(xi)):
+        mine = c.b == b
+        if mine.any():
+            assert c.min_e[b] == c.e[mine].min() and c.worst[b] == c.o[mine][np.argmin(c.e[mine])]
+            if e[b].min() < buffer_m:
+                assert abs(c.min_e[b] - e[b].min()) < EXACT
+        else:
+            assert np.isinf(c.min_e[b]) and c.worst[b] == -1
+            assert c.bound_e[b] <= e[b].min() + EXACT   # a lower bound of every e
+
+
+def test_distance_jacobians_and_cost_gradient_by_finite_differences(lwr4, rng):
+    arm = arm_spheres(lwr4)
+    obs = _scene(rng, 5)
+    batch = BatchObstacles.of([obs])
+    xi = _trajectories(lwr4, rng, 3, t_count=6)
+    c = evaluate(lwr4, arm, batch, np.zeros(3, dtype=int), np.zeros(3), xi, buffer_m=0.2)
+    assert len(c.b) > 10
+    jtv = c.jtv
+    packed = pack(obs)
+
+    def sd_at(q, s, o):
+        ctr = arm.world_centers(lwr4.chain.joint_transforms(q[None]))[0, s]
+        return signed_distance(packed, ctr[None], np.array([o]), with_gradient=False)[0][0]
+
+    for k in rng.choice(len(c.b), 12, replace=False):
+        q = xi[c.b[k], c.n[k]]
+        fd = [(sd_at(q + FD_STEP * d, c.s[k], c.o[k]) - sd_at(q - FD_STEP * d, c.s[k], c.o[k])) / (2 * FD_STEP)
+              for d in np.eye(lwr4.dof)]
+        assert np.abs(jtv[k] - fd).max() < FD_TOL
+    weight = rng.normal(size=len(c.b))
+    grad = kernels.cost_gradient(c.b, c.n, c.s, c.pts, c.normal, weight, arm.joint, c.origins, c.axes, 3, c.n_cfg)
+    ref = np.zeros_like(grad)
+    np.add.at(ref, (c.b, c.n), weight[:, None] * jtv)
+    assert np.abs(grad - ref).max() < EXACT
+
+
+def test_collision_rows_take_the_deepest_pair_of_each_run(lwr4, rng):
+    arm = arm_spheres(lwr4)
+    xi = _trajectories(lwr4, rng, 4, t_count=20)
+    obs = _on_path(lwr4, arm, xi, rng, 6) + _scene(rng, 2)
+    c = evaluate(lwr4, arm, BatchObstacles.of([obs]), np.zeros(4, dtype=int), np.full(4, 0.01), xi)
+    target = 0.003
+    use = np.array([True, True, False, True])
+    rows = kernels.collision_rows(c.b, c.n, c.o, c.e, target, 4, len(obs), c.n_cfg, use)
+    want = []
+    for b in np.flatnonzero(use):
+        for o in range(len(obs)):
+            hit = np.flatnonzero((c.b == b) & (c.o == o) & (c.e < target))
+            ns = sorted(set(c.n[hit].tolist()))
+            runs = np.split(ns, np.flatnonzero(np.diff(ns) > 1) + 1) if ns else []
+            for run in runs:
+                in_run = hit[np.isin(c.n[hit], run)]
+                want.append(float(c.e[in_run].min()))
+    assert len(want) >= 3
+    assert np.allclose(sorted(c.e[rows]), sorted(want))
+    assert not np.isin(c.b[rows], [2]).any()
+    assert (np.diff(c.b[rows]) >= 0).all()
+
+
+def test_covariant_update_is_the_damped_projection(lwr4, rng):
+    """The kernel's step against the same formula in dense numpy: dxi = s + K^-1 E^T (lam w),
+    lam = (E K^-1 E^T o (w w^T) + damping)^-1 (r - w . E s), s the clipped cost step."""
+    t_count, dof = 10, lwr4.dof
+    arm = arm_spheres(lwr4)
+    xi = _trajectories(lwr4, rng, 2, t_count=t_count)
+    obs = _on_path(lwr4, arm, xi, rng, 4)
+    c = evaluate(lwr4, arm, BatchObstacles.of([obs]), np.zeros(2, dtype=int), np.full(2, 0.01), xi)
+    crow = kernels.collision_rows(c.b, c.n, c.o, c.e, 0.003, 2, len(obs), c.n_cfg, np.ones(2, dtype=bool))
+    assert len(crow) >= 2
+    ebasis, egram, ekw, kwt = _row_basis(t_count, 1)
+    grad = rng.normal(size=(2, t_count, dof))
+    row_t = np.array([[t_count - 1] * 3 + [3], [t_count - 1] * 3 + [0]])
+    row_w = rng.normal(size=(2, 4, dof))
+    row_r = rng.normal(size=(2, 4)) * 1e-3
+    n_k = np.array([4, 3])
+    jtv = c.jtv_of(crow)
+    chomp, chomp_max, damp2, cdamp, max_step = 0.01, 0.05, 1e-4, 1e-3, 0.4
+    out = kernels.covariant_update(grad, kwt, chomp, chomp_max, row_t, row_w, row_r, n_k, crow, c.b[crow], c.n[crow],
+                                   c.e[crow], jtv, t_count, 0.003, damp2, cdamp, ebasis, egram, ekw, max_step)
+    for b in range(2):
+        s = -chomp * (kwt @ grad[b])
+        s *= min(1.0, chomp_max / np.abs(s).max())
+        mine = c.b[crow] == b
+        idx = np.concatenate([row_t[b, :n_k[b]], t_count + c.n[crow][mine]])
+        w = np.concatenate([row_w[b, :n_k[b]], jtv[mine]])
+        r = np.concatenate([row_r[b, :n_k[b]], 0.003 - c.e[crow][mine]])
+        d = np.concatenate([np.full(n_k[b], damp2), np.full(mine.sum(), damp2 + cdamp)])
+        e_rows = ebasis[idx]                                               # (R, T)
+        r = r - np.einsum("rt,td,rd->r", e_rows, s, w)
+        lam = np.linalg.solve(egram[np.ix_(idx, idx)] * (w @ w.T) + np.diag(d), r)
+        step = s + ekw[:, idx] @ (lam[:, None] * w)
+        step *= min(1.0, max_step / np.abs(step).max())
+        assert np.abs(out[b] - step).max() < 1e-10
+
+
+def test_goal_steps_and_reach(lwr4, rng):
+    q = rng.uniform(lwr4.lower, lwr4.upper, (8, lwr4.dof)) * 0.5
+    goal = lwr4.fk(q + 0.05)
+    dq = chain_kernels.goal_steps(q, goal, 1e-2, lwr4.chain._base, lwr4.chain._sin_part, lwr4.chain._cos_part,
+                                  lwr4.chain.axes, lwr4.chain.tail)
+    jp = lwr4.jacobian(q)[:, :3]
+    ref = np.einsum("bji,bj->bi", jp, np.linalg.solve(jp @ np.swapaxes(jp, 1, 2) + 1e-4 * np.eye(3),
+                                                       (goal - lwr4.fk(q))[..., None])[..., 0])
+    assert np.abs(dq - ref).max() < 1e-12
+    # IK: every solution returned reaches the goal (numpy FK), seeds near a solution find one
+    target = lwr4.fk_pose(lwr4.home + 0.3)
+    seeds = lwr4.home + 0.3 + rng.normal(0, 0.3, (32, lwr4.dof))
+    for held in (None, target[:3, :3]):
+        sol = reach_batch(lwr4, target[:3, 3], held, seeds, lwr4.lower, lwr4.upper, 40, 1e-5, 1e-2)
+        assert len(sol) >= 24
+        assert np.linalg.norm(lwr4.fk(sol) - target[:3, 3], axis=1).max() < 1e-5
+        assert lwr4.within_limits(sol).all()
+        if held is not None:
+            rot = lwr4.fk_pose(sol)[:, :3, :3]
+            assert np.abs(rot - held).max() < 1e-4
+
