@@ -438,6 +438,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     lo, hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
     targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None for i in range(b)]
     general = np.array([bool(vias[i]) or targets[i] is not None for i in range(b)])
+    limited = np.array([bool(constraints[i].joint_limits) for i in range(b)])
     results: list[AvoidanceResult | None] = [None] * b
     best: list[tuple[float, np.ndarray, int, float] | None] = [None] * b
     # 0: first track alone, 1: goal postures joined, 2: restarts joined, 3: sampled, 4: escalated
@@ -455,9 +456,11 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         ee, jac = chain_kernels.ee_position_jacobian(c.acc[last], c.origins[last], c.axes[last], robot.chain.tail)
         dx = goal[tr.item] - ee
         goal_err = np.sqrt((dx * dx).sum(axis=1))
-        inside = ((tr.xi[:, 1:] >= lo) & (tr.xi[:, 1:] <= hi)).all(axis=(1, 2))
-        ok = (goal_err < goal_tolerance_m) & inside
-        slow = np.flatnonzero(general[tr.item] | ~inside)
+        # the joint limits of the other tracks: rows made in the update (kernels.covariant_update); within
+        # the limits as projection.constraint_rows judges it
+        within = ~limited[tr.item] | ((tr.xi >= robot.lower) & (tr.xi <= robot.upper)).all(axis=(1, 2))
+        ok = (goal_err < goal_tolerance_m) & within
+        slow = np.flatnonzero(general[tr.item])
         rows_of: dict[int, Rows] = {}
         via_err: dict[int, list[float]] = {}
         for j in slow:
@@ -550,7 +553,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             r = rows_of[j]
             k = len(r.t)
             row_t[j, :k], row_w[j, :k], row_r[j, :k] = r.t, r.w, r.resid
-        step = kernels.covariant_update(grad, kwt, CHOMP_STEP, CHOMP_MAX_STEP_RAD, row_t, row_w, row_r, n_k, crow,
+        step = kernels.covariant_update(grad, kwt, CHOMP_STEP, CHOMP_MAX_STEP_RAD, row_t, row_w, row_r, n_k, tr.xi,
+                                        limited[tr.item] & ~general[tr.item], lo, hi, crow,
                                         c.b[crow], c.n[crow], c.e[crow], c.jtv_of(crow), t_count,
                                         TARGET_M, PSEUDO_INVERSE_DAMPING**2, COLLISION_DAMPING, ebasis, egram, ekw,
                                         MAX_STEP_RAD)

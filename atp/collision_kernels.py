@@ -299,8 +299,48 @@ def warm_up() -> None:
 
 
 @njit(cache=True)
-def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r, row_count, crow, cb, cn, ce, jtv,
-                     n_offset, target, damping2, collision_damping, ebasis, egram, ekw, max_step):
+def _limit_rows(xi, lower, upper, active):
+    """atp.projection._limit_rows of one trajectory xi (T, D) (waypoints 1..T-1), empty unless active ->
+    (t (R,), d (R,), residual (R,))."""
+    t_count, dof = xi.shape
+    count = 0
+    if active:
+        for side in range(2):
+            for d in range(dof):
+                run = False
+                for t in range(1, t_count + 1):
+                    out = t < t_count and (xi[t, d] > upper[d] if side == 0 else xi[t, d] < lower[d])
+                    if out and not run:
+                        count += 1
+                    run = out
+    rt = np.empty(count, dtype=np.int64)
+    rd = np.empty(count, dtype=np.int64)
+    rr = np.empty(count)
+    k = 0
+    if count:
+        for side in range(2):
+            for d in range(dof):
+                bound = upper[d] if side == 0 else lower[d]
+                worst_t = -1
+                worst = 0.0
+                for t in range(1, t_count + 1):
+                    excess = 0.0
+                    if t < t_count:
+                        excess = xi[t, d] - upper[d] if side == 0 else lower[d] - xi[t, d]
+                    if excess > 0:
+                        if worst_t < 0 or excess > worst:
+                            worst_t, worst = t, excess
+                    elif worst_t >= 0:
+                        rt[k], rd[k], rr[k] = worst_t, d, bound - xi[worst_t, d]
+                        k += 1
+                        worst_t = -1
+    return rt, rd, rr
+
+
+@njit(cache=True)
+def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r, row_count, xi, limit_rows, lower,
+                     upper, crow, cb, cn, ce, jtv, n_offset, target, damping2, collision_damping, ebasis, egram, ekw,
+                     max_step):
     """One iteration's change of B trajectories (B, T, D) (atp/avoidance.py's module docstring):
 
         dxi_cost = -chomp_step K^-1 W^T grad   (scaled to at most chomp_max_step rad per joint)
@@ -308,7 +348,9 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
 
     scaled to at most max_step rad. grad (B, N, D) the cost's gradient per configuration; kwt (T, N) =
     K^-1 W^T. The rows of track b: row_count[b] constraint rows row_t[b, :k] (waypoints), row_w[b, :k]
-    (B, R, D), row_r[b, :k] (B, R) (damping2), then its collision rows: the pairs crow (C,) of track cb
+    (B, R, D), row_r[b, :k] (B, R) (damping2); with limit_rows[b], the joint-limit rows of xi[b] (B, T, D)
+    (atp.projection._limit_rows: each run of waypoints past [lower, upper] of one joint pinned at the
+    bound at its worst waypoint); then its collision rows: the pairs crow (C,) of track cb
     (C,) (grouped by track), configuration cn (C,), row index n_offset + cn into E, resid target - ce,
     weights jtv (C, D) (damping2 + collision_damping). E = ebasis (T + N + 1, T), egram = E K^-1 E^T,
     ekw = K^-1 E^T (T, T + N + 1)."""
@@ -337,22 +379,26 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
         c0 = c
         while c < c_total and cb[c] == b:
             c += 1
-        k_rows = row_count[b]
+        lim_t, lim_d, lim_r = _limit_rows(xi[b], lower, upper, limit_rows[b])
+        k_rows = row_count[b] + lim_t.shape[0]
         r_count = k_rows + (c - c0)
         idx = np.empty(r_count, dtype=np.int64)
-        w = np.empty((r_count, dof))
+        w = np.zeros((r_count, dof))
         resid = np.empty(r_count)
-        damp = np.empty(r_count)
-        for a in range(k_rows):
+        damp = np.full(r_count, damping2)
+        for a in range(row_count[b]):
             idx[a] = row_t[b, a]
             w[a] = row_w[b, a]
             resid[a] = row_r[b, a]
-            damp[a] = damping2
+        for a in range(lim_t.shape[0]):
+            idx[row_count[b] + a] = lim_t[a]
+            w[row_count[b] + a, lim_d[a]] = 1.0
+            resid[row_count[b] + a] = lim_r[a]
         for a in range(c - c0):
             idx[k_rows + a] = n_offset + cn[c0 + a]
             w[k_rows + a] = jtv[c0 + a]
             resid[k_rows + a] = target - ce[c0 + a]
-            damp[k_rows + a] = damping2 + collision_damping
+            damp[k_rows + a] += collision_damping
         for a in range(r_count):
             v = 0.0
             for t in range(t_count):

@@ -14,6 +14,7 @@ from atp.arm_spheres import arm_spheres
 from atp.avoidance import ARC_FACTOR, BatchObstacles, _row_basis, evaluate
 from atp.ik import reach_batch
 from atp.obstacles import Obstacle, pack, signed_distance
+from atp.projection import _limit_rows
 
 EXACT = 1e-12          # m or rad: the same arithmetic in another order
 FD_STEP = 1e-6         # rad or m: central differences
@@ -170,7 +171,8 @@ def test_collision_rows_take_the_deepest_pair_of_each_run(lwr4, rng):
 
 def test_covariant_update_is_the_damped_projection(lwr4, rng):
     """The kernel's step against the same formula in dense numpy: dxi = s + K^-1 E^T (lam w),
-    lam = (E K^-1 E^T o (w w^T) + damping)^-1 (r - w . E s), s the clipped cost step."""
+    lam = (E K^-1 E^T o (w w^T) + damping)^-1 (r - w . E s), s the clipped cost step; the joint-limit rows
+    as atp.projection._limit_rows makes them."""
     t_count, dof = 10, lwr4.dof
     arm = arm_spheres(lwr4)
     xi = _trajectories(lwr4, rng, 2, t_count=t_count)
@@ -186,16 +188,27 @@ def test_covariant_update_is_the_damped_projection(lwr4, rng):
     n_k = np.array([4, 3])
     jtv = c.jtv_of(crow)
     chomp, chomp_max, damp2, cdamp, max_step = 0.01, 0.05, 1e-4, 1e-3, 0.4
-    out = kernels.covariant_update(grad, kwt, chomp, chomp_max, row_t, row_w, row_r, n_k, crow, c.b[crow], c.n[crow],
-                                   c.e[crow], jtv, t_count, 0.003, damp2, cdamp, ebasis, egram, ekw, max_step)
+    # track 0 with its joint-limit rows, past the limits in two runs of joint 1 and at the end of joint 3
+    lo, hi = lwr4.lower + 0.01, lwr4.upper - 0.01
+    limits = xi.copy()
+    limits[0, 2:4, 1] = hi[1] + 0.02
+    limits[0, 6:8, 1] = hi[1] + np.array([0.01, 0.03])
+    limits[0, -1, 3] = lo[3] - 0.01
+    with_limits = np.array([True, False])
+    lt, ld, lr = _limit_rows(limits[0], lwr4.lower, lwr4.upper, 0.01)
+    assert len(lt) == 3
+    out = kernels.covariant_update(grad, kwt, chomp, chomp_max, row_t, row_w, row_r, n_k, limits, with_limits, lo, hi,
+                                   crow, c.b[crow], c.n[crow], c.e[crow], jtv, t_count, 0.003, damp2, cdamp, ebasis,
+                                   egram, ekw, max_step)
     for b in range(2):
         s = -chomp * (kwt @ grad[b])
         s *= min(1.0, chomp_max / np.abs(s).max())
         mine = c.b[crow] == b
-        idx = np.concatenate([row_t[b, :n_k[b]], t_count + c.n[crow][mine]])
-        w = np.concatenate([row_w[b, :n_k[b]], jtv[mine]])
-        r = np.concatenate([row_r[b, :n_k[b]], 0.003 - c.e[crow][mine]])
-        d = np.concatenate([np.full(n_k[b], damp2), np.full(mine.sum(), damp2 + cdamp)])
+        lim = (lt, np.eye(dof)[ld], lr) if with_limits[b] else (np.zeros(0, dtype=int), np.zeros((0, dof)), np.zeros(0))
+        idx = np.concatenate([row_t[b, :n_k[b]], lim[0], t_count + c.n[crow][mine]])
+        w = np.concatenate([row_w[b, :n_k[b]], lim[1], jtv[mine]])
+        r = np.concatenate([row_r[b, :n_k[b]], lim[2], 0.003 - c.e[crow][mine]])
+        d = np.concatenate([np.full(n_k[b] + len(lim[0]), damp2), np.full(mine.sum(), damp2 + cdamp)])
         e_rows = ebasis[idx]                                               # (R, T)
         r = r - np.einsum("rt,td,rd->r", e_rows, s, w)
         lam = np.linalg.solve(egram[np.ix_(idx, idx)] * (w @ w.T) + np.diag(d), r)
