@@ -113,7 +113,7 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
     triangle inequality); then a pair's sd is computed when |c - o| < slack + bound + buffer.
     -> (b, n, s, o (K,) int; e (K,); pts (K, 3); normal (K, 3); min_e (B,) inf when nothing is near;
     worst (B,) the obstacle of min_e, -1; bound_e (B,) when nothing is near, a lower bound of every e by
-    the bounding spheres, else nan). Pairs in (b, n, group, sphere, o) order."""
+    the bounding spheres, else nan). Pairs in (b, n, group, o, sphere) order."""
     b_count, n_cfg, s_count, _ = centers.shape
     g_count = g_radius.shape[0]
     margin = np.zeros((b_count, n_cfg, s_count))
@@ -133,12 +133,13 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
             for g in range(g_count):
                 for a in range(g_start[g], g_start[g + 1]):
                     g_margin[b, n, g] = max(g_margin[b, n, g], margin[b, n, members[a]])
-    # pass 1: the groups near each obstacle, the pairs near (counted), and the bound of the tracks with none
-    near_group = np.zeros((b_count, n_cfg, g_count, per_item), dtype=np.bool_)
+    # broad phase: the pairs near (flat indices ((b N + n) S + s) O + o, in a buffer grown by doubling), and
+    # the bound of the tracks with none
+    found = np.empty(4096, dtype=np.int64)
     count = 0
     bound_e = np.full(b_count, np.nan)
     for b in range(b_count):
-        own = 0
+        first = count
         lower = np.inf
         for n in range(n_cfg):
             for g in range(g_count):
@@ -151,7 +152,7 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
                     d2 = ddx * ddx + ddy * ddy + ddz * ddz
                     reach = g_slack + bound[r] + buffer_m
                     if d2 >= reach * reach:
-                        if own == 0:
+                        if count == first:
                             lower = min(lower, np.sqrt(d2) - g_slack - bound[r])
                         continue
                     for a in range(g_start[g], g_start[g + 1]):
@@ -163,13 +164,17 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
                         d2 = ddx * ddx + ddy * ddy + ddz * ddz
                         reach = slack + bound[r] + buffer_m
                         if d2 < reach * reach:
-                            own += 1
-                            near_group[b, n, g, o] = True
-                        elif own == 0:
+                            if count == found.shape[0]:
+                                grown = np.empty(2 * count, dtype=np.int64)
+                                grown[:count] = found
+                                found = grown
+                            found[count] = ((b * n_cfg + n) * s_count + s) * per_item + o
+                            count += 1
+                        elif count == first:
                             lower = min(lower, np.sqrt(d2) - slack - bound[r])
-        count += own
-        if own == 0:
+        if count == first:
             bound_e[b] = lower
+    # narrow phase: the near pairs' signed distances
     bi = np.empty(count, dtype=np.int64)
     ni = np.empty(count, dtype=np.int64)
     si = np.empty(count, dtype=np.int64)
@@ -179,31 +184,24 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
     normal = np.empty((count, 3))
     min_e = np.full(b_count, np.inf)
     worst = np.full(b_count, -1, dtype=np.int64)
-    k = 0
-    for b in range(b_count):
-        for n in range(n_cfg):
-            for g in range(g_count):
-                for a in range(g_start[g], g_start[g + 1]):
-                    s = members[a]
-                    slack = margin[b, n, s] + radii[s] + clearance[b]
-                    cx, cy, cz = centers[b, n, s, 0], centers[b, n, s, 1], centers[b, n, s, 2]
-                    for o in range(per_item):
-                        if not near_group[b, n, g, o]:
-                            continue
-                        r = row0[b] + o
-                        ddx, ddy, ddz = cx - table[r, 0], cy - table[r, 1], cz - table[r, 2]
-                        reach = slack + bound[r] + buffer_m
-                        if ddx * ddx + ddy * ddy + ddz * ddz >= reach * reach:
-                            continue
-                        sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
-                        bi[k], ni[k], si[k], oi[k] = b, n, s, o
-                        e[k] = sd - slack
-                        pts[k, 0], pts[k, 1], pts[k, 2] = cx, cy, cz
-                        normal[k, 0], normal[k, 1], normal[k, 2] = gx, gy, gz
-                        if e[k] < min_e[b]:
-                            min_e[b] = e[k]
-                            worst[b] = o
-                        k += 1
+    for k in range(count):
+        flat = found[k]
+        o = flat % per_item
+        flat //= per_item
+        s = flat % s_count
+        flat //= s_count
+        n = flat % n_cfg
+        b = flat // n_cfg
+        r = row0[b] + o
+        cx, cy, cz = centers[b, n, s, 0], centers[b, n, s, 1], centers[b, n, s, 2]
+        sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
+        bi[k], ni[k], si[k], oi[k] = b, n, s, o
+        e[k] = sd - (margin[b, n, s] + radii[s] + clearance[b])
+        pts[k, 0], pts[k, 1], pts[k, 2] = cx, cy, cz
+        normal[k, 0], normal[k, 1], normal[k, 2] = gx, gy, gz
+        if e[k] < min_e[b]:
+            min_e[b] = e[k]
+            worst[b] = o
     return bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e
 
 
