@@ -29,6 +29,11 @@ that is stuck, the same motion bent onto other final postures of the arm at the 
 restarts, and as a last resort a sampling-based path (atp/sampling.py); an item that would still be
 refused gets one escalation (many more goal postures, a larger search; see `escalated_start`); see `avoid`.
 
+The inner loop (the evaluation's near pairs and signed distances, the cost gradient, the collision and
+joint-limit rows, the covariant update, the goal polish, the goal-posture IK) runs in compiled kernels
+(atp/collision_kernels.py, atp/chain_kernels.py, numba); this module keeps the bookkeeping of tracks and
+stages. `warm_up` compiles them ahead of a first request.
+
 Shapes: xi (B, T, D) rad; N configurations; S spheres; O obstacles (padded per batch).
 """
 
