@@ -133,9 +133,9 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
             for g in range(g_count):
                 for a in range(g_start[g], g_start[g + 1]):
                     g_margin[b, n, g] = max(g_margin[b, n, g], margin[b, n, members[a]])
-    # broad phase: the pairs near (flat indices ((b N + n) S + s) O + o, in a buffer grown by doubling), and
-    # the bound of the tracks with none
-    found = np.empty(4096, dtype=np.int64)
+    # broad phase: the pairs near (rows b, n, s, o of a buffer grown by doubling), and the bound of the
+    # tracks with none
+    found = np.empty((4096, 4), dtype=np.int64)
     count = 0
     bound_e = np.full(b_count, np.nan)
     for b in range(b_count):
@@ -165,10 +165,10 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
                         reach = slack + bound[r] + buffer_m
                         if d2 < reach * reach:
                             if count == found.shape[0]:
-                                grown = np.empty(2 * count, dtype=np.int64)
+                                grown = np.empty((2 * count, 4), dtype=np.int64)
                                 grown[:count] = found
                                 found = grown
-                            found[count] = ((b * n_cfg + n) * s_count + s) * per_item + o
+                            found[count, 0], found[count, 1], found[count, 2], found[count, 3] = b, n, s, o
                             count += 1
                         elif count == first:
                             lower = min(lower, np.sqrt(d2) - slack - bound[r])
@@ -185,13 +185,7 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
     min_e = np.full(b_count, np.inf)
     worst = np.full(b_count, -1, dtype=np.int64)
     for k in range(count):
-        flat = found[k]
-        o = flat % per_item
-        flat //= per_item
-        s = flat % s_count
-        flat //= s_count
-        n = flat % n_cfg
-        b = flat // n_cfg
+        b, n, s, o = found[k, 0], found[k, 1], found[k, 2], found[k, 3]
         r = row0[b] + o
         cx, cy, cz = centers[b, n, s, 0], centers[b, n, s, 1], centers[b, n, s, 2]
         sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
