@@ -1,10 +1,12 @@
 """Compiled kernels (numba) over the kinematic chain: joint transforms and frames of many configurations,
-and the damped least-squares IK of atp.ik.reach_batch (one goal, many seeds).
+the end-effector positions and Jacobians, one damped least-squares goal step, and the IK of
+atp.ik.reach_batch (one goal, many seeds).
 
 The formulas are atp.kinematics.CompiledChain's (S_i R_i(q) = base_i + sin q sin_part_i + (1 - cos q)
 cos_part_i, accumulated along the chain) and atp.ik's; tests check them against those numpy versions.
 Loops over small arrays: at one to a few hundred configurations of a 7-joint arm numpy's per-call
-overhead was most of the time. Compiled on first use, cached on disk (numba's `cache=True`).
+overhead was most of the time. Compiled on first use, cached on disk (numba's `cache=True`); they
+release the GIL (`nogil=True`).
 
 Shapes: q (M, D) rad; base, sin_part, cos_part (D, 4, 4); axes (D, 3) in the joint frames; tail (4, 4).
 """
@@ -15,7 +17,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world):
     """One configuration q (D,) -> acc (D, 4, 4), origins (D, 3), world axes (D, 3), filled in place."""
     d = q.shape[0]
@@ -43,7 +45,7 @@ def _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world):
             world[i, r] = acc[i, r, 0] * axes[i, 0] + acc[i, r, 1] * axes[i, 1] + acc[i, r, 2] * axes[i, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def joint_transforms(q, base, sin_part, cos_part, axes):
     """q (M, D) -> (acc (M, D, 4, 4), origins (M, D, 3), world axes (M, D, 3)): acc[:, i] = S_0 R_0(q_0) ...
     S_i R_i(q_i) (CompiledChain.joint_transforms); each joint's origin and axis in the base frame."""
@@ -56,7 +58,7 @@ def joint_transforms(q, base, sin_part, cos_part, axes):
     return acc, origins, world
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ee(acc, tail, pos, rot):
     """End-effector position (3,) and rotation (3, 3) from acc (D, 4, 4) and tail, in place."""
     last = acc.shape[0] - 1
@@ -66,7 +68,7 @@ def _ee(acc, tail, pos, rot):
             rot[r, col] = acc[last, r, 0] * tail[0, col] + acc[last, r, 1] * tail[1, col] + acc[last, r, 2] * tail[2, col]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _errors(pos, rot, goal, target_rot, held, err):
     """err (3 or 6,): goal - pos, then (held) the rotation vector taking rot to target_rot (atp.ik.
     orientation_error), in place; -> the largest |err|."""
@@ -90,7 +92,7 @@ def _errors(pos, rot, goal, target_rot, held, err):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, damping, base, sin_part, cos_part,
           axes, tail):
     """Damped least-squares IK of every seed (K, D) for the goal position (3,) (and, held, the rotation
@@ -150,7 +152,7 @@ def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, 
     return q_out, ok
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cholesky_solve(a, b, x):
     """x = a^-1 b for a symmetric positive definite (n, n) (small n), in place into x (n,); a is overwritten
     by its Cholesky factor."""
@@ -177,7 +179,7 @@ def _cholesky_solve(a, b, x):
         x[i] = s / a[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def ee_position_jacobian(acc, origins, world, tail):
     """From joint transforms acc (K, D, 4, 4), origins and world axes (K, D, 3) -> (end-effector positions
     (K, 3), their Jacobians (K, 3, D): a_i x (p - o_i))."""
@@ -196,7 +198,7 @@ def ee_position_jacobian(acc, origins, world, tail):
     return pos, jac
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def goal_steps(q, goal, damping, base, sin_part, cos_part, axes, tail):
     """One damped least-squares position step of each configuration q (K, D) towards its goal (K, 3):
     dq = J^T (J J^T + damping^2 I)^-1 (goal - p) -> dq (K, D)."""

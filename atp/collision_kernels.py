@@ -1,16 +1,19 @@
-"""Compiled kernels (numba) of the collision-free projection's inner loop: the arm's sphere centres, the near sphere-obstacle pairs with their signed distances and normals, the
-CHOMP cost's joint-space gradient, the pairs' distance Jacobians and the collision rows.
+"""Compiled kernels (numba) of the collision-free projection's inner loop: the arm's sphere centres, the
+near sphere-obstacle pairs with their signed distances and normals, the CHOMP cost's joint-space
+gradient, the pairs' distance Jacobians, the collision rows, the joint-limit rows and the covariant
+update of each trajectory.
 
-They compute exactly the formulas that atp/avoidance.py documents (and atp/obstacles.signed_distance,
-the numpy reference for the distances, which tests compare them with). Written as loops over small
-arrays: at planning sizes (one to a few dozen trajectories of 50 configurations, 26 spheres, up to 10
-obstacles) numpy's per-call overhead was most of a plan's time (~1.2 ms per evaluation, ~25 calls),
-the arithmetic a few microseconds.
+They compute the formulas that atp/avoidance.py documents (atp/obstacles.signed_distance and
+atp/projection._limit_rows stay the numpy references; tests compare the kernels with them). Loops over
+small arrays: at planning sizes (one to a few dozen trajectories of 50 configurations, 26 spheres, up to
+10 obstacles) numpy's per-call overhead was most of a plan's time (~1.2 ms per evaluation, ~25 calls
+an iteration); compiled, an evaluation costs what its pairs cost (~30 ns a signed distance).
 
-Compiled on first use and cached on disk next to this file (numba's `cache=True`); `warm_up()` does it
-ahead of a first request. Pure functions of float64 / int64 arrays; shapes in each docstring. M
-configurations, D joints, S spheres, R obstacle rows (atp.obstacles.PackedObstacles.table, 17 columns),
-B trajectories of N configurations, K pairs.
+Compiled on first use and cached on disk next to this file (numba's `cache=True`; `warm_up()` does it
+ahead of a first request). They release the GIL (`nogil=True`: they touch no Python object), so the
+service's two lanes run them side by side. Pure functions of float64 / int64 arrays; shapes in each
+docstring. M configurations, D joints, S spheres, R obstacle rows (atp.obstacles.PackedObstacles.table,
+17 columns), B trajectories of N configurations, K pairs.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from numba import njit
 from atp.chain_kernels import _cholesky_solve, joint_transforms
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sphere_centers(acc, frame, local):
     """acc (M, D, 4, 4), frame (S,) the joint each sphere moves with (-1: the base), local (S, 3) its
     centre in that frame -> centres (M, S, 3), base frame."""
@@ -41,7 +44,7 @@ def sphere_centers(acc, frame, local):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _signed_distance(t, px, py, pz):
     """One point's signed distance (m) to the obstacle of table row t (17,) and its unit gradient:
     atp.obstacles.signed_distance for one pair, the same formula and the same tie rules."""
@@ -85,7 +88,7 @@ def _signed_distance(t, px, py, pz):
             t[9] * glx + t[10] * gly + t[11] * glz)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def signed_distances(table, points, index):
     """points (K, 3), index (K,) rows of table -> (sd (K,) m, gradient (K, 3))."""
     k_count = points.shape[0]
@@ -97,7 +100,7 @@ def signed_distances(table, points, index):
     return sd, grad
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bound, row0, per_item, clearance,
                buffer_m, arc_half):
     """The sphere-obstacle pairs with excess clearance e < buffer_m over the swept motions of B
@@ -199,7 +202,7 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
     return bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def distance_jacobians(b, n, s, pts, normal, frame, origins, axes, n_cfg, sel):
     """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): (a_i x (c - o_i)) . g for the joints i up to
     the sphere's frame, 0 after. b, n, s (K,); pts, normal (K, 3); frame (S,); origins, axes (B N, D, 3)."""
@@ -218,7 +221,7 @@ def distance_jacobians(b, n, s, pts, normal, frame, origins, axes, n_cfg, sel):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cost_gradient(b, n, s, pts, normal, weight, frame, origins, axes, b_count, n_cfg):
     """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D); weight (K,), the rest as
     in distance_jacobians."""
@@ -239,7 +242,7 @@ def cost_gradient(b, n, s, pts, normal, weight, frame, origins, axes, b_count, n
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def collision_rows(b, n, o, e, target, b_count, per_item, n_cfg, use):
     """For each trajectory b with use[b], obstacle and run of consecutive configurations where that
     obstacle's closest pair has e < target, the deepest pair -> pair indices (R,), by trajectory, then
@@ -290,7 +293,7 @@ def warm_up() -> None:
     collision_rows(bi, ni, oi, e, 0.0, 1, 1, 2, np.ones(1, dtype=np.bool_))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _limit_rows(xi, lower, upper, active):
     """atp.projection._limit_rows of one trajectory xi (T, D) (waypoints 1..T-1), empty unless active ->
     (t (R,), d (R,), residual (R,))."""
@@ -329,7 +332,7 @@ def _limit_rows(xi, lower, upper, active):
     return rt, rd, rr
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r, row_count, xi, limit_rows, lower,
                      upper, crow, cb, cn, ce, jtv, n_offset, target, damping2, collision_damping, ebasis, egram, ekw,
                      max_step):
