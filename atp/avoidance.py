@@ -143,7 +143,7 @@ TRACK_KINDS = ("decoded", "other_final_posture", "restart", "sampled")
 @lru_cache(maxsize=1)
 def warm_up() -> None:
     """Compile the numba kernels, or load them from numba's on-disk cache, once per process (measured
-    here: ~1 s from the cache, ~10 s to compile after a fresh install), so that no request pays for it."""
+    here: ~0.25 s from the cache, ~6-10 s to compile after a fresh install), so that no request pays for it."""
     chain_kernels.warm_up()
     kernels.warm_up()
 
@@ -456,7 +456,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         nb = len(tr.item)
         c = evaluate(robot, arm, batch, tr.item, clearance[tr.item], tr.xi)
         # --- the other constraints: goal rows from this evaluation's frames; general tracks (via points,
-        # held orientation) and tracks at their joint limits through projection.constraint_rows
+        # held orientation) through projection.constraint_rows
         last = np.arange(1, nb + 1) * n_cfg - 1
         ee, jac = chain_kernels.ee_position_jacobian(c.acc[last], c.origins[last], c.axes[last], robot.chain.tail)
         dx = goal[tr.item] - ee
