@@ -195,11 +195,6 @@ class Contacts:
         return kernels.distance_jacobians(self.b, self.n, self.s, self.pts, self.normal, self.arm.joint, self.origins,
                                           self.axes, self.n_cfg, np.asarray(sel, dtype=np.int64))
 
-    @property
-    def frames(self) -> tuple[np.ndarray, np.ndarray]:
-        """(joint origins, world joint axes), each (B N, D, 3), of every configuration."""
-        return self.origins, self.axes
-
     @cached_property
     def jtv(self) -> np.ndarray:
         """jtv_of every pair (K, D)."""
@@ -250,32 +245,6 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
         np.asarray(items, dtype=np.int64) * per, per, np.asarray(clearance, dtype=np.float64), float(buffer_m),
         ARC_FACTOR / 2)
     return Contacts(bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e, acc, n_cfg, robot, arm, origins, axes)
-
-
-def chomp_cost_gradient(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
-    """dc/de of CHOMP's obstacle cost at excess clearances e (K,): -1 inside, (e - eps) / eps in the buffer."""
-    return np.where(e < 0, -1.0, np.minimum((e - buffer_m) / buffer_m, 0.0))
-
-
-def chomp_cost(e: np.ndarray, buffer_m: float = BUFFER_M) -> np.ndarray:
-    return np.where(e < 0, -e + buffer_m / 2, np.where(e < buffer_m, (e - buffer_m) ** 2 / (2 * buffer_m), 0.0))
-
-
-def cost_gradient(c: Contacts, b_count: int, weight: np.ndarray) -> np.ndarray:
-    """sum_k weight_k J_{s_k}(q_{n_k})^T normal_k per configuration -> (B, N, D); weight (K,)."""
-    return kernels.cost_gradient(c.b, c.n, c.s, c.pts, c.normal, np.asarray(weight, dtype=np.float64), c.arm.joint,
-                                 c.origins, c.axes, b_count, c.n_cfg)
-
-
-def collision_rows(c: Contacts, target: float, use: np.ndarray | None = None) -> np.ndarray:
-    """For each track (of those with use (B,) True; all by default), obstacle and run of consecutive
-    configurations where that obstacle is closer than the target (penetrated, or about to be: an active
-    set with a margin, so that a pair just pushed out is held out while the other constraints are met),
-    the deepest pair -> pair indices (R,), grouped by track."""
-    b_count = len(c.min_e)
-    use = np.ones(b_count, dtype=bool) if use is None else np.asarray(use, dtype=bool)
-    per = int(c.o.max()) + 1 if len(c.o) else 1
-    return kernels.collision_rows(c.b, c.n, c.o, c.e, float(target), b_count, per, c.n_cfg, use)
 
 
 def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.ndarray:
@@ -437,7 +406,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     xi = np.array(xi, dtype=np.float64)
     batch = BatchObstacles.of(obstacles)
     ebasis, egram, ekw, kwt = _row_basis(t_count, SUBSAMPLES)
-    n_cfg = interpolation(t_count, SUBSAMPLES).shape[0]
     eye = np.eye(dof)
     ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
     lo, hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
@@ -452,29 +420,44 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     total = np.zeros(b, dtype=int)
     first_budget = max_iterations if restarts == 0 else min(max_iterations, GOAL_POSTURE_AFTER)
     tr = _Tracks.join([_Tracks.new(xi[i:i + 1], i, first_budget, 0) for i in range(b)])
+    chain = robot.chain
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    per = batch.per_item
+    w_cfg = interpolation(t_count, SUBSAMPLES)
     while len(tr.item):
         nb = len(tr.item)
-        c = evaluate(robot, arm, batch, tr.item, clearance[tr.item], tr.xi)
-        # --- the other constraints: goal rows from this evaluation's frames; general tracks (via points,
-        # held orientation) through projection.constraint_rows
-        last = np.arange(1, nb + 1) * n_cfg - 1
-        ee, jac = chain_kernels.ee_position_jacobian(c.acc[last], c.origins[last], c.axes[last], robot.chain.tail)
-        dx = goal[tr.item] - ee
-        goal_err = np.sqrt((dx * dx).sum(axis=1))
-        # the joint limits of the other tracks: rows made in the update (kernels.covariant_update); within
-        # the limits as projection.constraint_rows judges it
-        within = ~limited[tr.item] | ((tr.xi >= robot.lower) & (tr.xi <= robot.upper)).all(axis=(1, 2))
-        ok = (goal_err < goal_tolerance_m) & within
+        # --- the rows of the general tracks (via points, held orientation: projection.constraint_rows); the
+        # others get goal and joint-limit rows in the kernel
         slow = np.flatnonzero(general[tr.item])
         rows_of: dict[int, Rows] = {}
-        via_err: dict[int, list[float]] = {}
         for j in slow:
             i = tr.item[j]
-            r = constraint_rows(robot, tr.xi[j], goal[i], constraints[i], targets[i], vias[i], goal_tolerance_m,
-                                joint_limit_margin_rad, eye)
-            rows_of[j], via_err[j], ok[j] = r, r.via_errors, r.ok
-            goal_err[j] = r.goal_error_m
-        min_e = c.min_e
+            rows_of[j] = constraint_rows(robot, tr.xi[j], goal[i], constraints[i], targets[i], vias[i],
+                                         goal_tolerance_m, joint_limit_margin_rad, eye)
+        r_max = max([3] + [len(r.t) for r in rows_of.values()])
+        row_t = np.zeros((nb, r_max), dtype=np.int64)
+        row_w = np.zeros((nb, r_max, dof))
+        row_r = np.zeros((nb, r_max))
+        row_count = np.zeros(nb, dtype=np.int64)
+        for j, r in rows_of.items():
+            k = len(r.t)
+            row_t[j, :k], row_w[j, :k], row_r[j, :k], row_count[j] = r.t, r.w, r.resid, k
+        # --- the evaluation of every track and its next value, in one kernel; a sampled track is clear by
+        # construction but for the waypoints' swept margins: the cost's push on everything in its buffer
+        # (it hugs the obstacles) made it worse, so its rows alone take it out
+        plain = ~general[tr.item]
+        nxt, min_e, worst, bound_e, end_hit, goal_err = kernels.iterate(
+            tr.xi, w_cfg, tr.item * per, clearance[tr.item], goal[tr.item], tr.kind != 3, limited[tr.item] & plain,
+            plain, row_t, row_w, row_r, row_count, chain._base, chain._sin_part, chain._cos_part, chain.axes,
+            chain.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,
+            batch.packed.table, batch.packed.bound, per, BUFFER_M, ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD,
+            lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING, COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
+        # within the joint limits as projection.constraint_rows judges it
+        within = ~limited[tr.item] | ((tr.xi >= robot.lower) & (tr.xi <= robot.upper)).all(axis=(1, 2))
+        ok = (goal_err < goal_tolerance_m) & within
+        via_err: dict[int, list[float]] = {}
+        for j, r in rows_of.items():
+            via_err[j], ok[j], goal_err[j] = r.via_errors, r.ok, r.goal_error_m
         clear = ok & (min_e >= 0)
         # --- results and bookkeeping (tracks are in order: an item's first track before its others)
         alive = np.ones(nb, dtype=bool)
@@ -485,11 +468,11 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 alive[j] = False
                 continue
             if ok[j] and (best[i] is None or min_e[j] > best[i][0]):
-                best[i] = (float(min_e[j]), tr.xi[j].copy(), int(c.worst[j]), float(goal_err[j]))
+                best[i] = (float(min_e[j]), tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
             if clear[j]:
                 results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
-                                             _clearance_value(float(min_e[j]), float(c.bound_e[j]), clearance[i]),
-                                             int(c.worst[j]), float(goal_err[j]), via_err.get(j, []),
+                                             _clearance_value(float(min_e[j]), float(bound_e[j]), clearance[i]),
+                                             int(worst[j]), float(goal_err[j]), via_err.get(j, []),
                                              start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
                 alive[j] = False
         alive &= np.array([results[i] is None for i in tr.item])
@@ -502,8 +485,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             if stage[i] == 0:
                 stage[i] = 1
                 tr.budget[j] = min(max_iterations, RESTART_AFTER)
-                end_hit = (c.b == j) & (c.n == n_cfg - 1) & (c.e < 0)
-                if end_hit.any():
+                if end_hit[j]:
                     ends = goal_postures(robot, arm, batch, i, clearance[i], tr.xi[j, -1], goal[i], targets[i], lo, hi,
                                          seed=RESTART_SEED)
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
@@ -538,35 +520,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                                                            targets[i], lo, hi)
                     if path is not None:
                         joining.append(_Tracks.new(path[None], i, ESCALATION_ITERATIONS, 3))
-        # --- one update of every live track
-        # a sampled track is clear by construction but for the waypoints' swept margins: the cost's push
-        # on everything in its buffer (it hugs the obstacles) made it worse; its rows alone take it out
-        pushed = alive & (tr.kind != 3)
-        c_w = np.where(pushed[c.b], chomp_cost_gradient(c.e), 0.0)
-        grad = cost_gradient(c, nb, c_w)                                  # (B, N, D)
-        crow = collision_rows(c, TARGET_M, alive)
-        n_k = np.full(nb, 3)
-        for j in slow:
-            n_k[j] = len(rows_of[j].t)
-        r_max = int(n_k.max())
-        row_t = np.full((nb, r_max), t_count - 1)
-        row_w = np.zeros((nb, r_max, dof))
-        row_r = np.zeros((nb, r_max))
-        row_w[:, :3] = jac
-        row_r[:, :3] = dx
-        for j in slow:
-            r = rows_of[j]
-            k = len(r.t)
-            row_t[j, :k], row_w[j, :k], row_r[j, :k] = r.t, r.w, r.resid
-        step = kernels.covariant_update(grad, kwt, CHOMP_STEP, CHOMP_MAX_STEP_RAD, row_t, row_w, row_r, n_k, tr.xi,
-                                        limited[tr.item] & ~general[tr.item], lo, hi, crow,
-                                        c.b[crow], c.n[crow], c.e[crow], c.jtv_of(crow), t_count,
-                                        TARGET_M, PSEUDO_INVERSE_DAMPING**2, COLLISION_DAMPING, ebasis, egram, ekw,
-                                        MAX_STEP_RAD)
-        tr.xi += step
-        polish = np.flatnonzero(alive & ~general[tr.item])
-        if len(polish):
-            _polish_goal(robot, tr.xi, polish, goal[tr.item[polish]], ramp)
+        tr.xi = nxt
         tr.iterations += 1
         parts = [tr.take(alive)] + joining
         tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
@@ -578,17 +532,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             results[i] = AvoidanceResult(bx, False, int(total[i]), _clearance_value(bm, np.inf, clearance[i]), bw,
                                          ge, [], reason="no collision-free motion found", escalation=escalations[i])
     return results  # type: ignore[return-value]
-
-
-def _polish_goal(robot: Robot, xi: np.ndarray, tracks: np.ndarray, goal: np.ndarray, ramp: np.ndarray) -> None:
-    """One goal-only Gauss-Newton step on the tracks (K,) of xi (B, T, D) in place (projection.py's ramp
-    update), goal (K, 3): the linearised step leaves the goal ~1e-4 m off after a large move; this takes
-    it to ~1e-8 m for the price of one FK of K configurations, instead of another collision evaluation."""
-    chain = robot.chain
-    dq = chain_kernels.goal_steps(np.ascontiguousarray(xi[tracks, -1]), np.ascontiguousarray(goal, dtype=np.float64),
-                                  PSEUDO_INVERSE_DAMPING, chain._base, chain._sin_part, chain._cos_part, chain.axes,
-                                  chain.tail)
-    xi[tracks] += ramp[None, :, None] * dq[:, None, :]
 
 
 def _clearance_value(min_e: float, bound_e: float, clearance: float) -> float:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from atp.chain_kernels import _cholesky_solve, joint_transforms
+from atp.chain_kernels import _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
 
 
 @njit(cache=True, nogil=True)
@@ -429,3 +429,83 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
                 for i in range(dof):
                     step[t, i] *= f
     return out
+
+
+@njit(cache=True, nogil=True)
+def iterate(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count, base,
+            sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local, g_radius, table,
+            bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target, damping,
+            collision_damping, ebasis, egram, ekw, kwt, ramp, max_step):
+    """One iteration of B tracks xi (B, T, D), checked at the configurations q_n = sum_t w[n, t] xi_t
+    (w (N, T), the identity when N = T): their evaluation (near_pairs over the obstacle rows row0[b] ..,
+    clearance (B,)), then their next values: the covariant
+    update (covariant_update; the CHOMP cost on the tracks with pushed (B,); goal rows (the goal (B, 3),
+    from this evaluation's end-effector frame) for the tracks with row_count[b] == 0, else the given rows
+    row_t, row_w, row_r (B, R[, D]) (via points, held orientation); joint-limit rows with limit_rows (B,)),
+    then, for the tracks with polish (B,), one goal step spread by ramp (T,) (goal_steps).
+    -> (next xi (B, T, D), min_e (B,), worst (B,), bound_e (B,) as near_pairs; end_hit (B,): a pair of
+    the last configuration with e < 0; goal_err (B,) m, at xi)."""
+    b_count, t_count, dof = xi.shape
+    n_cfg = w.shape[0]
+    if n_cfg == t_count:
+        q = xi.copy().reshape(-1, dof)
+    else:
+        q = np.zeros((b_count * n_cfg, dof))
+        for b in range(b_count):
+            for n in range(n_cfg):
+                for t in range(t_count):
+                    if w[n, t] != 0.0:
+                        for i in range(dof):
+                            q[b * n_cfg + n, i] += w[n, t] * xi[b, t, i]
+    acc, origins, world = joint_transforms(q, base, sin_part, cos_part, axes)
+    centers = sphere_centers(acc, frame, local).reshape(b_count, n_cfg, frame.shape[0], 3)
+    g_centers = sphere_centers(acc, g_frame, g_local).reshape(b_count, n_cfg, g_radius.shape[0], 3)
+    bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e = near_pairs(
+        centers, radii, g_centers, g_radius, members, g_start, table, bound, row0, per_item, clearance, buffer_m,
+        arc_half)
+    end_hit = np.zeros(b_count, dtype=np.bool_)
+    weight = np.zeros(e.shape[0])
+    for k in range(e.shape[0]):
+        if e[k] < 0 and ni[k] == n_cfg - 1:
+            end_hit[bi[k]] = True
+        if pushed[bi[k]]:
+            # CHOMP's hinge: dc/de = -1 inside, (e - eps) / eps in the buffer
+            weight[k] = -1.0 if e[k] < 0 else min((e[k] - buffer_m) / buffer_m, 0.0)
+    last = np.arange(1, b_count + 1) * n_cfg - 1
+    ee, jac = ee_position_jacobian(acc[last], origins[last], world[last], tail)
+    goal_err = np.empty(b_count)
+    r_t = row_t.copy()
+    r_w = row_w.copy()
+    r_r = row_r.copy()
+    count = row_count.copy()
+    for b in range(b_count):
+        d2 = 0.0
+        for r in range(3):
+            dx = goal[b, r] - ee[b, r]
+            d2 += dx * dx
+            if row_count[b] == 0:
+                r_t[b, r] = t_count - 1
+                r_w[b, r] = jac[b, r]
+                r_r[b, r] = dx
+        goal_err[b] = np.sqrt(d2)
+        if row_count[b] == 0:
+            count[b] = 3
+    grad = cost_gradient(bi, ni, si, pts, normal, weight, frame, origins, world, b_count, n_cfg)
+    crow = collision_rows(bi, ni, oi, e, target, b_count, per_item, n_cfg, np.ones(b_count, dtype=np.bool_))
+    jtv = distance_jacobians(bi, ni, si, pts, normal, frame, origins, world, n_cfg, crow)
+    step = covariant_update(grad, kwt, chomp_step, chomp_max_step, r_t, r_w, r_r, count, xi, limit_rows, lower, upper,
+                            crow, bi[crow], ni[crow], e[crow], jtv, t_count, target, damping * damping,
+                            collision_damping, ebasis, egram, ekw, max_step)
+    out = xi + step
+    ends = np.empty((b_count, dof))
+    goals = np.empty((b_count, 3))
+    for b in range(b_count):
+        ends[b] = out[b, t_count - 1]
+        goals[b] = goal[b]
+    dq = goal_steps(ends, goals, damping, base, sin_part, cos_part, axes, tail)
+    for b in range(b_count):
+        if polish[b]:
+            for t in range(t_count):
+                for i in range(dof):
+                    out[b, t, i] += ramp[t] * dq[b, i]
+    return out, min_e, worst, bound_e, end_hit, goal_err

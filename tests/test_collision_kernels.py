@@ -238,3 +238,58 @@ def test_goal_steps_and_reach(lwr4, rng):
             rot = lwr4.fk_pose(sol)[:, :3, :3]
             assert np.abs(rot - held).max() < 1e-4
 
+
+
+def test_iterate_is_the_evaluation_then_the_update_then_the_goal_step(lwr4, rng):
+    """kernels.iterate (what atp.avoidance.avoid runs per iteration) against its parts called one by one:
+    evaluate, the CHOMP weights, the goal rows from FK, cost_gradient, collision_rows, covariant_update,
+    goal_steps; a sampled track (no cost), a track with given rows (no goal rows, no polish)."""
+    t_count, dof, n_tracks = 12, lwr4.dof, 3
+    arm = arm_spheres(lwr4)
+    xi = _trajectories(lwr4, rng, n_tracks, t_count=t_count)
+    obs = _on_path(lwr4, arm, xi, rng, 5)
+    batch = BatchObstacles.of([obs])
+    goal = lwr4.fk(xi[:, -1] + 0.02)
+    clearance = np.full(n_tracks, 0.01)
+    pushed = np.array([True, False, True])
+    given = np.array([False, False, True])          # track 2: its own rows (as via points would give)
+    ebasis, egram, ekw, kwt = _row_basis(t_count, 1)
+    ramp = np.linspace(0.0, 1.0, t_count)
+    lo, hi = lwr4.lower + 0.01, lwr4.upper - 0.01
+    row_t = np.zeros((n_tracks, 4), dtype=np.int64)
+    row_w = np.zeros((n_tracks, 4, dof))
+    row_r = np.zeros((n_tracks, 4))
+    row_count = np.zeros(n_tracks, dtype=np.int64)
+    row_t[2], row_w[2], row_r[2], row_count[2] = [t_count - 1] * 3 + [5], rng.normal(size=(4, dof)), 1e-3, 4
+    buffer, chomp, chomp_max, target, damping, cdamp, max_step = 0.03, 0.01, 0.05, 0.003, 1e-2, 1e-3, 0.4
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    ch = lwr4.chain
+    nxt, min_e, worst, bound_e, end_hit, goal_err = kernels.iterate(
+        xi, np.eye(t_count), np.zeros(n_tracks, dtype=np.int64), clearance, goal, pushed, ~given, ~given, row_t, row_w,
+        row_r, row_count, ch._base, ch._sin_part, ch._cos_part, ch.axes, ch.tail, arm.joint, arm.centers, arm.radii,
+        members, g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, batch.per_item, buffer,
+        ARC_FACTOR / 2, chomp, chomp_max, lo, hi, target, damping, cdamp, ebasis, egram, ekw, kwt, ramp, max_step)
+
+    c = evaluate(lwr4, arm, batch, np.zeros(n_tracks, dtype=int), clearance, xi, buffer_m=buffer)
+    assert len(c.b) > 50 and (c.e < 0).any()
+    assert np.array_equal(min_e, c.min_e) and np.array_equal(worst, c.worst)
+    assert np.array_equal(end_hit, [bool(((c.b == b) & (c.n == t_count - 1) & (c.e < 0)).any()) for b in range(n_tracks)])
+    assert np.abs(goal_err - np.linalg.norm(goal - lwr4.fk(xi[:, -1]), axis=1)).max() < EXACT
+    weight = np.where(pushed[c.b], np.where(c.e < 0, -1.0, np.minimum((c.e - buffer) / buffer, 0.0)), 0.0)
+    grad = kernels.cost_gradient(c.b, c.n, c.s, c.pts, c.normal, weight, arm.joint, c.origins, c.axes, n_tracks,
+                                 t_count)
+    rt, rw, rr, rc = row_t.copy(), row_w.copy(), row_r.copy(), row_count.copy()
+    jac = lwr4.jacobian(xi[:, -1])[:, :3]
+    for b in np.flatnonzero(~given):
+        rt[b, :3], rw[b, :3], rr[b, :3], rc[b] = t_count - 1, jac[b], goal[b] - lwr4.fk(xi[b, -1]), 3
+    crow = kernels.collision_rows(c.b, c.n, c.o, c.e, target, n_tracks, batch.per_item, t_count,
+                                  np.ones(n_tracks, dtype=bool))
+    step = kernels.covariant_update(grad, kwt, chomp, chomp_max, rt, rw, rr, rc, xi, ~given, lo, hi, crow, c.b[crow],
+                                    c.n[crow], c.e[crow], c.jtv_of(crow), t_count, target, damping**2, cdamp, ebasis,
+                                    egram, ekw, max_step)
+    want = xi + step
+    dq = chain_kernels.goal_steps(np.ascontiguousarray(want[:, -1]), goal, damping, ch._base, ch._sin_part,
+                                  ch._cos_part, ch.axes, ch.tail)
+    want[~given] += ramp[None, :, None] * dq[~given][:, None, :]
+    assert np.abs(nxt - want).max() < 1e-10
+    assert np.abs(nxt - xi).max() > 1e-3                  # it moved
