@@ -186,8 +186,8 @@ class Contacts:
     n_cfg: int
     robot: Robot = field(repr=False)
     arm: ArmSpheres = field(repr=False)
-    origins: np.ndarray = field(repr=False, default=None)
-    axes: np.ndarray = field(repr=False, default=None)
+    origins: np.ndarray = field(repr=False)
+    axes: np.ndarray = field(repr=False)
 
     def jtv_of(self, sel: np.ndarray) -> np.ndarray:
         """J_s(q_n)^T normal of the pairs sel (R,) -> (R, D): how each joint moves the pair's distance,
@@ -224,11 +224,9 @@ class BatchObstacles:
 
 
 def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np.ndarray, clearance: np.ndarray,
-             xi: np.ndarray, buffer_m: float = BUFFER_M, subsamples: int | None = None,
-             with_jacobian: bool = True) -> Contacts:
+             xi: np.ndarray, buffer_m: float = BUFFER_M, subsamples: int | None = None) -> Contacts:
     """The pairs with e < buffer_m over the swept motion of xi (B, T, D), the trajectories of the batch's
-    items (B,) (indices into `obstacles`); clearance (B,) m. with_jacobian: kept for the callers that need
-    no normals (the compiled kernel computes them anyway, at no measurable cost)."""
+    items (B,) (indices into `obstacles`), with their normals; clearance (B,) m."""
     b, t_count, dof = xi.shape
     w = interpolation(t_count, subsamples or SUBSAMPLES)
     q = xi if w.shape[0] == t_count else w @ xi                            # (B, N, D); W = I for 1 subsample
@@ -279,7 +277,7 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
     if len(q) == 0:
         return q
     c = evaluate(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
-                 buffer_m=0.0, with_jacobian=False)
+                 buffer_m=0.0)
     q = q[~(c.min_e < 0)]
     q = q[np.argsort(np.abs(q - q_end).sum(axis=1), kind="stable")]
     chosen: list[np.ndarray] = []
@@ -492,7 +490,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                     if len(bent) > GOAL_POSTURE_TRACKS:
                         # the bent trajectories that collide least, by one evaluation without Jacobians
                         ce = evaluate(robot, arm, batch, np.full(len(bent), i), np.full(len(bent), clearance[i]), bent,
-                                      buffer_m=0.0, with_jacobian=False)
+                                      buffer_m=0.0)
                         bent = bent[np.sort(np.argsort(-ce.min_e, kind="stable")[:GOAL_POSTURE_TRACKS])]
                     if len(bent):
                         joining.append(_Tracks.new(bent, i, RESTART_BUDGET, 1))
@@ -569,7 +567,7 @@ def certified_clearance(robot: Robot, arm: ArmSpheres, xi: np.ndarray, obstacles
     """For trajectories xi (B, T, D) (B = 1 for a single configuration row too) -> (the certified smallest
     distance to any obstacle over the motion (B,) m, the closest obstacle (B,), -1 if none near)."""
     batch = BatchObstacles.of(obstacles)
-    c = evaluate(robot, arm, batch, np.arange(len(obstacles)), clearance, xi, buffer_m=buffer_m, with_jacobian=False)
+    c = evaluate(robot, arm, batch, np.arange(len(obstacles)), clearance, xi, buffer_m=buffer_m)
     return np.where(np.isfinite(c.min_e), c.min_e + clearance, c.bound_e + clearance), c.worst
 
 

@@ -57,7 +57,7 @@ class SceneCheck:
         if k == 0:
             return np.zeros(0, dtype=bool)
         c = evaluate(self.robot, self.arm, self.batch, np.zeros(k, dtype=int), np.full(k, self.clearance),
-                     q[:, None, :], buffer_m=0.0, with_jacobian=False)
+                     q[:, None, :], buffer_m=0.0)
         self.checks += k
         return ~(c.min_e < 0)
 
@@ -66,7 +66,7 @@ class SceneCheck:
         from atp.avoidance import evaluate
 
         c = evaluate(self.robot, self.arm, self.batch, np.zeros(1, dtype=int), np.array([self.clearance]),
-                     xi[None], buffer_m=0.0, with_jacobian=False)
+                     xi[None], buffer_m=0.0)
         self.checks += len(xi)
         return not bool(c.min_e[0] < 0)
 
@@ -199,7 +199,7 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
         if len(q) == 0:
             continue
         c = evaluate(robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
-                     q[:, None, :], buffer_m=0.0, with_jacobian=False)
+                     q[:, None, :], buffer_m=0.0)
         check.checks += len(q)
         solutions += len(q)
         hit = c.min_e < 0
@@ -254,7 +254,7 @@ def place_by_clearance(check: SceneCheck, path: np.ndarray, count: int) -> np.nd
     centers = check.arm.world_centers(check.robot.chain.joint_transforms(q))  # (F, S, 3)
     speed = np.linalg.norm(np.diff(centers, axis=0), axis=-1) / np.maximum(du, 1e-300)[:, None]   # (F - 1, S)
     c = evaluate(check.robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
-                 q[:, None, :], buffer_m=1.0, with_jacobian=False)
+                 q[:, None, :], buffer_m=1.0)
     slack = np.full((len(q), check.arm.count), np.inf)                      # (F, S): e with no swept margin
     np.minimum.at(slack, (c.b, c.s), c.e)
     slack = np.maximum(np.minimum(slack[:-1], slack[1:]), PLACEMENT_FLOOR_M)                  # (F - 1, S)
