@@ -387,7 +387,8 @@ class _Tracks:
 
 def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, constraints: list, obstacles: list,
           clearance: np.ndarray, vias: list, goal_tolerance_m: float, joint_limit_margin_rad: float,
-          max_iterations: int = MAX_ITERATIONS, restarts: int = RESTARTS) -> list[AvoidanceResult]:
+          max_iterations: int = MAX_ITERATIONS, restarts: int = RESTARTS, batch: BatchObstacles | None = None,
+          batch_items: np.ndarray | None = None) -> list[AvoidanceResult]:
     """Make each trajectory of xi (B, T, D) (already projected onto its constraints) collision-free
     against its obstacles (a list of Obstacle per item), keeping goal (B, 3), constraints (projection.
     Constraints per item) and vias (per item: (t, kind, target, tol)) met. Never raises for an item.
@@ -399,10 +400,12 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     track join too. When every track of an item has run out, a sampled track (sampled_start) joins; when
     that is missing or has run out too, the escalation (escalated_start) gives one more, once. Every track
     of every item is iterated together in one batch; an item's result is its first track to come out clear
-    (the first track before the others of the same iteration)."""
+    (the first track before the others of the same iteration). batch, batch_items (B,): the obstacles
+    already packed (BatchObstacles.of) and each item's index in it, instead of packing `obstacles`."""
     b, t_count, dof = xi.shape
     xi = np.array(xi, dtype=np.float64)
-    batch = BatchObstacles.of(obstacles)
+    if batch is None:
+        batch, batch_items = BatchObstacles.of(obstacles), np.arange(b)
     ebasis, egram, ekw, kwt = _row_basis(t_count, SUBSAMPLES)
     eye = np.eye(dof)
     ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
@@ -445,7 +448,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         # (it hugs the obstacles) made it worse, so its rows alone take it out
         plain = ~general[tr.item]
         nxt, min_e, worst, bound_e, end_hit, goal_err = kernels.iterate(
-            tr.xi, w_cfg, tr.item * per, clearance[tr.item], goal[tr.item], tr.kind != 3, limited[tr.item] & plain,
+            tr.xi, w_cfg, batch_items[tr.item] * per, clearance[tr.item], goal[tr.item], tr.kind != 3, limited[tr.item] & plain,
             plain, row_t, row_w, row_r, row_count, chain._base, chain._sin_part, chain._cos_part, chain.axes,
             chain.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,
             batch.packed.table, batch.packed.bound, per, BUFFER_M, ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD,
@@ -484,12 +487,13 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 stage[i] = 1
                 tr.budget[j] = min(max_iterations, RESTART_AFTER)
                 if end_hit[j]:
-                    ends = goal_postures(robot, arm, batch, i, clearance[i], tr.xi[j, -1], goal[i], targets[i], lo, hi,
+                    ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], tr.xi[j, -1], goal[i], targets[i], lo, hi,
                                          seed=RESTART_SEED)
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
                     if len(bent) > GOAL_POSTURE_TRACKS:
                         # the bent trajectories that collide least, by one evaluation without Jacobians
-                        ce = evaluate(robot, arm, batch, np.full(len(bent), i), np.full(len(bent), clearance[i]), bent,
+                        ce = evaluate(robot, arm, batch, np.full(len(bent), batch_items[i]),
+                                      np.full(len(bent), clearance[i]), bent,
                                       buffer_m=0.0)
                         bent = bent[np.sort(np.argsort(-ce.min_e, kind="stable")[:GOAL_POSTURE_TRACKS])]
                     if len(bent):
@@ -584,28 +588,34 @@ def avoid_obstacles(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints:
     except ArmGeometryError as e:
         return [ObstacleOutcome(xi[i], None, 0, e) for i in range(b)]
     clearance = np.array([c.clearance_m for c in constraints], dtype=np.float64)
+    batch = BatchObstacles.of([list(c.obstacles) for c in constraints])
+    per = batch.per_item
     todo = []
     for i, cons in enumerate(constraints):
         obs = list(cons.obstacles)
-        k = goal_inside(obs, goal[i], clearance[i])
+        sd, _ = kernels.signed_distances(batch.packed.table, np.tile(goal[i], (len(obs), 1)),
+                                         i * per + np.arange(len(obs), dtype=np.int64))
+        inside = np.flatnonzero(sd < clearance[i])
+        k = int(inside[0]) if len(inside) else None
         if k is not None:
             out[i] = ObstacleOutcome(xi[i], None, 0, UnreachableGoalError(
                 f"the goal {np.round(goal[i], 4).tolist()} is within {clearance[i]:.3f} m of obstacle "
                 f"{obs[k].label}: the hand cannot reach it", best_distance_m=None, field="goal"))
             continue
-        start_clear, worst = certified_clearance(robot, arm, xi[i, :1][None], [obs], clearance[i:i + 1])
-        if start_clear[0] < clearance[i]:
-            o = obs[int(worst[0])]
-            out[i] = ObstacleOutcome(xi[i], float(start_clear[0]), 0, InfeasibleConstraintsError(
-                f"the start configuration is {start_clear[0]:.3f} m from obstacle {o.label} (clearance "
+        c = evaluate(robot, arm, batch, np.array([i]), clearance[i:i + 1], xi[i, :1][None])
+        start_clear = _clearance_value(float(c.min_e[0]), float(c.bound_e[0]), clearance[i])
+        if start_clear < clearance[i]:
+            o = obs[int(c.worst[0])]
+            out[i] = ObstacleOutcome(xi[i], start_clear, 0, InfeasibleConstraintsError(
+                f"the start configuration is {start_clear:.3f} m from obstacle {o.label} (clearance "
                 f"{clearance[i]:.3f} m): no motion from there is collision-free",
-                best_distance_m=float(clearance[i] - start_clear[0]), field=o.field))
+                best_distance_m=float(clearance[i] - start_clear), field=o.field))
             continue
         todo.append(i)
     if todo:
         res = avoid(robot, arm, xi[todo], goal[todo], [constraints[i] for i in todo],
                     [list(constraints[i].obstacles) for i in todo], clearance[todo], [vias[i] for i in todo],
-                    cfg.goal_tolerance_m, cfg.joint_limit_margin_rad)
+                    cfg.goal_tolerance_m, cfg.joint_limit_margin_rad, batch=batch, batch_items=np.array(todo))
         for i, r in zip(todo, res):
             obs = constraints[i].obstacles
             err = None
