@@ -448,9 +448,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         # (it hugs the obstacles) made it worse, so its rows alone take it out
         plain = ~general[tr.item]
         nxt, min_e, worst, bound_e, end_hit, goal_err = kernels.iterate(
-            tr.xi, w_cfg, batch_items[tr.item] * per, clearance[tr.item], goal[tr.item], tr.kind != 3, limited[tr.item] & plain,
-            plain, row_t, row_w, row_r, row_count, chain._base, chain._sin_part, chain._cos_part, chain.axes,
-            chain.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,
+            tr.xi, w_cfg, batch_items[tr.item] * per, clearance[tr.item], goal[tr.item], tr.kind != 3,
+            limited[tr.item] & plain, plain, row_t, row_w, row_r, row_count, chain._base, chain._sin_part,
+            chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,
             batch.packed.table, batch.packed.bound, per, BUFFER_M, ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD,
             lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING, COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
         # within the joint limits as projection.constraint_rows judges it
@@ -487,8 +487,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 stage[i] = 1
                 tr.budget[j] = min(max_iterations, RESTART_AFTER)
                 if end_hit[j]:
-                    ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], tr.xi[j, -1], goal[i], targets[i], lo, hi,
-                                         seed=RESTART_SEED)
+                    ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], tr.xi[j, -1], goal[i],
+                                         targets[i], lo, hi, seed=RESTART_SEED)
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
                     if len(bent) > GOAL_POSTURE_TRACKS:
                         # the bent trajectories that collide least, by one evaluation without Jacobians

@@ -63,9 +63,10 @@ def _ee(acc, tail, pos, rot):
     """End-effector position (3,) and rotation (3, 3) from acc (D, 4, 4) and tail, in place."""
     last = acc.shape[0] - 1
     for r in range(3):
-        pos[r] = acc[last, r, 0] * tail[0, 3] + acc[last, r, 1] * tail[1, 3] + acc[last, r, 2] * tail[2, 3] + acc[last, r, 3]
+        a0, a1, a2 = acc[last, r, 0], acc[last, r, 1], acc[last, r, 2]
+        pos[r] = a0 * tail[0, 3] + a1 * tail[1, 3] + a2 * tail[2, 3] + acc[last, r, 3]
         for col in range(3):
-            rot[r, col] = acc[last, r, 0] * tail[0, col] + acc[last, r, 1] * tail[1, col] + acc[last, r, 2] * tail[2, col]
+            rot[r, col] = a0 * tail[0, col] + a1 * tail[1, col] + a2 * tail[2, col]
 
 
 @njit(cache=True, nogil=True)
@@ -78,7 +79,8 @@ def _errors(pos, rot, goal, target_rot, held, err):
         m = np.empty((3, 3))
         for r in range(3):
             for col in range(3):
-                m[r, col] = target_rot[r, 0] * rot[col, 0] + target_rot[r, 1] * rot[col, 1] + target_rot[r, 2] * rot[col, 2]
+                m[r, col] = (target_rot[r, 0] * rot[col, 0] + target_rot[r, 1] * rot[col, 1]
+                             + target_rot[r, 2] * rot[col, 2])
         cos_a = min(1.0, max(-1.0, (m[0, 0] + m[1, 1] + m[2, 2] - 1.0) / 2.0))
         angle = np.arccos(cos_a)
         s = np.sin(angle)

@@ -273,7 +273,8 @@ def test_iterate_is_the_evaluation_then_the_update_then_the_goal_step(lwr4, rng)
     c = evaluate(lwr4, arm, batch, np.zeros(n_tracks, dtype=int), clearance, xi, buffer_m=buffer)
     assert len(c.b) > 50 and (c.e < 0).any()
     assert np.array_equal(min_e, c.min_e) and np.array_equal(worst, c.worst)
-    assert np.array_equal(end_hit, [bool(((c.b == b) & (c.n == t_count - 1) & (c.e < 0)).any()) for b in range(n_tracks)])
+    hit_end = [bool(((c.b == b) & (c.n == t_count - 1) & (c.e < 0)).any()) for b in range(n_tracks)]
+    assert np.array_equal(end_hit, hit_end)
     assert np.abs(goal_err - np.linalg.norm(goal - lwr4.fk(xi[:, -1]), axis=1)).max() < EXACT
     weight = np.where(pushed[c.b], np.where(c.e < 0, -1.0, np.minimum((c.e - buffer) / buffer, 0.0)), 0.0)
     grad = kernels.cost_gradient(c.b, c.n, c.s, c.pts, c.normal, weight, arm.joint, c.origins, c.axes, n_tracks,
