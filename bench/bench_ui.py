@@ -9,12 +9,17 @@ Timestamps are the page's own clock (performance.now()), taken by a script the b
 (atp_ui.browser.TIMING_PROBE_JS):
   input  the pointerdown event, capture phase, before the slider sees it;
   shown  a MutationObserver sees #atp-status get the new plan's number. The page server sends that
-         status after the plan's scene updates (hand path, arm) on the same websocket, and viser's client
-         applies queued messages in order at the start of an animation frame, so when the status shows,
-         the scene update is in the frame being drawn;
-  drawn  the next requestAnimationFrame callback after `shown`: it runs once the frame that carries the
-         update has been rendered (WebGL calls of that frame done). This is the figure compared with the
-         target. drawn - shown is the frame's render time (software WebGL here: tens of ms).
+         status after the plan's scene updates (hand path, arm) in one flush on the same websocket; viser's
+         client applies queued messages at the start of an animation frame (frame A: the arm's pose is
+         drawn in it) and its line points and the status through a React commit right after frame A's
+         WebGL calls, so the status shows just after frame A was issued;
+  next   the next requestAnimationFrame callback after `shown` (frame B, the first that draws the new hand
+         path): three.js has issued frame B's WebGL calls (viser's loop runs before this callback);
+  drawn  the end of frame B's main-thread task (a MessageChannel message posted from that callback). With
+         software WebGL Chromium reads the canvas back for its software compositor inside that task, so
+         frame B's pixels exist: the figure compared with the target. drawn - next is frame B's render.
+Until this round `drawn` was `next` (before frame B's render), which left the render of the frame that
+draws the path out of the figure.
 A script hooked in before the page's own (CDP) also stamps the messages the page posts to viser's
 websocket worker and receives from it, splitting `shown` into: input -> sent (the widget; Mantine's
 slider applies a pointer move in an animation frame), sent -> received (viser's server, the page's
@@ -93,7 +98,7 @@ def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: floa
 
     def drawn():
         probe = page.probe()
-        recs = [r for r in probe["shown"] if r["seq"] > last_seq and r["tFrame"] is not None]
+        recs = [r for r in probe["shown"] if r["seq"] > last_seq and r["tDone"] is not None]
         return (probe, recs[-1]) if recs and len(probe["inputs"]) > n_inputs else None
 
     probe, rec = page.wait_for(drawn, timeout_s, "the plan of a slider change")
@@ -101,8 +106,8 @@ def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: floa
         raise RuntimeError(f"the page showed an error for a slider change: {page.status()}")
     t_in = probe["inputs"][n_inputs]
     ws = page.d.execute_script("return window.__atpWs || null;")
-    out = {"seq": rec["seq"], "shown_ms": rec["tShown"] - t_in, "drawn_ms": rec["tFrame"] - t_in,
-           "round_trip_ms": rec["roundTripMs"]}
+    out = {"seq": rec["seq"], "shown_ms": rec["tShown"] - t_in, "drawn_ms": rec["tDone"] - t_in,
+           "next_frame_ms": rec["tFrame"] - t_in, "round_trip_ms": rec["roundTripMs"]}
     if ws:
         sent = [t for t in ws["sent"] if t >= t_in]
         recv = [t for t in ws["recv"] if sent and sent[0] <= t <= rec["tShown"]]
@@ -145,6 +150,7 @@ def run(changes: int, window=(1400, 900)) -> dict:
                     direct.append((time.perf_counter() - t0) * 1e3)
                 time.sleep(PRESS_GAP_S)          # the same idle gaps as the page's changes
     drawn = np.array([r["drawn_ms"] for r in rows])
+    nxt = np.array([r["next_frame_ms"] for r in rows])
     shown = np.array([r["shown_ms"] for r in rows])
     rt = np.array([r["round_trip_ms"] for r in rows])
     frame_ms = float(np.median(frames))
@@ -157,12 +163,16 @@ def run(changes: int, window=(1400, 900)) -> dict:
         "drawn_ms": {"p50": p50, "p90": float(np.percentile(drawn, 90)), "min": float(drawn.min()),
                      "max": float(drawn.max())},
         "shown_ms": {"p50": float(np.median(shown)), "p90": float(np.percentile(shown, 90))},
+        "next_frame_ms": {"p50": float(np.median(nxt)), "p90": float(np.percentile(nxt, 90)),
+                          "what": "click -> the callbacks of the frame that draws the new path (its WebGL "
+                                  "calls issued, not yet rendered): the previous rounds' `drawn`"},
         "round_trip_ms_page_client": {"p50": float(np.median(rt)), "p90": float(np.percentile(rt, 90))},
         "round_trip_ms_bench_client": {"p50": float(np.median(direct)), "p90": float(np.percentile(direct, 90))},
         "breakdown_p50_ms": {k: float(np.median([r[k] for r in rows if k in r])) for k in
                              ("input_to_sent_ms", "sent_to_received_ms", "received_to_shown_ms")
                              if any(k in r for r in rows)},
-        "render_ms_p50": float(np.median(drawn - shown)),
+        "render_ms_p50": float(np.median(drawn - nxt)),
+        "shown_to_next_frame_ms_p50": float(np.median(nxt - shown)),
         "frame_ms": {"median": frame_ms, "min": float(frames.min()), "max": float(frames.max())},
         "target_ms": target,
         "target": "drawn p50 <= 2 x round-trip p50 (the page's client) + one frame (median rAF interval)",
@@ -172,9 +182,11 @@ def run(changes: int, window=(1400, 900)) -> dict:
         "console_errors": len(errors),
         "load_average_1min": __import__("os").getloadavg()[0],
         "last_z_shown": z_last,
-        "how_drawn_is_detected": "page clock: pointerdown (capture) -> first requestAnimationFrame after a "
-                                 "MutationObserver sees #atp-status carry the plan's number; the page "
-                                 "server sends that status after the plan's scene updates",
+        "how_drawn_is_detected": "page clock: pointerdown (capture) -> the end of the main-thread task of the "
+                                 "first animation frame after a MutationObserver sees #atp-status carry the "
+                                 "plan's number (that frame draws the new path; Chromium reads the software-"
+                                 "rendered WebGL canvas back inside that task); the page server sends the "
+                                 "status after the plan's scene updates, in one flush",
     }
 
 

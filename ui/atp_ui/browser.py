@@ -25,7 +25,13 @@ POLL_S = 0.005
 
 # Records, in the page's own clock (performance.now(), ms): every keydown and pointerdown (capture phase, before the
 # widget sees it) and, for every change of #atp-status's data-seq, the moment the page showed it (a
-# MutationObserver) and the start of the next animation frame after that.
+# MutationObserver: tShown), the next animation frame's callbacks after that (tFrame: three.js has issued
+# that frame's WebGL calls, viser's render loop runs before this callback) and the end of that frame's
+# main-thread task (tDone, a MessageChannel message posted from the frame's callback: Chromium reads the
+# WebGL canvas back for its software compositor inside that task, so this is when the frame's pixels exist).
+# viser's client applies a plan's line points through a React commit after the frame that applied the
+# messages was rendered (the status too, so tShown comes after that frame): the frame after tShown is the
+# first one that draws the new hand path.
 TIMING_PROBE_JS = """
 if (!window.__atpProbe) {
   const probe = window.__atpProbe = {inputs: [], shown: []};
@@ -37,9 +43,14 @@ if (!window.__atpProbe) {
     if (!el || el.dataset.seq === last) return;
     last = el.dataset.seq;
     const rec = {seq: Number(el.dataset.seq), state: el.dataset.state,
-                 roundTripMs: Number(el.dataset.roundTripMs || 'NaN'), tShown: performance.now(), tFrame: null};
+                 roundTripMs: Number(el.dataset.roundTripMs || 'NaN'), tShown: performance.now(), tFrame: null, tDone: null};
     probe.shown.push(rec);
-    requestAnimationFrame(() => { rec.tFrame = performance.now(); });
+    requestAnimationFrame(() => {
+      rec.tFrame = performance.now();
+      const ch = new MessageChannel();
+      ch.port1.onmessage = () => { rec.tDone = performance.now(); };
+      ch.port2.postMessage(0);
+    });
   };
   new MutationObserver(check).observe(document.body, {subtree: true, childList: true, attributes: true,
                                                       characterData: true});
