@@ -34,6 +34,7 @@ scene change; clicks here are 400 ms apart, so each starts from an idle page and
 Target: drawn p50 <= 2 x round-trip p50 + one frame.
 
     python -m bench.bench_ui [--changes 50] [--window 1400x900] [--out bench/results/ui.json]
+    python -m bench.bench_ui --against REV [--rounds 3] --changes 15 --out bench/results/ui_against_base.json
 """
 
 from __future__ import annotations
@@ -117,26 +118,73 @@ def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: floa
     return out
 
 
+def page_block(svc_port: int, changes: int, window, ui_source: Path | None = None) -> dict:
+    """One `atp-ui up` (this checkout's, or the one under ui_source: its ui/ folder first on the path) and
+    one fresh Chromium on it: WARMUP + changes slider clicks. Rows (ms), rAF intervals, console errors."""
+    http = free_port()
+    argv = up_argv(http, connect=[endpoint(svc_port)], exe=_bin("atp-ui"))
+    env = None
+    if ui_source is not None:
+        argv = [sys.executable, "-m", "atp_ui.cli", *argv[1:]]
+        env = {"PYTHONPATH": str(ui_source / "ui")}
+    with Process(argv, READY_TEXT, "atp-ui", env=env), chromium(window=window) as driver:
+        driver.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": WORKER_HOOK_JS})
+        page = PageDriver(driver, f"http://127.0.0.1:{http}/")
+        page.open()
+        page.install_probe()
+        frames = np.diff(driver.execute_async_script(FRAME_SAMPLES_JS))
+        seq = int(page.status()["seq"])
+        rows = []
+        for i in range(WARMUP + changes):
+            r = one_change(page, FRACTIONS[i % len(FRACTIONS)], seq)
+            seq = r["seq"]
+            if i >= WARMUP:
+                rows.append(r)
+            time.sleep(PRESS_GAP_S)
+        return {"rows": rows, "frames": frames, "z_last": page.status()["z"], "errors": page.console_errors()}
+
+
+def _p50(rows: list[dict], key: str) -> float:
+    return float(np.median([r[key] for r in rows]))
+
+
+def against(base: str, changes: int, rounds: int, window=(1400, 900)) -> dict:
+    """This checkout's page against revision `base`'s (its ui/ exported with git archive), one service,
+    alternating blocks of changes (which goes first alternates too): the machine's load moves timings
+    2-3x, so only a comparison made side by side means something."""
+    import subprocess
+    import tempfile
+
+    runs: dict[str, list[dict]] = {"base": [], "this": []}
+    with tempfile.TemporaryDirectory(prefix="atp-bench-ui-") as tmp:
+        src = Path(tmp) / "base"
+        src.mkdir()
+        archive = subprocess.run(["git", "archive", base, "ui"], cwd=ROOT, capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+        svc_port = free_port()
+        with service_process(svc_port, ROOT / "model_store"):
+            for k in range(rounds):
+                for name in (("base", "this") if k % 2 == 0 else ("this", "base")):
+                    block = page_block(svc_port, changes, window, src if name == "base" else None)
+                    runs[name] += block["rows"]
+    keys = ("drawn_ms", "next_frame_ms", "shown_ms", "round_trip_ms", "input_to_sent_ms", "sent_to_received_ms",
+            "received_to_shown_ms")
+    out = {name: {k: _p50(rows, k) for k in keys if all(k in r for r in rows)} | {"changes": len(rows)}
+           for name, rows in runs.items()}
+    for name, rows in runs.items():
+        out[name]["render_ms"] = float(np.median([r["drawn_ms"] - r["next_frame_ms"] for r in rows]))
+    return {"benchmark": "ui: this page against a base revision's, alternating blocks, p50 ms", "base": base,
+            "rounds": rounds, "changes_per_block": changes,
+            "browser": f"Debian chromium, headless, software WebGL (SwiftShader), window {window[0]}x{window[1]}",
+            "load_average_1min": __import__("os").getloadavg()[0],
+            "drawn_ratio_this_over_base": out["this"]["drawn_ms"] / out["base"]["drawn_ms"], **out}
+
+
 def run(changes: int, window=(1400, 900)) -> dict:
-    svc_port, http = free_port(), free_port()
+    svc_port = free_port()
     with service_process(svc_port, ROOT / "model_store"):
-        argv = up_argv(http, connect=[endpoint(svc_port)], exe=_bin("atp-ui"))
-        with Process(argv, READY_TEXT, "atp-ui"), chromium(window=window) as driver:
-            driver.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": WORKER_HOOK_JS})
-            page = PageDriver(driver, f"http://127.0.0.1:{http}/")
-            page.open()
-            page.install_probe()
-            frames = np.diff(driver.execute_async_script(FRAME_SAMPLES_JS))
-            seq = int(page.status()["seq"])
-            rows = []
-            for i in range(WARMUP + changes):
-                r = one_change(page, FRACTIONS[i % len(FRACTIONS)], seq)
-                seq = r["seq"]
-                if i >= WARMUP:
-                    rows.append(r)
-                time.sleep(PRESS_GAP_S)
-            z_last = page.status()["z"]
-            errors = page.console_errors()
+        block = page_block(svc_port, changes, window)
+        rows, frames, z_last, errors = block["rows"], block["frames"], block["z_last"], block["errors"]
         # the same requests from this process, straight through zenoh (the cross-check)
         settings = ZenohSettings(mode="peer", connect=(endpoint(svc_port),), multicast_scouting=False)
         direct = []
@@ -194,10 +242,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--changes", type=int, default=50)
     ap.add_argument("--window", default="1400x900", help="browser window WIDTHxHEIGHT (default 1400x900)")
+    ap.add_argument("--against", metavar="REV", help="compare this page with revision REV's page instead, "
+                    "in alternating blocks of --changes changes")
+    ap.add_argument("--rounds", type=int, default=3, help="with --against: blocks per page (default 3)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.window.lower().split("x"))
-    emit(run(args.changes, (w, h)), args.out)
+    if args.against:
+        emit(against(args.against, args.changes, args.rounds, (w, h)), args.out)
+    else:
+        emit(run(args.changes, (w, h)), args.out)
     return 0
 
 

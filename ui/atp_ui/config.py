@@ -28,8 +28,15 @@ COLOR_DEMO_BY_CODE = ((230, 120, 40), (40, 170, 90), (170, 70, 200), (200, 60, 6
 COLOR_EXECUTED = (20, 200, 60)
 COLOR_REGION = (150, 150, 150)
 COLOR_OBSTACLE = (220, 60, 60)
-PATH_THICKNESS_M = 0.006
-GHOST_THICKNESS_M = 0.002
+COLOR_ARM_DEFAULT = (200, 200, 200)     # a visual without a colour of its own
+# Drawn for a browser without a GPU too (software WebGL shades every pixel on the CPU): lines a constant
+# width in screen pixels (one pass; world-unit lines draw a second, blended pass and shade each pixel with
+# a ray-line test), the arm in viser's toon material (no image-based lighting), no environment map.
+PATH_THICKNESS_PX = 3.0
+GHOST_THICKNESS_PX = 1.5
+REGION_THICKNESS_PX = 1.0
+ARM_MATERIAL = "toon3"
+DISPLAY_MAX_FACES = 2000                # a visual mesh above this is drawn from a decimated copy
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,11 @@ yourdfpy. yourdfpy's own scene-graph update costs ~0.3 ms a configuration (14 ms
 most of the page's latency budget); the chain product here takes a few microseconds per waypoint. The
 page cannot import atp's kinematics (no torch, no core): tests check this against it.
 
-Shapes: q (B, D) radians in `joint_names` order; positions (B, 3) metres in the URDF's base frame.
+The arm itself is drawn per joint (atp_ui.arm): each joint's parent -> child transform, origin @ motion(q),
+for every joint of the URDF (local_transforms), the same product without the chain.
+
+Shapes: q (B, D) radians in `joint_names` order; positions (B, 3) metres in the URDF's base frame;
+transforms (J, 4, 4).
 """
 
 from __future__ import annotations
@@ -31,6 +35,85 @@ def _skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
+def _kind(joint_type: str) -> str:
+    return "revolute" if joint_type in REVOLUTE else "prismatic" if joint_type in PRISMATIC else "fixed"
+
+
+def _unit_axis(joint) -> np.ndarray:
+    axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
+    if _kind(joint.type) != "fixed":
+        norm = float(np.linalg.norm(axis))
+        if norm == 0.0:
+            raise ValueError(f"joint {joint.name!r}: a {joint.type} joint with a zero axis")
+        axis = axis / norm
+    return axis
+
+
+def _origin(joint) -> np.ndarray:
+    return np.asarray(joint.origin if joint.origin is not None else np.eye(4), dtype=np.float64)
+
+
+def motion(kind: str, axis: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The joint's own motion at values v (B,): (B, 4, 4) (rotation about / translation along axis (3,))."""
+    local = np.broadcast_to(np.eye(4), (v.shape[0], 4, 4)).copy()
+    if kind == "revolute":
+        k = _skew(axis)
+        local[:, :3, :3] = (np.eye(3) + np.sin(v)[:, None, None] * k
+                            + (1.0 - np.cos(v))[:, None, None] * (k @ k))
+    elif kind == "prismatic":
+        local[:, :3, 3] = v[:, None] * axis
+    return local
+
+
+@dataclass(frozen=True)
+class JointMotion:
+    """One URDF joint for drawing: parent -> child = origin (4, 4) @ motion(value), value =
+    multiplier * q[index] + offset (index None: the joint is not planned, value = offset; a mimic joint
+    follows the joint it mimics)."""
+
+    name: str
+    parent: str
+    child: str
+    origin: np.ndarray
+    axis: np.ndarray
+    kind: str
+    index: int | None
+    multiplier: float = 1.0
+    offset: float = 0.0
+
+
+def joint_motions(urdf, joint_names) -> list[JointMotion]:
+    """Every joint of a yourdfpy.URDF, in its joint order; joint_names (D,) the order of q."""
+    index = {n: i for i, n in enumerate(joint_names)}
+    out = []
+    for j in urdf.joint_map.values():
+        kind, idx, mult, off = _kind(j.type), index.get(j.name), 1.0, 0.0
+        if getattr(j, "mimic", None) is not None and j.name not in index:
+            idx = index.get(j.mimic.joint)
+            mult = float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0)
+            off = float(j.mimic.offset if j.mimic.offset is not None else 0.0)
+        out.append(JointMotion(name=j.name, parent=j.parent, child=j.child, origin=_origin(j), axis=_unit_axis(j),
+                               kind=kind, index=idx if kind != "fixed" else None, multiplier=mult, offset=off))
+    return out
+
+
+def local_transforms(motions: list[JointMotion], q) -> np.ndarray:
+    """q (D,) radians -> each joint's parent -> child transform (J, 4, 4)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 1:
+        raise ValueError(f"q: expected shape (D,), got {q.shape}")
+    out = np.empty((len(motions), 4, 4))
+    for i, m in enumerate(motions):
+        if m.kind == "fixed":
+            out[i] = m.origin
+            continue
+        if m.index is not None and m.index >= q.shape[0]:
+            raise ValueError(f"q: joint {m.name!r} reads q[{m.index}], q has {q.shape[0]} values")
+        v = m.multiplier * (q[m.index] if m.index is not None else 0.0) + m.offset
+        out[i] = m.origin @ motion(m.kind, m.axis, np.array([v]))[0]
+    return out
+
+
 class ChainFK:
     """Tip positions of a serial chain. Build with from_urdf()."""
 
@@ -54,15 +137,8 @@ class ChainFK:
         index = {n: i for i, n in enumerate(joint_names)}
         steps = []
         for j in chain:
-            kind = "revolute" if j.type in REVOLUTE else "prismatic" if j.type in PRISMATIC else "fixed"
-            axis = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), dtype=np.float64)
-            if kind != "fixed":
-                norm = float(np.linalg.norm(axis))
-                if norm == 0.0:
-                    raise ValueError(f"joint {j.name!r}: a {j.type} joint with a zero axis")
-                axis = axis / norm
-            origin = np.asarray(j.origin if j.origin is not None else np.eye(4), dtype=np.float64)
-            steps.append(ChainStep(origin=origin, axis=axis, kind=kind,
+            kind = _kind(j.type)
+            steps.append(ChainStep(origin=_origin(j), axis=_unit_axis(j), kind=kind,
                                    index=index.get(j.name) if kind != "fixed" else None))
         return cls(steps, len(joint_names))
 
@@ -75,20 +151,11 @@ class ChainFK:
             raise ValueError(f"q: expected shape (B, {self.dof}), got {q.shape}")
         b = qb.shape[0]
         t = np.broadcast_to(np.eye(4), (b, 4, 4)).copy()
-        eye3 = np.eye(3)
         for s in self.steps:
             t = t @ s.origin
             if s.index is None:
                 continue
-            v = qb[:, s.index]
-            local = np.broadcast_to(np.eye(4), (b, 4, 4)).copy()
-            if s.kind == "revolute":
-                k = _skew(s.axis)
-                local[:, :3, :3] = (eye3 + np.sin(v)[:, None, None] * k
-                                    + (1.0 - np.cos(v))[:, None, None] * (k @ k))
-            else:
-                local[:, :3, 3] = v[:, None] * s.axis
-            t = t @ local
+            t = t @ motion(s.kind, s.axis, qb[:, s.index])
         out = t[:, :3, 3]
         return out[0] if single else out
 
@@ -97,3 +164,11 @@ def segments(path: np.ndarray) -> np.ndarray:
     """A polyline (N, 3) -> line segments (N - 1, 2, 3), as viser draws them."""
     path = np.asarray(path, dtype=np.float32)
     return np.stack([path[:-1], path[1:]], axis=1)
+
+
+def box_edges(box) -> np.ndarray:
+    """An axis-aligned box (3, 2) [[lo, hi] per axis] -> its 12 edges as line segments (12, 2, 3)."""
+    box = np.asarray(box, dtype=np.float64)
+    corners = np.array([[box[0, i], box[1, j], box[2, k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+    return corners[np.array(edges)].astype(np.float32)

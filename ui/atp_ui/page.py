@@ -13,20 +13,19 @@ import html
 import logging
 import threading
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import viser
 import zenoh
-from viser.extras import ViserUrdf
 
 from atp_client import Client, sim
 from atp_client.errors import AtpClientError, ServiceError
 from atp_client.plan import Plan
 
 from atp_ui import config as C
-from atp_ui.kinematics import segments
+from atp_ui.arm import ArmDrawing
+from atp_ui.kinematics import box_edges, segments
 from atp_ui.latest import LatestWins
 from atp_ui.obstacles import draw_obstacles
 from atp_ui.robot import PageRobot
@@ -140,7 +139,7 @@ class TuningPage:
         self._lock = threading.RLock()
         self._quiet = threading.local()        # set while the page itself moves a control
         self._closed = threading.Event()
-        self._urdf: ViserUrdf | None = None
+        self._arm: ArmDrawing | None = None
         self._model_controls: list = []
         self._z_sliders: list = []
         self._ghosts: list = []
@@ -172,6 +171,9 @@ class TuningPage:
         # Shadows render the scene again per light cascade every frame: on a machine without a GPU
         # (software WebGL) that was most of a frame's time. The hand paths carry the depth cues instead.
         s.configure_default_lights(enabled=True, cast_shadow=False)
+        # No image-based lighting: without a GPU (software WebGL) it was a third of a frame's time; the toon
+        # arm is lit by the default lights (atp_ui.arm).
+        s.configure_environment_map(None)
         self.server.initial_camera.position = CAMERA_POSITION_M
         self.server.initial_camera.look_at = CAMERA_LOOK_AT_M
         s.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5)
@@ -206,7 +208,7 @@ class TuningPage:
                                                     position=(0.0, -0.7, 0.2))
         self.goal_handle.on_update(lambda _: self._quiet_guard(self._on_goal_drag))
         self._path = s.add_line_segments("/plan/path", np.zeros((1, 2, 3), np.float32), C.COLOR_PLAN,
-                                         thickness=C.PATH_THICKNESS_M, visible=False)
+                                         thickness=C.PATH_THICKNESS_PX, thickness_units="screen", visible=False)
 
     def _connect_loop(self) -> None:
         """List the service's models (retrying until one answers) and show the default one; then keep
@@ -272,17 +274,14 @@ class TuningPage:
 
     def _draw_model(self, view: ModelView) -> None:
         s = self.server.scene
-        if self._urdf is not None:
-            with warnings.catch_warnings():     # ViserUrdf removes frames, then the meshes they took along
-                warnings.simplefilter("ignore", UserWarning)
-                self._urdf.remove()
-        self._urdf = ViserUrdf(self.server, view.robot.urdf, root_node_name="/robot")
+        if self._arm is not None:
+            self._arm.remove()
+        self._arm = ArmDrawing(s, view.robot.urdf, view.robot.joint_names, root="/robot")
         home = view.detail.get("home") or view.detail["manifest"].get("home")
-        if home is not None:
-            self._urdf.update_cfg(view.robot.cfg(home))
+        self._arm.pose(home if home is not None else np.zeros(len(view.robot.joint_names)))
         box = view.region_box
-        s.add_box("/region", color=C.COLOR_REGION, dimensions=tuple(box[:, 1] - box[:, 0]), wireframe=True,
-                  position=tuple(box.mean(axis=1)), cast_shadow=False, receive_shadow=False)
+        s.add_line_segments("/region", box_edges(box) - box.mean(axis=1).astype(np.float32), C.COLOR_REGION,
+                            thickness=C.REGION_THICKNESS_PX, thickness_units="screen", position=tuple(box.mean(axis=1)))
         points = region_of(view.detail).get("points_m")
         if points:
             s.add_point_cloud("/region/points", np.asarray(points, np.float32) - box.mean(axis=1).astype(np.float32),
@@ -294,7 +293,7 @@ class TuningPage:
             color = C.COLOR_DEMO_BY_CODE[(d["c"] or 0) % len(C.COLOR_DEMO_BY_CODE)]
             pale = tuple(int(255 - 0.45 * (255 - ch)) for ch in color)
             self._ghosts.append(s.add_line_segments(f"/demos/{i}", segments(d["ee_positions_m"]), pale,
-                                                    thickness=C.GHOST_THICKNESS_M))
+                                                    thickness=C.GHOST_THICKNESS_PX, thickness_units="screen"))
         if self._executed is not None:
             self._executed.remove()
             self._executed = None
@@ -529,7 +528,8 @@ class TuningPage:
         s = self.server.scene
         for p in sorted(out, key=lambda p: p.index):
             self._sweep_lines.append(s.add_line_segments(f"/sweep/{p.index}", segments(view.robot.hand_path(p.positions)),
-                                                         C.COLOR_SWEEP, thickness=C.GHOST_THICKNESS_M))
+                                                         C.COLOR_SWEEP, thickness=C.GHOST_THICKNESS_PX,
+                                                         thickness_units="screen"))
 
     def _clear_sweep(self) -> None:
         for h in self._sweep_lines:
@@ -548,10 +548,10 @@ class TuningPage:
     # --- the arm -----------------------------------------------------------------------------------
     def _show_arm(self) -> None:
         with self._lock:
-            plan, view, urdf = self.plan, self.view, self._urdf
-        if plan is None or view is None or urdf is None:
+            plan, view, arm = self.plan, self.view, self._arm
+        if plan is None or view is None or arm is None:
             return
-        urdf.update_cfg(view.robot.cfg(interpolate(plan, float(self.phase.value))))
+        arm.pose(interpolate(plan, float(self.phase.value)))
 
     def _play_loop(self) -> None:
         period = 1.0 / C.PLAYBACK_HZ
@@ -618,7 +618,8 @@ class TuningPage:
             if self._executed is not None:
                 self._executed.remove()
             self._executed = self.server.scene.add_line_segments(
-                "/executed", segments(view.robot.hand_path(executed)), C.COLOR_EXECUTED, thickness=C.PATH_THICKNESS_M)
+                "/executed", segments(view.robot.hand_path(executed)), C.COLOR_EXECUTED,
+                thickness=C.PATH_THICKNESS_PX, thickness_units="screen")
             result = ("done", f'<span data-status="{html.escape(report.status)}" '
                               f'data-final-goal-error-m="{report.final_goal_error_m:.6g}">executed: '
                               f"<b>{html.escape(report.status)}</b>{note}, final goal error "
