@@ -10,16 +10,20 @@ Timestamps are the page's own clock (performance.now()), taken by a script the b
   input  the pointerdown event, capture phase, before the slider sees it;
   shown  a MutationObserver sees #atp-status get the new plan's number. The page server sends that
          status after the plan's scene updates (hand path, arm) in one flush on the same websocket; viser's
-         client applies queued messages at the start of an animation frame (frame A: the arm's pose is
-         drawn in it) and its line points and the status through a React commit right after frame A's
-         WebGL calls, so the status shows just after frame A was issued;
-  next   the next requestAnimationFrame callback after `shown` (frame B, the first that draws the new hand
-         path): three.js has issued frame B's WebGL calls (viser's loop runs before this callback);
-  drawn  the end of frame B's main-thread task (a MessageChannel message posted from that callback). With
-         software WebGL Chromium reads the canvas back for its software compositor inside that task, so
-         frame B's pixels exist: the figure compared with the target. drawn - next is frame B's render.
-Until this round `drawn` was `next` (before frame B's render), which left the render of the frame that
-draws the path out of the figure.
+         client applies queued messages at the start of an animation frame (frame A: poses are written to
+         three.js objects there) and the props they change (line points, the status) through a React commit
+         right after frame A's WebGL calls were issued, so the status shows within frame A's task;
+  next   the next requestAnimationFrame callback after `shown` (frame B): three.js has issued frame B's
+         WebGL calls (viser's loop runs before this callback);
+  drawn  when the frame that draws the whole plan has rendered. The bench reads the types of the messages
+         that reached the page between the click and `shown` (the same hook below): when they only move
+         scene nodes and bones (and update the control panel), viser's client applies them without React in
+         frame A, so drawn = the end of the task `shown` happened in (frame A's render and canvas read-back:
+         with software WebGL Chromium reads the canvas back for its software compositor inside the frame's
+         task); otherwise (line points, new nodes: a React commit) it is the end of frame B's task (a
+         MessageChannel message posted from the `next` callback). `drawn_in_frame` counts which.
+Before this round `drawn` was `next`, before the render of the frame that drew the path. Since this round
+the page's hand path is a skinned mesh whose bones move (atp_ui.ribbon), so a plan is drawn in frame A.
 A script hooked in before the page's own (CDP) also stamps the messages the page posts to viser's
 websocket worker and receives from it, splitting `shown` into: input -> sent (the widget; Mantine's
 slider applies a pointer move in an animation frame), sent -> received (viser's server, the page's
@@ -61,17 +65,26 @@ SLIDER = "z1 ★"
 PRESS_GAP_S = 0.4
 FRACTIONS = (0.6, 0.7, 0.55, 0.65)       # where on the z1 track each click lands: z1 ~ +0.6, +1.2, +0.3, +0.9
 WARMUP = 5
+# Messages viser's client applies without React, in the animation frame that drains them (scene node and
+# bone poses: written to three.js objects in the frame loop) or that only touch the control panel (its
+# DOM is painted in that frame): a plan whose messages are all of these is drawn in that frame.
+FRAME_APPLIED = frozenset({"SetPositionMessage", "SetOrientationMessage", "SetBonePositionMessage",
+                           "SetBoneOrientationMessage", "GuiUpdateMessage"})
 # Installed before the page's scripts (CDP): viser talks to its websocket from a Worker; timestamps of
 # every message the page posts to it (outgoing) and receives from it (incoming), for the breakdown.
 WORKER_HOOK_JS = """
 (() => {
   const W = window.Worker;
-  const ws = window.__atpWs = {sent: [], recv: []};
+  const ws = window.__atpWs = {sent: [], recv: [], types: []};
   function Hooked(...args) {
     const w = new W(...args);
     const post = w.postMessage.bind(w);
     w.postMessage = (...a) => { ws.sent.push(performance.now()); return post(...a); };
-    w.addEventListener('message', () => ws.recv.push(performance.now()));
+    w.addEventListener('message', (e) => {
+      ws.recv.push(performance.now());
+      const m = e.data && e.data.messages;
+      ws.types.push(m ? Array.from(new Set(m.map((x) => x.type))) : [String(e.data && e.data.type)]);
+    });
     return w;
   }
   Hooked.prototype = W.prototype;
@@ -99,7 +112,8 @@ def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: floa
 
     def drawn():
         probe = page.probe()
-        recs = [r for r in probe["shown"] if r["seq"] > last_seq and r["tDone"] is not None]
+        recs = [r for r in probe["shown"] if r["seq"] > last_seq and r["tDone"] is not None
+                and r["tShownTaskEnd"] is not None]
         return (probe, recs[-1]) if recs and len(probe["inputs"]) > n_inputs else None
 
     probe, rec = page.wait_for(drawn, timeout_s, "the plan of a slider change")
@@ -107,14 +121,26 @@ def one_change(page: PageDriver, fraction: float, last_seq: int, timeout_s: floa
         raise RuntimeError(f"the page showed an error for a slider change: {page.status()}")
     t_in = probe["inputs"][n_inputs]
     ws = page.d.execute_script("return window.__atpWs || null;")
-    out = {"seq": rec["seq"], "shown_ms": rec["tShown"] - t_in, "drawn_ms": rec["tDone"] - t_in,
-           "next_frame_ms": rec["tFrame"] - t_in, "round_trip_ms": rec["roundTripMs"]}
+    out = {"seq": rec["seq"], "shown_ms": rec["tShown"] - t_in, "next_frame_ms": rec["tFrame"] - t_in,
+           "round_trip_ms": rec["roundTripMs"]}
+    types: set[str] = set()
     if ws:
         sent = [t for t in ws["sent"] if t >= t_in]
-        recv = [t for t in ws["recv"] if sent and sent[0] <= t <= rec["tShown"]]
-        if sent and recv:
-            out.update(input_to_sent_ms=sent[0] - t_in, sent_to_received_ms=recv[0] - sent[0],
-                       received_to_shown_ms=rec["tShown"] - recv[-1])
+        got = [(t, ty) for t, ty in zip(ws["recv"], ws["types"]) if sent and sent[0] <= t <= rec["tShown"]]
+        for _, ty in got:
+            types.update(ty)
+        if sent and got:
+            out.update(input_to_sent_ms=sent[0] - t_in, sent_to_received_ms=got[0][0] - sent[0],
+                       received_to_shown_ms=rec["tShown"] - got[-1][0])
+    # Which frame draws the plan: the one that applied its messages (frame A, ends at tShownTaskEnd) when
+    # they only move poses and bones; else the next one (frame B, ends at tDone). Unknown: frame B.
+    frame_a = bool(types) and types <= FRAME_APPLIED
+    out["drawn_in"] = "A" if frame_a else "B"
+    out["drawn_ms"] = (rec["tShownTaskEnd"] if frame_a else rec["tDone"]) - t_in
+    out["frame_b_done_ms"] = rec["tDone"] - t_in
+    out["frame_a_render_ms"] = rec["tShownTaskEnd"] - rec["tShown"]
+    out["frame_b_render_ms"] = rec["tDone"] - rec["tFrame"]
+    out["message_types"] = sorted(types)
     return out
 
 
@@ -167,12 +193,12 @@ def against(base: str, changes: int, rounds: int, window=(1400, 900)) -> dict:
                 for name in (("base", "this") if k % 2 == 0 else ("this", "base")):
                     block = page_block(svc_port, changes, window, src if name == "base" else None)
                     runs[name] += block["rows"]
-    keys = ("drawn_ms", "next_frame_ms", "shown_ms", "round_trip_ms", "input_to_sent_ms", "sent_to_received_ms",
-            "received_to_shown_ms")
+    keys = ("drawn_ms", "frame_b_done_ms", "next_frame_ms", "shown_ms", "round_trip_ms", "input_to_sent_ms",
+            "sent_to_received_ms", "received_to_shown_ms", "frame_a_render_ms", "frame_b_render_ms")
     out = {name: {k: _p50(rows, k) for k in keys if all(k in r for r in rows)} | {"changes": len(rows)}
            for name, rows in runs.items()}
     for name, rows in runs.items():
-        out[name]["render_ms"] = float(np.median([r["drawn_ms"] - r["next_frame_ms"] for r in rows]))
+        out[name]["drawn_in_frame"] = {f: sum(r["drawn_in"] == f for r in rows) for f in ("A", "B")}
     return {"benchmark": "ui: this page against a base revision's, alternating blocks, p50 ms", "base": base,
             "rounds": rounds, "changes_per_block": changes,
             "browser": f"Debian chromium, headless, software WebGL (SwiftShader), window {window[0]}x{window[1]}",
@@ -219,8 +245,14 @@ def run(changes: int, window=(1400, 900)) -> dict:
         "breakdown_p50_ms": {k: float(np.median([r[k] for r in rows if k in r])) for k in
                              ("input_to_sent_ms", "sent_to_received_ms", "received_to_shown_ms")
                              if any(k in r for r in rows)},
-        "render_ms_p50": float(np.median(drawn - nxt)),
-        "shown_to_next_frame_ms_p50": float(np.median(nxt - shown)),
+        "frame_b_done_ms": {"p50": _p50(rows, "frame_b_done_ms"),
+                            "what": "click -> the end of the frame after the one that applied the plan's "
+                                    "messages (where line points land)"},
+        "drawn_in_frame": {f: sum(r["drawn_in"] == f for r in rows) for f in ("A", "B")},
+        "message_types_of_a_plan": sorted({t for r in rows for t in r["message_types"]}),
+        "render_ms_p50": {"frame_a": _p50(rows, "frame_a_render_ms"), "frame_b": _p50(rows, "frame_b_render_ms"),
+                          "what": "a frame's render and canvas read-back: status shown -> end of its task "
+                                  "(frame A), next frame's callbacks -> end of its task (frame B)"},
         "frame_ms": {"median": frame_ms, "min": float(frames.min()), "max": float(frames.max())},
         "target_ms": target,
         "target": "drawn p50 <= 2 x round-trip p50 (the page's client) + one frame (median rAF interval)",

@@ -24,14 +24,14 @@ WINDOW = (1400, 900)
 POLL_S = 0.005
 
 # Records, in the page's own clock (performance.now(), ms): every keydown and pointerdown (capture phase, before the
-# widget sees it) and, for every change of #atp-status's data-seq, the moment the page showed it (a
-# MutationObserver: tShown), the next animation frame's callbacks after that (tFrame: three.js has issued
-# that frame's WebGL calls, viser's render loop runs before this callback) and the end of that frame's
-# main-thread task (tDone, a MessageChannel message posted from the frame's callback: Chromium reads the
-# WebGL canvas back for its software compositor inside that task, so this is when the frame's pixels exist).
-# viser's client applies a plan's line points through a React commit after the frame that applied the
-# messages was rendered (the status too, so tShown comes after that frame): the frame after tShown is the
-# first one that draws the new hand path.
+# widget sees it) and, for every change of #atp-status's data-seq: the moment the page showed it (a
+# MutationObserver: tShown); the end of the task it was shown in (tShownTaskEnd, a MessageChannel message
+# posted then: the status shows in the animation frame that applied the plan's messages, and Chromium reads a
+# software-rendered WebGL canvas back inside that frame's task, so this is when that frame's pixels exist);
+# the next animation frame's callbacks (tFrame: viser's render loop ran before, the frame's WebGL calls are
+# issued) and the end of that frame's task (tDone). viser's client writes node and bone poses to three.js in
+# the frame that applies the messages (frame A) but changed props (line points) through a React commit after
+# it, drawn in the next frame (B). bench/bench_ui.py picks the frame from the messages a plan sent.
 TIMING_PROBE_JS = """
 if (!window.__atpProbe) {
   const probe = window.__atpProbe = {inputs: [], shown: []};
@@ -43,8 +43,11 @@ if (!window.__atpProbe) {
     if (!el || el.dataset.seq === last) return;
     last = el.dataset.seq;
     const rec = {seq: Number(el.dataset.seq), state: el.dataset.state,
-                 roundTripMs: Number(el.dataset.roundTripMs || 'NaN'), tShown: performance.now(), tFrame: null, tDone: null};
+                 roundTripMs: Number(el.dataset.roundTripMs || 'NaN'), tShown: performance.now(), tShownTaskEnd: null, tFrame: null, tDone: null};
     probe.shown.push(rec);
+    const end = new MessageChannel();
+    end.port1.onmessage = () => { rec.tShownTaskEnd = performance.now(); };
+    end.port2.postMessage(0);
     requestAnimationFrame(() => {
       rec.tFrame = performance.now();
       const ch = new MessageChannel();

@@ -32,7 +32,8 @@ COLOR_ARM_DEFAULT = (200, 200, 200)     # a visual without a colour of its own
 # Drawn for a browser without a GPU too (software WebGL shades every pixel on the CPU): lines a constant
 # width in screen pixels (one pass; world-unit lines draw a second, blended pass and shade each pixel with
 # a ray-line test), the arm in viser's toon material (no image-based lighting), no environment map.
-PATH_THICKNESS_PX = 3.0
+PATH_THICKNESS_PX = 3.0                 # the executed path
+PATH_HALF_WIDTH_M = 0.003               # the plan's hand path: a band 6 mm wide (atp_ui.ribbon)
 GHOST_THICKNESS_PX = 1.5
 REGION_THICKNESS_PX = 1.0
 ARM_MATERIAL = "toon3"

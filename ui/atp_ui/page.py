@@ -28,6 +28,7 @@ from atp_ui.arm import ArmDrawing
 from atp_ui.kinematics import box_edges, segments
 from atp_ui.latest import LatestWins
 from atp_ui.obstacles import draw_obstacles
+from atp_ui.ribbon import HandPathRibbon
 from atp_ui.robot import PageRobot
 
 log = logging.getLogger("atp_ui.page")
@@ -207,8 +208,8 @@ class TuningPage:
         self.goal_handle = s.add_transform_controls("/goal", scale=0.12, disable_rotations=True,
                                                     position=(0.0, -0.7, 0.2))
         self.goal_handle.on_update(lambda _: self._quiet_guard(self._on_goal_drag))
-        self._path = s.add_line_segments("/plan/path", np.zeros((1, 2, 3), np.float32), C.COLOR_PLAN,
-                                         thickness=C.PATH_THICKNESS_PX, thickness_units="screen", visible=False)
+        # The plan's hand path moves by bone poses, drawn in the same browser frame as the arm (atp_ui.ribbon).
+        self._path = HandPathRibbon(s, "/plan/path", C.COLOR_PLAN, C.PATH_HALF_WIDTH_M, material=C.ARM_MATERIAL)
 
     def _connect_loop(self) -> None:
         """List the service's models (retrying until one answers) and show the default one; then keep
@@ -458,8 +459,7 @@ class TuningPage:
             if out.obstacles is not None:
                 self.set_obstacles(out.obstacles)
                 self._drawn_scenes = scene_refs(plan)
-            self._path.points = segments(path)
-            self._path.visible = True
+            self._path.set(path)
             self._show_arm()
             self._set_status(seq, "ok", self._plan_text(seq, plan, out.round_trip_ms), plan=plan,
                              round_trip_ms=out.round_trip_ms)
