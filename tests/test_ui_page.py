@@ -60,6 +60,52 @@ def test_a_burst_of_changes_ends_on_the_last_and_never_goes_back(page):
     assert page.status.content != orig
 
 
+def _drawn_link_poses(arm) -> dict[str, np.ndarray]:
+    """Every link's base-frame pose as composed from the arm frames' poses the server sent."""
+    import viser.transforms as vtf
+
+    local = {}
+    for m, f in zip(arm.motions, arm.frames):
+        t = np.eye(4)
+        t[:3, :3] = vtf.SO3(np.asarray(f.wxyz)).as_matrix()
+        t[:3, 3] = f.position
+        local[m.child] = (m.parent, t)
+    out: dict[str, np.ndarray] = {}
+
+    def world(link):
+        if link not in out:
+            out[link] = world(local[link][0]) @ local[link][1] if link in local else np.eye(4)
+        return out[link]
+
+    return {link: world(link) for link in local}
+
+
+def test_a_plan_is_drawn_where_its_kinematics_put_it_and_sends_only_poses(page, lwr4):
+    """The hand path's bones are the plan's hand path, the arm's flange frame at the shown phase is the
+    FK of that waypoint; and a new plan sends node and bone poses and the status only (what viser's client
+    draws in the frame that applies them: bench/bench_ui.py relies on it)."""
+    shown = page._plans.last_submitted                 # the page's first plan drawn (it builds the band)
+    wait(lambda: f'data-seq="{shown}"' in page.status.content, 20.0)
+    sent = []
+    ws = page.server._websock_server            # viser's message queue (private: the property under test)
+    orig = ws.queue_message
+    ws.queue_message = lambda m: (sent.append(type(m).__name__), orig(m))[1]
+    try:
+        page.phase.value = 1.0
+        page._z_sliders[1].value = 0.35
+        last = page._plans.last_submitted
+        wait(lambda: f'data-seq="{last}"' in page.status.content, 20.0)
+    finally:
+        ws.queue_message = orig
+    plan = page.plan
+    np.testing.assert_allclose(page._path.positions(), lwr4.fk(plan.positions), atol=1e-6)
+    flange = _drawn_link_poses(page._arm)[lwr4.ee_link]
+    np.testing.assert_allclose(flange[:3, 3], lwr4.fk(plan.positions[-1:])[0], atol=1e-6)
+    assert set(sent) <= {"SetPositionMessage", "SetOrientationMessage", "SetBonePositionMessage",
+                         "SetBoneOrientationMessage", "GuiUpdateMessage"}, sent
+    assert "SetBonePositionMessage" in sent and "SetOrientationMessage" in sent
+
+
 def test_goal_handle_and_fields_follow_each_other(page):
     page.goal_handle.position = (0.05, -0.65, 0.25)
     page._on_goal_drag()                                    # what a drag in the browser calls
