@@ -138,3 +138,28 @@ def test_box_edges_are_the_twelve_edges():
     lengths = np.sort(np.linalg.norm(e[:, 1] - e[:, 0], axis=1))
     np.testing.assert_allclose(lengths, np.repeat([0.25, 0.3, 0.5], 4), atol=1e-6)
     assert np.all((e >= box[:, 0] - 1e-6) & (e <= box[:, 1] + 1e-6))
+
+
+def test_the_band_of_a_path_follows_its_bones(server):
+    from atp_ui.ribbon import HandPathRibbon, ribbon_mesh
+
+    pts = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.1, 0.2, 0.0], [0.1, 0.2, 0.3]])
+    v, f, w = ribbon_mesh(pts, 0.003)
+    assert v.shape == (24, 3) and f.shape == (18, 3) and w.shape == (24, 4)
+    np.testing.assert_allclose(v.reshape(4, 6, 3).mean(axis=1), pts, atol=1e-7)     # centred on the path
+    assert np.all(w.sum(axis=1) == 1) and np.all(np.argmax(w, axis=1) == np.repeat(np.arange(4), 6))
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).reshape(3, 3, 2)
+    assert np.all((area.sum(axis=2) > 1e-6).sum(axis=1) == 2)     # each segment: two of three ribbons have area
+    with pytest.raises(ValueError, match="points"):
+        ribbon_mesh(pts[:1], 0.003)
+    band = HandPathRibbon(server.scene, "/plan/path", (0, 0, 255), 0.003)
+    band.set(pts)
+    first = band.mesh
+    band.set(pts + 0.05)                                           # same length: the bones move
+    assert band.mesh is first
+    np.testing.assert_allclose(band.positions(), pts + 0.05)
+    band.set(np.vstack([pts, pts[-1:] + 0.1]))                     # another length: a new band
+    assert band.mesh is not first and band.waypoints == 5
+    band.remove()
+    assert band.positions().shape == (0, 3)
