@@ -90,8 +90,10 @@ class ArmDrawing:
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (self.dof,):
             raise ValueError(f"q: expected shape ({self.dof},), got {q.shape}")
-        for frame, t in zip(self.frames, local_transforms(self.motions, q)):
-            frame.wxyz = vtf.SO3.from_matrix(t[:3, :3]).wxyz
+        local = local_transforms(self.motions, q)
+        wxyz = vtf.SO3.from_matrix(local[:, :3, :3]).wxyz          # (J, 4), one batched conversion
+        for frame, quat, t in zip(self.frames, wxyz, local):
+            frame.wxyz = quat
             frame.position = t[:3, 3]
 
     def remove(self) -> None:
