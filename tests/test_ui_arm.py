@@ -163,3 +163,14 @@ def test_the_band_of_a_path_follows_its_bones(server):
     assert band.mesh is not first and band.waypoints == 5
     band.remove()
     assert band.positions().shape == (0, 3)
+
+
+def test_the_floor_grid_lines():
+    from atp_ui.kinematics import grid_segments
+
+    g, section = grid_segments(1.0, 0.1, 0.5)
+    assert g.shape == (42, 2, 3) and section.shape == (42,)
+    np.testing.assert_allclose(np.linalg.norm(g[:, 1] - g[:, 0], axis=1), 2.0, atol=1e-6)    # edge to edge
+    assert np.all(g[..., 2] == 0)
+    offsets = np.concatenate([g[:21, 0, 1], g[21:, 0, 0]])         # y of the x lines, x of the y lines
+    np.testing.assert_allclose(np.sort(offsets[section]), np.repeat([-1.0, -0.5, 0.0, 0.5, 1.0], 2), atol=1e-6)

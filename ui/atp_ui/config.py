@@ -37,6 +37,12 @@ PATH_HALF_WIDTH_M = 0.003               # the plan's hand path: a band 6 mm wide
 GHOST_THICKNESS_PX = 1.5
 REGION_THICKNESS_PX = 1.0
 ARM_MATERIAL = "toon3"
+GRID_HALF_SIZE_M = 1.0                  # the floor grid: 2 m x 2 m around the base, a line every 0.1 m,
+GRID_CELL_M = 0.1                       # darker every 0.5 m
+GRID_SECTION_M = 0.5
+GRID_THICKNESS_PX = 1.0
+COLOR_GRID_CELL = (215, 215, 215)
+COLOR_GRID_SECTION = (160, 160, 160)
 DISPLAY_MAX_FACES = 2000                # a visual mesh above this is drawn from a decimated copy
 
 

@@ -172,3 +172,18 @@ def box_edges(box) -> np.ndarray:
     corners = np.array([[box[0, i], box[1, j], box[2, k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
     edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
     return corners[np.array(edges)].astype(np.float32)
+
+
+def grid_segments(half_size_m: float, cell_m: float, section_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A square grid in the z = 0 plane, [-half, half]^2, a line every cell_m along x and along y:
+    segments (2 N, 2, 3), N = 2 half / cell + 1, the x-parallel lines first; and (2 N,) bool, True for
+    the lines on a multiple of section_m."""
+    n = int(round(2.0 * half_size_m / cell_m)) + 1
+    v = np.linspace(-half_size_m, half_size_m, n)
+    h = np.full(n, half_size_m)
+    zero = np.zeros(n)
+    along_x = np.stack([np.stack([-h, v, zero], -1), np.stack([h, v, zero], -1)], axis=1)
+    along_y = np.stack([np.stack([v, -h, zero], -1), np.stack([v, h, zero], -1)], axis=1)
+    ratio = v / section_m
+    section = np.isclose(ratio, np.round(ratio), atol=1e-6)
+    return np.concatenate([along_x, along_y]).astype(np.float32), np.concatenate([section, section])

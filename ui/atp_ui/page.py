@@ -25,7 +25,7 @@ from atp_client.plan import Plan
 
 from atp_ui import config as C
 from atp_ui.arm import ArmDrawing
-from atp_ui.kinematics import box_edges, segments
+from atp_ui.kinematics import box_edges, grid_segments, segments
 from atp_ui.latest import LatestWins
 from atp_ui.obstacles import draw_obstacles
 from atp_ui.ribbon import HandPathRibbon
@@ -177,7 +177,12 @@ class TuningPage:
         s.configure_environment_map(None)
         self.server.initial_camera.position = CAMERA_POSITION_M
         self.server.initial_camera.look_at = CAMERA_LOOK_AT_M
-        s.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5)
+        # The floor grid as plain lines: viser's grid shades every pixel of its plane (~8 ms a frame in
+        # software WebGL here); lines cost only the pixels they cover.
+        grid, section = grid_segments(C.GRID_HALF_SIZE_M, C.GRID_CELL_M, C.GRID_SECTION_M)
+        colors = np.where(section[:, None, None], np.array(C.COLOR_GRID_SECTION, np.uint8),
+                          np.array(C.COLOR_GRID_CELL, np.uint8)) * np.ones((1, 2, 1), np.uint8)
+        s.add_line_segments("/grid", grid, colors, thickness=C.GRID_THICKNESS_PX, thickness_units="screen")
         g.add_markdown("**atp · latent tuning**: pick a motion type `c`, shape it with `z`, drag the goal.")
         self.status = g.add_html(self._status_html(0, "waiting", "waiting for the planning service ..."))
         self.model_info = g.add_html(f'<div id="{MODEL_INFO_ID}"></div>')
