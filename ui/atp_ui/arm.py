@@ -83,18 +83,22 @@ class ArmDrawing:
                 np.asarray(shown.faces, np.uint32), color=display_color(mesh), material=C.ARM_MATERIAL,
                 cast_shadow=False, receive_shadow=False))
         self._scene = scene
+        self.pose(np.zeros(self.dof), full=True)
 
-    def pose(self, q) -> None:
-        """Draw the arm at q (D,) rad: one orientation and one position per joint (viser sends only the
-        ones that changed)."""
+    def pose(self, q, full: bool = False) -> None:
+        """Draw the arm at q (D,) rad: a revolute joint's frame turns (its position is its origin's), a
+        prismatic one's moves, a fixed one's stays (full: set every frame's whole pose). viser sends only
+        the values that changed."""
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (self.dof,):
             raise ValueError(f"q: expected shape ({self.dof},), got {q.shape}")
         local = local_transforms(self.motions, q)
         wxyz = vtf.SO3.from_matrix(local[:, :3, :3]).wxyz          # (J, 4), one batched conversion
-        for frame, quat, t in zip(self.frames, wxyz, local):
-            frame.wxyz = quat
-            frame.position = t[:3, 3]
+        for m, frame, quat, t in zip(self.motions, self.frames, wxyz, local):
+            if full or m.kind == "revolute":
+                frame.wxyz = quat
+            if full or m.kind == "prismatic":
+                frame.position = t[:3, 3]
 
     def remove(self) -> None:
         """Remove the meshes, then the frames (deepest first), then the root."""
