@@ -199,7 +199,9 @@ def against(base: str, changes: int, rounds: int, window=(1400, 900)) -> dict:
            for name, rows in runs.items()}
     for name, rows in runs.items():
         out[name]["drawn_in_frame"] = {f: sum(r["drawn_in"] == f for r in rows) for f in ("A", "B")}
-    return {"benchmark": "ui: this page against a base revision's, alternating blocks, p50 ms", "base": base,
+    return {"benchmark": "ui: this page against a base revision's, alternating blocks, p50 ms",
+            "base_revision": base, "this_revision": subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip(),
             "rounds": rounds, "changes_per_block": changes,
             "browser": f"Debian chromium, headless, software WebGL (SwiftShader), window {window[0]}x{window[1]}",
             "load_average_1min": __import__("os").getloadavg()[0],
