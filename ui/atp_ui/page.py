@@ -141,6 +141,7 @@ class TuningPage:
         self._quiet = threading.local()        # set while the page itself moves a control
         self._closed = threading.Event()
         self._arm: ArmDrawing | None = None
+        self._region = None
         self._model_controls: list = []
         self._z_sliders: list = []
         self._ghosts: list = []
@@ -182,7 +183,7 @@ class TuningPage:
         grid, section = grid_segments(C.GRID_HALF_SIZE_M, C.GRID_CELL_M, C.GRID_SECTION_M)
         colors = np.where(section[:, None, None], np.array(C.COLOR_GRID_SECTION, np.uint8),
                           np.array(C.COLOR_GRID_CELL, np.uint8)) * np.ones((1, 2, 1), np.uint8)
-        s.add_line_segments("/grid", grid, colors, thickness=C.GRID_THICKNESS_PX, thickness_units="screen")
+        self._grid = s.add_line_segments("/grid", grid, colors, thickness=C.GRID_THICKNESS_PX, thickness_units="screen")
         g.add_markdown("**atp · latent tuning**: pick a motion type `c`, shape it with `z`, drag the goal.")
         self.status = g.add_html(self._status_html(0, "waiting", "waiting for the planning service ..."))
         self.model_info = g.add_html(f'<div id="{MODEL_INFO_ID}"></div>')
@@ -286,8 +287,10 @@ class TuningPage:
         home = view.detail.get("home") or view.detail["manifest"].get("home")
         self._arm.pose(home if home is not None else np.zeros(len(view.robot.joint_names)))
         box = view.region_box
-        s.add_line_segments("/region", box_edges(box) - box.mean(axis=1).astype(np.float32), C.COLOR_REGION,
-                            thickness=C.REGION_THICKNESS_PX, thickness_units="screen", position=tuple(box.mean(axis=1)))
+        centre = box.mean(axis=1).astype(np.float32)
+        self._region = s.add_line_segments("/region", box_edges(box) - centre, C.COLOR_REGION,
+                                           thickness=C.REGION_THICKNESS_PX, thickness_units="screen",
+                                           position=tuple(centre))
         points = region_of(view.detail).get("points_m")
         if points:
             s.add_point_cloud("/region/points", np.asarray(points, np.float32) - box.mean(axis=1).astype(np.float32),
