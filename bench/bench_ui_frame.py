@@ -7,7 +7,8 @@ fast as they render (with vsync a frame's time rounds up to 16.7 ms steps). A sc
 every 40 ms keeps viser's client rendering. Frame time: the median requestAnimationFrame interval of 26
 frames. Variants alternate, `--reps` times each (the machine's load moves timings): the page as drawn; the
 same with one part hidden (grid, arm, goal handle, hand path band, demonstration ghosts, region box); an
-empty scene (every part hidden: the clear, multisampling and read-back of the canvas alone).
+empty scene (every part hidden: the clear, multisampling and read-back of the canvas alone); the ghosts
+drawn as 1.5-pixel lines, as the page drew them before, instead of bands.
 
     python -m bench.bench_ui_frame [--reps 6] [--window 1400x900] [--out bench/results/ui_frame.json]
 """
@@ -47,6 +48,7 @@ def run(reps: int, window=(1400, 900)) -> dict:
     from atp_client.zconfig import ZenohSettings
     from atp_sim.launch import endpoint, free_port, service_process
     from atp_ui.config import UiConfig
+    from atp_ui.kinematics import segments
     from atp_ui.page import TuningPage
 
     svc, http = free_port(), free_port()
@@ -78,17 +80,25 @@ def run(reps: int, window=(1400, 900)) -> dict:
                         parts = {"grid": [page._grid], "arm": list(page._arm.meshes), "goal handle": [page.goal_handle],
                                  "hand path band": [page._path.mesh], "demonstration ghosts": list(page._ghosts),
                                  "region box": [page._region]}
+                        # the ghosts as the page drew them before: lines 1.5 px wide (one node each)
+                        line_ghosts = [server.scene.add_line_segments(
+                            f"/bench/ghost_lines/{i}", segments(d["ee_positions_m"]), (230, 200, 170), thickness=1.5,
+                            thickness_units="screen", visible=False) for i, d in enumerate(page.view.demos)]
                         every = [h for hs in parts.values() for h in hs]
-                        variants = {"page": [], **{f"without {k}": [] for k in parts}, "empty scene": []}
+                        variants = {"page": [], **{f"without {k}": [] for k in parts}, "empty scene": [],
+                                    "ghosts as lines": []}
 
                         def show(hidden):
                             off = {id(h) for h in hidden}
                             for h in every:
                                 h.visible = id(h) not in off
+                            for h in line_ghosts:
+                                h.visible = hidden is parts["demonstration ghosts"] and name == "ghosts as lines"
 
                         for _ in range(reps):
                             for name in variants:
                                 hidden = [] if name == "page" else every if name == "empty scene" else \
+                                    parts["demonstration ghosts"] if name == "ghosts as lines" else \
                                     parts[name.removeprefix("without ")]
                                 show(hidden)
                                 variants[name].append(_frame_ms(driver))

@@ -34,7 +34,7 @@ COLOR_ARM_DEFAULT = (200, 200, 200)     # a visual without a colour of its own
 # a ray-line test), the arm in viser's toon material (no image-based lighting), no environment map.
 PATH_THICKNESS_PX = 3.0                 # the executed path
 PATH_HALF_WIDTH_M = 0.003               # the plan's hand path: a band 6 mm wide (atp_ui.ribbon)
-GHOST_THICKNESS_PX = 1.5
+GHOST_HALF_WIDTH_M = 0.001              # demonstration and sweep ghosts: bands 2 mm wide
 REGION_THICKNESS_PX = 1.0
 ARM_MATERIAL = "toon3"
 GRID_HALF_SIZE_M = 1.0                  # the floor grid: 2 m x 2 m around the base, a line every 0.1 m,

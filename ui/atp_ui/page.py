@@ -28,7 +28,7 @@ from atp_ui.arm import ArmDrawing
 from atp_ui.kinematics import box_edges, grid_segments, segments
 from atp_ui.latest import LatestWins
 from atp_ui.obstacles import draw_obstacles
-from atp_ui.ribbon import HandPathRibbon
+from atp_ui.ribbon import HandPathRibbon, add_band
 from atp_ui.robot import PageRobot
 
 log = logging.getLogger("atp_ui.page")
@@ -301,8 +301,8 @@ class TuningPage:
         for i, d in enumerate(view.demos):
             color = C.COLOR_DEMO_BY_CODE[(d["c"] or 0) % len(C.COLOR_DEMO_BY_CODE)]
             pale = tuple(int(255 - 0.45 * (255 - ch)) for ch in color)
-            self._ghosts.append(s.add_line_segments(f"/demos/{i}", segments(d["ee_positions_m"]), pale,
-                                                    thickness=C.GHOST_THICKNESS_PX, thickness_units="screen"))
+            self._ghosts.append(add_band(s, f"/demos/{i}", d["ee_positions_m"], pale, C.GHOST_HALF_WIDTH_M,
+                                         material=C.ARM_MATERIAL))
         if self._executed is not None:
             self._executed.remove()
             self._executed = None
@@ -535,9 +535,8 @@ class TuningPage:
         self._clear_sweep()
         s = self.server.scene
         for p in sorted(out, key=lambda p: p.index):
-            self._sweep_lines.append(s.add_line_segments(f"/sweep/{p.index}", segments(view.robot.hand_path(p.positions)),
-                                                         C.COLOR_SWEEP, thickness=C.GHOST_THICKNESS_PX,
-                                                         thickness_units="screen"))
+            self._sweep_lines.append(add_band(s, f"/sweep/{p.index}", view.robot.hand_path(p.positions), C.COLOR_SWEEP,
+                                              C.GHOST_HALF_WIDTH_M, material=C.ARM_MATERIAL))
 
     def _clear_sweep(self) -> None:
         for h in self._sweep_lines:

@@ -70,3 +70,11 @@ class HandPathRibbon:
         if self.mesh is not None:
             self.mesh.remove()
         self.mesh, self.waypoints = None, 0
+
+
+def add_band(scene: viser.SceneApi, name: str, points, color, half_width_m: float, material: str = "toon3"):
+    """A fixed path (T, 3) as a static band (a mesh, no bones): the ghost paths. A mesh costs software
+    WebGL less than a line node of the same path (bench/bench_ui_frame.py)."""
+    vertices, faces, _ = ribbon_mesh(points, half_width_m)
+    return scene.add_mesh_simple(name, vertices, faces, color=tuple(color), material=material, side="double",
+                                 cast_shadow=False, receive_shadow=False)
