@@ -93,7 +93,7 @@ def run(reps: int, window=(1400, 900)) -> dict:
                             for h in every:
                                 h.visible = id(h) not in off
                             for h in line_ghosts:
-                                h.visible = hidden is parts["demonstration ghosts"] and name == "ghosts as lines"
+                                h.visible = name == "ghosts as lines"
 
                         for _ in range(reps):
                             for name in variants:
