@@ -61,8 +61,8 @@ def load_urdf(root: Path, urdf_rel: str, mesh_files: dict[str, str]) -> yourdfpy
 
 @dataclass
 class PageRobot:
-    """urdf: the yourdfpy model (meshes loaded) ViserUrdf draws; fk: the hand path of plans;
-    joint_names (D,): the plan's order; actuated (A,): yourdfpy's order of update_cfg."""
+    """urdf: the yourdfpy model (meshes loaded) atp_ui.arm draws; fk: the hand path of plans;
+    joint_names (D,): the plan's order; actuated (A,): yourdfpy's actuated joints (cfg())."""
 
     name: str
     urdf: yourdfpy.URDF
