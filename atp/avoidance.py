@@ -140,12 +140,32 @@ class Escalation:
 TRACK_KINDS = ("decoded", "other_final_posture", "restart", "sampled")
 
 
-@lru_cache(maxsize=1)
-def warm_up() -> None:
+_WARM: set[str] = set()
+
+
+def warm_up(robot: Robot | None = None) -> None:
     """Compile the numba kernels, or load them from numba's on-disk cache, once per process (measured
-    here: ~0.25 s from the cache, ~6-10 s to compile after a fresh install), so that no request pays for it."""
-    chain_kernels.warm_up()
-    kernels.warm_up()
+    here: ~0.25 s from the cache, ~6-10 s to compile after a fresh install), so that no request pays for
+    it: each kernel on tiny inputs, and, given a robot with collision geometry, one tiny avoidance of its
+    home posture against a far obstacle, which compiles the iteration kernel for the argument types a
+    real request passes (numba compiles one version per type signature)."""
+    if "kernels" not in _WARM:
+        chain_kernels.warm_up()
+        kernels.warm_up()
+        _WARM.add("kernels")
+    if robot is None or "iterate" in _WARM:
+        return
+    from atp.obstacles import Obstacle
+    from atp.projection import Constraints, ProjectionConfig
+
+    try:
+        arm_spheres(robot)
+    except ArmGeometryError:
+        return
+    xi = np.repeat(np.asarray(robot.home, dtype=np.float64)[None, None], 4, axis=1)
+    far = Constraints(obstacles=(Obstacle("sphere", (1e3, 1e3, 1e3), radius=0.1, name="warm-up"),))
+    avoid_obstacles(robot, xi, robot.fk(xi[:, -1]), [far], [[]], ProjectionConfig())
+    _WARM.add("iterate")
 
 
 @lru_cache(maxsize=8)

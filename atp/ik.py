@@ -110,6 +110,12 @@ def solve_ik_batch(
     return q, err_p, err_r
 
 
+def _c64(a) -> np.ndarray:
+    """a as a C-contiguous float64 array: the compiled kernels get one argument type (numba compiles one
+    version per layout)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
 def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, iterations: int = REACH_ITERATIONS,
                  tolerance_m: float = REACH_TOLERANCE_M, damping: float = REACH_DAMPING) -> np.ndarray:
@@ -121,10 +127,8 @@ def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, s
     that miss are dropped."""
     chain = robot.chain
     held = target_rot is not None
-    q, ok = chain_kernels.reach(np.ascontiguousarray(seeds, dtype=np.float64).reshape(-1, robot.dof),
-                                np.asarray(goal, dtype=np.float64), np.asarray(target_rot if held else np.eye(3),
-                                                                               dtype=np.float64),
-                                held, np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64),
+    q, ok = chain_kernels.reach(_c64(seeds).reshape(-1, robot.dof), _c64(goal),
+                                _c64(target_rot if held else np.eye(3)), held, _c64(lower), _c64(upper),
                                 int(iterations), float(tolerance_m), float(damping), chain._base, chain._sin_part,
                                 chain._cos_part, chain.axes, chain.tail)
     return q[ok]

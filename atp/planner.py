@@ -116,7 +116,7 @@ class Planner:
         self.decoder = NumpyDecoder(self.model)
         self.home = np.asarray(loaded.manifest.get("home", self.robot.home), dtype=np.float64)
         self.region = GoalRegion.from_manifest(loaded.manifest)
-        avoidance.warm_up()
+        avoidance.warm_up(self.robot)
 
     def validate(self, req: PlanRequest) -> None:
         goal = np.asarray(req.goal, dtype=np.float64)

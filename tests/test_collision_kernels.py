@@ -294,3 +294,56 @@ def test_iterate_is_the_evaluation_then_the_update_then_the_goal_step(lwr4, rng)
     want[~given] += ramp[None, :, None] * dq[~given][:, None, :]
     assert np.abs(nxt - want).max() < 1e-10
     assert np.abs(nxt - xi).max() > 1e-3                  # it moved
+
+
+WARM_CHECK = r"""
+import json
+import numpy as np
+from pathlib import Path
+from atp import chain_kernels, collision_kernels
+from atp.obstacles import Obstacle
+from atp.planner import Planner, PlanRequest
+from atp.projection import Constraints, ViaPoint
+from atp.store import load_model
+
+def signatures():
+    out = {}
+    for mod in (chain_kernels, collision_kernels):
+        for name in dir(mod):
+            f = getattr(mod, name)
+            if hasattr(f, "signatures"):
+                out[mod.__name__ + "." + name] = [str(s) for s in f.signatures]
+    return out
+
+planner = Planner(load_model(Path(__STORE__), "lwr4-grasp"))          # warms the kernels up
+before = signatures()
+goal = (0.05, -0.6, 0.2)
+free = planner.plan_batch([PlanRequest(goal=goal, c=0)])[0]
+mid = planner.robot.fk(free.positions[25])
+wall = (Obstacle("sphere", tuple(mid), radius=0.06, name="wall"),)
+reqs = [PlanRequest(goal=goal, c=0, constraints=Constraints(obstacles=wall)),
+        PlanRequest(goal=goal, c=1, constraints=Constraints(obstacles=wall, hold_orientation=True)),
+        PlanRequest(goal=goal, c=0, constraints=Constraints(obstacles=wall, via_points=(
+            ViaPoint(index=10, joints=tuple(free.positions[10])),)))]
+outs = planner.plan_batch(reqs)
+print(json.dumps({"before": before, "after": signatures(),
+                  "kinds": [getattr(o, "avoidance", type(o).__name__) for o in outs]}))
+"""
+
+
+def test_warm_up_compiles_what_a_request_uses():
+    """After a Planner is made (its warm-up), plans with obstacles, held orientation and via points
+    compile no new kernel version: no request pays for numba's compiler. In a fresh process, so that no
+    other test's calls have compiled them first."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    store = Path(__file__).resolve().parents[1] / "model_store"
+    out = subprocess.run([sys.executable, "-c", WARM_CHECK.replace("__STORE__", repr(str(store)))], capture_output=True, text=True,
+                         timeout=300, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["after"] == res["before"], {k: v for k, v in res["after"].items() if res["before"].get(k) != v}
+    assert all(k in ("decoded", "other_final_posture", "restart", "sampled") for k in res["kinds"]), res["kinds"]
+    assert res["before"]["atp.collision_kernels.iterate"]
