@@ -189,8 +189,8 @@ def interpolation(num_waypoints: int, subsamples: int = SUBSAMPLES) -> np.ndarra
 class Contacts:
     """The near pairs of one evaluation of a batch. Each pair k: item b, configuration n, sphere s,
     obstacle o (index into the item's obstacles); e (m); pts (K, 3) the sphere centre; normal (K, 3) the
-    unit gradient of sd there; acc (B N, D, 4, 4) the chain's joint transforms of every configuration (for
-    the end-effector frames); origins, axes (B N, D, 3) the joints' origins and axes in the base frame."""
+    unit gradient of sd there; origins, axes (B N, D, 3) the joints' origins and axes in the base frame of
+    every configuration."""
 
     b: np.ndarray
     n: np.ndarray
@@ -202,7 +202,6 @@ class Contacts:
     min_e: np.ndarray          # (B,) smallest e of the item (inf if nothing near)
     worst: np.ndarray          # (B,) obstacle of the smallest e (-1 if nothing near)
     bound_e: np.ndarray        # (B,) when nothing is near: a lower bound of every e (bounding spheres, >= buffer)
-    acc: np.ndarray
     n_cfg: int
     robot: Robot = field(repr=False)
     arm: ArmSpheres = field(repr=False)
@@ -223,12 +222,11 @@ class Contacts:
 
 @dataclass(frozen=True)
 class BatchObstacles:
-    """The obstacles of B items, padded to O each: packed (B O rows; item b's obstacle o is row b O + o),
-    center (B, O, 3), bound (B, O)."""
+    """The obstacles of B items, padded to per_item (O) each: packed (B O rows; item b's obstacle o is row
+    b O + o)."""
 
     packed: PackedObstacles
-    center: np.ndarray
-    bound: np.ndarray
+    per_item: int
 
     @classmethod
     def of(cls, obstacles: list) -> "BatchObstacles":
@@ -236,11 +234,7 @@ class BatchObstacles:
         items = [pack(o, pad_to=pad) for o in obstacles]
         packed = PackedObstacles(*(np.concatenate([getattr(o, f) for o in items]) for f in
                                    ("center", "rot", "half", "rounding", "cylinder", "bound")))
-        return cls(packed, packed.center.reshape(len(items), pad, 3), packed.bound.reshape(len(items), pad))
-
-    @property
-    def per_item(self) -> int:
-        return self.bound.shape[1]
+        return cls(packed, pad)
 
 
 def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np.ndarray, clearance: np.ndarray,
@@ -262,7 +256,7 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
         centers, arm.radii, g_centers, g_radius, members, g_start, obstacles.packed.table, obstacles.packed.bound,
         np.asarray(items, dtype=np.int64) * per, per, np.asarray(clearance, dtype=np.float64), float(buffer_m),
         ARC_FACTOR / 2)
-    return Contacts(bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e, acc, n_cfg, robot, arm, origins, axes)
+    return Contacts(bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e, n_cfg, robot, arm, origins, axes)
 
 
 def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.ndarray:

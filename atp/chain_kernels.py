@@ -95,6 +95,35 @@ def _errors(pos, rot, goal, target_rot, held, err):
 
 
 @njit(cache=True, nogil=True)
+def _jacobian_into(pos, origins, world, held, jac):
+    """The geometric Jacobian of the point pos (3,) into jac (3 or 6, D): rows 0-2 a_i x (pos - o_i), rows
+    3-5 (held) a_i; origins and world axes (D, 3)."""
+    for i in range(origins.shape[0]):
+        lx, ly, lz = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
+        ax, ay, az = world[i, 0], world[i, 1], world[i, 2]
+        jac[0, i] = ay * lz - az * ly
+        jac[1, i] = az * lx - ax * lz
+        jac[2, i] = ax * ly - ay * lx
+        if held:
+            jac[3, i], jac[4, i], jac[5, i] = ax, ay, az
+
+
+@njit(cache=True, nogil=True)
+def _damped_solve(jac, err, damping, gram, sol):
+    """sol = (J J^T + damping^2 I)^-1 err for jac (R, D), err (R,), in place (gram (R, R) scratch); the
+    damped least-squares step is then J^T sol."""
+    rows, d = jac.shape
+    for r in range(rows):
+        for col in range(rows):
+            v = 0.0
+            for i in range(d):
+                v += jac[r, i] * jac[col, i]
+            gram[r, col] = v
+        gram[r, r] += damping * damping
+    _cholesky_solve(gram, err, sol)
+
+
+@njit(cache=True, nogil=True)
 def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, damping, base, sin_part, cos_part,
           axes, tail):
     """Damped least-squares IK of every seed (K, D) for the goal position (3,) (and, held, the rotation
@@ -121,22 +150,8 @@ def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, 
             _ee(acc, tail, pos, rot)
             if _errors(pos, rot, goal, target_rot, held, err) < tolerance_m * 1e-2:
                 break
-            for i in range(d):
-                lx, ly, lz = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
-                ax, ay, az = world[i, 0], world[i, 1], world[i, 2]
-                jac[0, i] = ay * lz - az * ly
-                jac[1, i] = az * lx - ax * lz
-                jac[2, i] = ax * ly - ay * lx
-                if held:
-                    jac[3, i], jac[4, i], jac[5, i] = ax, ay, az
-            for r in range(rows):
-                for col in range(rows):
-                    v = 0.0
-                    for i in range(d):
-                        v += jac[r, i] * jac[col, i]
-                    gram[r, col] = v
-                gram[r, r] += damping * damping
-            _cholesky_solve(gram, err, sol)
+            _jacobian_into(pos, origins, world, held, jac)
+            _damped_solve(jac, err, damping, gram, sol)
             for i in range(d):
                 v = q[i]
                 for r in range(rows):
@@ -191,12 +206,7 @@ def ee_position_jacobian(acc, origins, world, tail):
     rot = np.empty((3, 3))
     for k in range(k_count):
         _ee(acc[k], tail, pos[k], rot)
-        for i in range(d):
-            lx, ly, lz = pos[k, 0] - origins[k, i, 0], pos[k, 1] - origins[k, i, 1], pos[k, 2] - origins[k, i, 2]
-            ax, ay, az = world[k, i, 0], world[k, i, 1], world[k, i, 2]
-            jac[k, 0, i] = ay * lz - az * ly
-            jac[k, 1, i] = az * lx - ax * lz
-            jac[k, 2, i] = ax * ly - ay * lx
+        _jacobian_into(pos[k], origins[k], world[k], False, jac[k])
     return pos, jac
 
 
@@ -218,21 +228,10 @@ def goal_steps(q, goal, damping, base, sin_part, cos_part, axes, tail):
     for k in range(k_count):
         _chain_into(q[k], base, sin_part, cos_part, axes, acc, origins, world)
         _ee(acc, tail, pos, rot)
-        for i in range(d):
-            lx, ly, lz = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
-            ax, ay, az = world[i, 0], world[i, 1], world[i, 2]
-            jac[0, i] = ay * lz - az * ly
-            jac[1, i] = az * lx - ax * lz
-            jac[2, i] = ax * ly - ay * lx
+        _jacobian_into(pos, origins, world, False, jac)
         for r in range(3):
             err[r] = goal[k, r] - pos[r]
-            for col in range(3):
-                v = 0.0
-                for i in range(d):
-                    v += jac[r, i] * jac[col, i]
-                gram[r, col] = v
-            gram[r, r] += damping * damping
-        _cholesky_solve(gram, err, sol)
+        _damped_solve(jac, err, damping, gram, sol)
         for i in range(d):
             dq[k, i] = jac[0, i] * sol[0] + jac[1, i] * sol[1] + jac[2, i] * sol[2]
     return dq

@@ -333,6 +333,14 @@ def _limit_rows(xi, lower, upper, active):
 
 
 @njit(cache=True, nogil=True)
+def _clip(step, limit):
+    """Scale step (T, D) in place so that no joint changes by more than limit rad."""
+    biggest = np.abs(step).max()
+    if biggest > limit:
+        step *= limit / biggest
+
+
+@njit(cache=True, nogil=True)
 def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r, row_count, xi, limit_rows, lower,
                      upper, crow, cb, cn, ce, jtv, n_offset, target, damping2, collision_damping, ebasis, egram, ekw,
                      max_step):
@@ -362,15 +370,7 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
                 if k != 0.0:
                     for i in range(dof):
                         step[t, i] -= chomp_step * k * grad[b, n, i]
-        biggest = 0.0
-        for t in range(t_count):
-            for i in range(dof):
-                biggest = max(biggest, abs(step[t, i]))
-        if biggest > chomp_max_step:
-            f = chomp_max_step / biggest
-            for t in range(t_count):
-                for i in range(dof):
-                    step[t, i] *= f
+        _clip(step, chomp_max_step)
         c0 = c
         while c < c_total and cb[c] == b:
             c += 1
@@ -419,15 +419,7 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
                 if f != 0.0:
                     for i in range(dof):
                         step[t, i] += f * w[a, i]
-        biggest = 0.0
-        for t in range(t_count):
-            for i in range(dof):
-                biggest = max(biggest, abs(step[t, i]))
-        if biggest > max_step:
-            f = max_step / biggest
-            for t in range(t_count):
-                for i in range(dof):
-                    step[t, i] *= f
+        _clip(step, max_step)
     return out
 
 

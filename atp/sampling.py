@@ -189,7 +189,7 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     dof = robot.dof
     found: list[np.ndarray] = []
     solutions = 0
-    blocking = np.zeros(len(check.batch.bound[0]), dtype=int)
+    blocking = np.zeros(check.batch.per_item, dtype=int)
     spent = 0
     while spent < max_seeds and sum(len(g) for g in found) < enough:
         n = min(chunk, max_seeds - spent)
