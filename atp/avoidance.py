@@ -44,7 +44,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from atp import chain_kernels, collision_kernels as kernels
+from atp import chain_kernels, collision_kernels as kernels, parallel_kernels
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
 from atp.ik import reach_batch
@@ -146,12 +146,14 @@ _WARM: set[str] = set()
 def warm_up(robot: Robot | None = None) -> None:
     """Compile the numba kernels, or load them from numba's on-disk cache, once per process (measured
     here: ~0.25 s from the cache, ~6-10 s to compile after a fresh install), so that no request pays for
-    it: each kernel on tiny inputs, and, given a robot with collision geometry, one tiny avoidance of its
-    home posture against a far obstacle, which compiles the iteration kernel for the argument types a
-    real request passes (numba compiles one version per type signature)."""
+    it: each kernel on tiny inputs, and, given a robot with collision geometry, one tiny avoidance of two
+    trajectories at its home posture against a far obstacle, which compiles the iteration kernel (serial
+    and over the threads, atp/parallel_kernels.py) for the argument types a real request passes (numba
+    compiles one version per type signature)."""
     if "kernels" not in _WARM:
         chain_kernels.warm_up()
         kernels.warm_up()
+        parallel_kernels.warm_up()
         _WARM.add("kernels")
     if robot is None or "iterate" in _WARM:
         return
@@ -162,9 +164,9 @@ def warm_up(robot: Robot | None = None) -> None:
         arm_spheres(robot)
     except ArmGeometryError:
         return
-    xi = np.repeat(np.asarray(robot.home, dtype=np.float64)[None, None], 4, axis=1)
+    xi = np.tile(np.asarray(robot.home, dtype=np.float64), (2, 4, 1))
     far = Constraints(obstacles=(Obstacle("sphere", (1e3, 1e3, 1e3), radius=0.1, name="warm-up"),))
-    avoid_obstacles(robot, xi, robot.fk(xi[:, -1]), [far], [[]], ProjectionConfig())
+    avoid_obstacles(robot, xi, robot.fk(xi[:, -1]), [far, far], [[], []], ProjectionConfig())
     _WARM.add("iterate")
 
 
@@ -461,7 +463,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         # construction but for the waypoints' swept margins: the cost's push on everything in its buffer
         # (it hugs the obstacles) made it worse, so its rows alone take it out
         plain = ~general[tr.item]
-        nxt, min_e, worst, bound_e, end_hit, goal_err = kernels.iterate(
+        nxt, min_e, worst, bound_e, end_hit, goal_err = parallel_kernels.iterate(
             tr.xi, w_cfg, batch_items[tr.item] * per, clearance[tr.item], goal[tr.item], tr.kind != 3,
             limited[tr.item] & plain, plain, row_t, row_w, row_r, row_count, chain._base, chain._sin_part,
             chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from atp import chain_kernels
+from atp import parallel_kernels
 from atp.kinematics import Robot
 
 IK_POSITION_TOL_M = 1e-7
@@ -127,7 +127,7 @@ def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, s
     that miss are dropped."""
     chain = robot.chain
     held = target_rot is not None
-    q, ok = chain_kernels.reach(_c64(seeds).reshape(-1, robot.dof), _c64(goal),
+    q, ok = parallel_kernels.reach(_c64(seeds).reshape(-1, robot.dof), _c64(goal),
                                 _c64(target_rot if held else np.eye(3)), held, _c64(lower), _c64(upper),
                                 int(iterations), float(tolerance_m), float(damping), chain._base, chain._sin_part,
                                 chain._cos_part, chain.axes, chain.tail)

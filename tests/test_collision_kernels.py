@@ -300,7 +300,7 @@ WARM_CHECK = r"""
 import json
 import numpy as np
 from pathlib import Path
-from atp import chain_kernels, collision_kernels
+from atp import chain_kernels, collision_kernels, parallel_kernels
 from atp.obstacles import Obstacle
 from atp.planner import Planner, PlanRequest
 from atp.projection import Constraints, ViaPoint
@@ -308,7 +308,7 @@ from atp.store import load_model
 
 def signatures():
     out = {}
-    for mod in (chain_kernels, collision_kernels):
+    for mod in (chain_kernels, collision_kernels, parallel_kernels):
         for name in dir(mod):
             f = getattr(mod, name)
             if hasattr(f, "signatures"):
@@ -347,3 +347,4 @@ def test_warm_up_compiles_what_a_request_uses():
     assert res["after"] == res["before"], {k: v for k, v in res["after"].items() if res["before"].get(k) != v}
     assert all(k in ("decoded", "other_final_posture", "restart", "sampled") for k in res["kinds"]), res["kinds"]
     assert res["before"]["atp.collision_kernels.iterate"]
+    assert res["before"]["atp.parallel_kernels._iterate"] and res["before"]["atp.parallel_kernels._reach"]

@@ -1,0 +1,146 @@
+"""The compiled kernels spread over the machine's cores: the collision-free projection's iteration
+(atp.collision_kernels.iterate) over its tracks, and the IK of many seeds (atp.chain_kernels.reach) over
+its seeds, each split into contiguous chunks, one per thread.
+
+Every track and every seed is computed on its own (nothing is summed across them), so the results are
+the serial kernels' bit for bit, whatever the number of threads; tests check that. Measured on this
+2-core machine: a median obstacle plan's iterations in 0.6x the serial time.
+
+The threading layer must be thread-safe, since the service's two lanes call these side by side:
+numba's "threadsafe" choice (TBB, else OpenMP; numba's own workqueue layer aborts on concurrent
+calls). `available()` says whether one loaded; when none did (no libgomp, no TBB), or with one thread
+(NUMBA_NUM_THREADS=1), the functions here run the serial kernels. NUMBA_THREADING_LAYER, when set,
+is left as the user set it.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from atp import chain_kernels, collision_kernels
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "threadsafe"
+
+# Below this many seeds per thread the IK runs serially (a thread's start costs about one seed's IK).
+MIN_SEEDS_PER_CHUNK = 4
+
+_STATE: dict[str, bool] = {}
+
+
+@njit(cache=True, nogil=True)
+def _bounds(count, chunks):
+    """Start of each of chunks contiguous chunks of count items, sizes differing by at most one ->
+    (chunks + 1,)."""
+    out = np.empty(chunks + 1, dtype=np.int64)
+    for c in range(chunks + 1):
+        out[c] = c * count // chunks
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _iterate(chunks, xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count, base,
+             sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local, g_radius, table,
+             bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target, damping,
+             collision_damping, ebasis, egram, ekw, kwt, ramp, max_step):
+    """collision_kernels.iterate of the tracks xi (B, T, D) in `chunks` contiguous chunks at once."""
+    b_count = xi.shape[0]
+    nxt = np.empty_like(xi)
+    min_e = np.empty(b_count)
+    worst = np.empty(b_count, dtype=np.int64)
+    bound_e = np.empty(b_count)
+    end_hit = np.empty(b_count, dtype=np.bool_)
+    goal_err = np.empty(b_count)
+    at = _bounds(b_count, chunks)
+    for c in prange(chunks):
+        lo, hi = at[c], at[c + 1]
+        out = collision_kernels.iterate(
+            xi[lo:hi], w, row0[lo:hi], clearance[lo:hi], goal[lo:hi], pushed[lo:hi], limit_rows[lo:hi], polish[lo:hi],
+            row_t[lo:hi], row_w[lo:hi], row_r[lo:hi], row_count[lo:hi], base, sin_part, cos_part, axes, tail, frame,
+            local, radii, members, g_start, g_frame, g_local, g_radius, table, bound, per_item, buffer_m, arc_half,
+            chomp_step, chomp_max_step, lower, upper, target, damping, collision_damping, ebasis, egram, ekw, kwt,
+            ramp, max_step)
+        nxt[lo:hi] = out[0]
+        min_e[lo:hi] = out[1]
+        worst[lo:hi] = out[2]
+        bound_e[lo:hi] = out[3]
+        end_hit[lo:hi] = out[4]
+        goal_err[lo:hi] = out[5]
+    return nxt, min_e, worst, bound_e, end_hit, goal_err
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _reach(chunks, seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, damping, base, sin_part,
+           cos_part, axes, tail):
+    """chain_kernels.reach of the seeds (K, D) in `chunks` contiguous chunks at once."""
+    q = np.empty_like(seeds)
+    ok = np.empty(seeds.shape[0], dtype=np.bool_)
+    at = _bounds(seeds.shape[0], chunks)
+    for c in prange(chunks):
+        lo, hi = at[c], at[c + 1]
+        q_c, ok_c = chain_kernels.reach(seeds[lo:hi], goal, target_rot, held, lower, upper, iterations, tolerance_m,
+                                        damping, base, sin_part, cos_part, axes, tail)
+        q[lo:hi] = q_c
+        ok[lo:hi] = ok_c
+    return q, ok
+
+
+def threads() -> int:
+    """The threads the kernels here use (1: serial)."""
+    return numba.get_num_threads() if available() else 1
+
+
+def available() -> bool:
+    """Whether a thread-safe threading layer loaded (probed once, by running a parallel kernel)."""
+    if "ok" not in _STATE:
+        try:
+            _bounds(1, 1)
+            _probe(np.zeros(2))
+            _STATE["ok"] = numba.get_num_threads() > 1
+        except (ValueError, ImportError, RuntimeError) as e:      # numba: "No threading layer could be loaded"
+            warnings.warn(f"atp: the compiled kernels run on one core ({e})", RuntimeWarning, stacklevel=2)
+            _STATE["ok"] = False
+    return _STATE["ok"]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _probe(x):
+    for i in prange(x.shape[0]):
+        x[i] += 1.0
+    return x
+
+
+def iterate(*args):
+    """collision_kernels.iterate (the same arguments and results), its tracks spread over the threads."""
+    b_count = args[0].shape[0]
+    chunks = min(threads(), b_count)
+    if chunks < 2:
+        return collision_kernels.iterate(*args)
+    return _iterate(chunks, *args)
+
+
+def reach(seeds, *args):
+    """chain_kernels.reach (the same arguments and results), its seeds spread over the threads."""
+    chunks = min(threads(), seeds.shape[0] // MIN_SEEDS_PER_CHUNK)
+    if chunks < 2:
+        return chain_kernels.reach(seeds, *args)
+    return _reach(chunks, seeds, *args)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the IK's parallel kernel for the argument types reach_batch
+    passes; the iteration's is compiled by atp.avoidance.warm_up's tiny avoidance (two tracks)."""
+    if not available():
+        return
+    d = 2
+    eye = np.broadcast_to(np.eye(4), (d, 4, 4)).copy()
+    zero = np.zeros((d, 4, 4))
+    axes = np.tile([0.0, 0.0, 1.0], (d, 1))
+    for held in (False, True):
+        _reach(2, np.zeros((2 * MIN_SEEDS_PER_CHUNK, d)), np.zeros(3), np.eye(3), held, np.full(d, -1.0), np.ones(d),
+               2, 1e-6, 1e-2, eye, zero, zero, axes, np.eye(4))
