@@ -146,10 +146,10 @@ _WARM: set[str] = set()
 def warm_up(robot: Robot | None = None) -> None:
     """Compile the numba kernels, or load them from numba's on-disk cache, once per process (measured
     here: ~0.25 s from the cache, ~6-10 s to compile after a fresh install), so that no request pays for
-    it: each kernel on tiny inputs, and, given a robot with collision geometry, one tiny avoidance of two
-    trajectories at its home posture against a far obstacle, which compiles the iteration kernel (serial
-    and over the threads, atp/parallel_kernels.py) for the argument types a real request passes (numba
-    compiles one version per type signature)."""
+    it: each kernel on tiny inputs, and, given a robot with collision geometry, tiny avoidances of one and
+    of two trajectories at its home posture against a far obstacle, which compile the iteration kernel
+    (serial, and over the threads: atp/parallel_kernels.py) for the argument types a real request passes
+    (numba compiles one version per type signature)."""
     if "kernels" not in _WARM:
         chain_kernels.warm_up()
         kernels.warm_up()
@@ -164,9 +164,10 @@ def warm_up(robot: Robot | None = None) -> None:
         arm_spheres(robot)
     except ArmGeometryError:
         return
-    xi = np.tile(np.asarray(robot.home, dtype=np.float64), (2, 4, 1))
     far = Constraints(obstacles=(Obstacle("sphere", (1e3, 1e3, 1e3), radius=0.1, name="warm-up"),))
-    avoid_obstacles(robot, xi, robot.fk(xi[:, -1]), [far, far], [[], []], ProjectionConfig())
+    for tracks in (1, 2):
+        xi = np.tile(np.asarray(robot.home, dtype=np.float64), (tracks, 4, 1))
+        avoid_obstacles(robot, xi, robot.fk(xi[:, -1]), [far] * tracks, [[]] * tracks, ProjectionConfig())
     _WARM.add("iterate")
 
 
@@ -261,6 +262,24 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
     return Contacts(bi, ni, si, oi, e, pts, normal, min_e, worst, bound_e, n_cfg, robot, arm, origins, axes)
 
 
+def excess(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np.ndarray, clearance: np.ndarray,
+           xi: np.ndarray, buffer_m: float = 0.0, stop_below: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """evaluate's (min_e, worst, bound_e) of xi (B, T, D) without its pairs, the signed distances that cannot
+    be the smallest skipped (collision_kernels.min_excess; over the threads): for checks and rankings.
+    stop_below = 0 stops a trajectory at its first e < 0 (then min_e < 0 says it collides, not by how much)."""
+    b, t_count, dof = xi.shape
+    w = interpolation(t_count, SUBSAMPLES)
+    q = xi if w.shape[0] == t_count else w @ xi
+    chain = robot.chain
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    per = obstacles.per_item
+    return parallel_kernels.min_excess(
+        np.ascontiguousarray(q, dtype=np.float64), chain._base, chain._sin_part, chain._cos_part, chain.axes,
+        arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius, obstacles.packed.table,
+        obstacles.packed.bound, np.asarray(items, dtype=np.int64) * per, per, np.asarray(clearance, dtype=np.float64),
+        float(buffer_m), ARC_FACTOR / 2, float(stop_below))
+
+
 def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.ndarray:
     """count starting trajectories around xi (T, D): smooth STOMP noise (covariance (M^T M)^+ scaled to
     a largest entry of 1, times RESTART_SCALES_RAD in turn), faded in and out so the start and the goal
@@ -292,9 +311,9 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
                      upper, GOAL_POSTURE_IK_ITERATIONS, GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
-    c = evaluate(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
-                 buffer_m=0.0)
-    q = q[~(c.min_e < 0)]
+    min_e, _, _ = excess(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
+                         stop_below=0.0)
+    q = q[~(min_e < 0)]
     q = q[np.argsort(np.abs(q - q_end).sum(axis=1), kind="stable")]
     chosen: list[np.ndarray] = []
     for x in q:
@@ -508,10 +527,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
                     if len(bent) > GOAL_POSTURE_TRACKS:
                         # the bent trajectories that collide least, by one evaluation without Jacobians
-                        ce = evaluate(robot, arm, batch, np.full(len(bent), batch_items[i]),
-                                      np.full(len(bent), clearance[i]), bent,
-                                      buffer_m=0.0)
-                        bent = bent[np.sort(np.argsort(-ce.min_e, kind="stable")[:GOAL_POSTURE_TRACKS])]
+                        min_e_bent, _, _ = excess(robot, arm, batch, np.full(len(bent), batch_items[i]),
+                                                  np.full(len(bent), clearance[i]), bent)
+                        bent = bent[np.sort(np.argsort(-min_e_bent, kind="stable")[:GOAL_POSTURE_TRACKS])]
                     if len(bent):
                         joining.append(_Tracks.new(bent, i, RESTART_BUDGET, 1))
             if tr.iterations[j] >= tr.budget[j]:
@@ -618,10 +636,11 @@ def avoid_obstacles(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints:
                 f"the goal {np.round(goal[i], 4).tolist()} is within {clearance[i]:.3f} m of obstacle "
                 f"{obs[k].label}: the hand cannot reach it", best_distance_m=None, field="goal"))
             continue
-        c = evaluate(robot, arm, batch, np.array([i]), clearance[i:i + 1], xi[i, :1][None])
-        start_clear = _clearance_value(float(c.min_e[0]), float(c.bound_e[0]), clearance[i])
+        min_e, worst, bound_e = excess(robot, arm, batch, np.array([i]), clearance[i:i + 1], xi[i, :1][None],
+                                       buffer_m=BUFFER_M)
+        start_clear = _clearance_value(float(min_e[0]), float(bound_e[0]), clearance[i])
         if start_clear < clearance[i]:
-            o = obs[int(c.worst[0])]
+            o = obs[int(worst[0])]
             out[i] = ObstacleOutcome(xi[i], start_clear, 0, InfeasibleConstraintsError(
                 f"the start configuration is {start_clear:.3f} m from obstacle {o.label} (clearance "
                 f"{clearance[i]:.3f} m): no motion from there is collision-free",

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from atp.chain_kernels import _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
+from atp.chain_kernels import _chain_into, _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
 
 
 @njit(cache=True, nogil=True)
@@ -271,6 +271,99 @@ def collision_rows(b, n, o, e, target, b_count, per_item, n_cfg, use):
     return rows[:r]
 
 
+@njit(cache=True, nogil=True)
+def min_excess(q, base, sin_part, cos_part, axes, frame, local, radii, members, g_start, g_frame, g_local, g_radius,
+               table, bound, row0, per_item, clearance, buffer_m, arc_half, stop_below):
+    """near_pairs' (min_e, worst, bound_e) of B trajectories of N configurations q (B, N, D) (their joint
+    transforms and sphere centres computed here, one trajectory at a time), without the pairs: a pair's
+    signed distance is computed only when the triangle inequality's lower bound of its e (from the group
+    or sphere centre's distance to the obstacle's bounding sphere) is not above the smallest e found so
+    far, so the result is near_pairs' exactly (the same candidates, the same order, the same ties). A
+    trajectory's search stops once its smallest e is below stop_below (-inf: never; 0: enough to say it
+    collides, min_e then being some e < 0, not the smallest). Arguments as joint_transforms,
+    sphere_centers and near_pairs. -> (min_e (B,), worst (B,), bound_e (B,))."""
+    b_count, n_cfg, dof = q.shape
+    s_count = frame.shape[0]
+    g_count = g_radius.shape[0]
+    acc = np.empty((n_cfg, dof, 4, 4))
+    origins = np.empty((n_cfg, dof, 3))
+    world = np.empty((n_cfg, dof, 3))
+    min_e = np.full(b_count, np.inf)
+    worst = np.full(b_count, -1, dtype=np.int64)
+    bound_e = np.full(b_count, np.nan)
+    for b in range(b_count):
+        for n in range(n_cfg):
+            _chain_into(q[b, n], base, sin_part, cos_part, axes, acc[n], origins[n], world[n])
+        centers = sphere_centers(acc, frame, local)                      # (N, S, 3)
+        g_centers = sphere_centers(acc, g_frame, g_local)                # (N, G, 3)
+        margin = np.zeros((n_cfg, s_count))
+        for n in range(n_cfg - 1):
+            for s in range(s_count):
+                ddx = centers[n + 1, s, 0] - centers[n, s, 0]
+                ddy = centers[n + 1, s, 1] - centers[n, s, 1]
+                ddz = centers[n + 1, s, 2] - centers[n, s, 2]
+                ch = np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) * arc_half
+                if ch > margin[n, s]:
+                    margin[n, s] = ch
+                if ch > margin[n + 1, s]:
+                    margin[n + 1, s] = ch
+        best = np.inf
+        found = False
+        lower = np.inf
+        done = False
+        for n in range(n_cfg):
+            if done:
+                break
+            for g in range(g_count):
+                if done:
+                    break
+                g_margin = 0.0
+                for a in range(g_start[g], g_start[g + 1]):
+                    g_margin = max(g_margin, margin[n, members[a]])
+                g_slack = g_radius[g] + g_margin + clearance[b]
+                for o in range(per_item):
+                    r = row0[b] + o
+                    ddx = g_centers[n, g, 0] - table[r, 0]
+                    ddy = g_centers[n, g, 1] - table[r, 1]
+                    ddz = g_centers[n, g, 2] - table[r, 2]
+                    d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                    reach = g_slack + bound[r] + buffer_m
+                    if d2 >= reach * reach:
+                        if not found:
+                            lower = min(lower, np.sqrt(d2) - g_slack - bound[r])
+                        continue
+                    if found and np.sqrt(d2) - g_slack - bound[r] > best:
+                        continue
+                    for a in range(g_start[g], g_start[g + 1]):
+                        s = members[a]
+                        slack = margin[n, s] + radii[s] + clearance[b]
+                        cx, cy, cz = centers[n, s, 0], centers[n, s, 1], centers[n, s, 2]
+                        ddx = cx - table[r, 0]
+                        ddy = cy - table[r, 1]
+                        ddz = cz - table[r, 2]
+                        d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                        reach = slack + bound[r] + buffer_m
+                        if d2 >= reach * reach:
+                            if not found:
+                                lower = min(lower, np.sqrt(d2) - slack - bound[r])
+                            continue
+                        if found and np.sqrt(d2) - slack - bound[r] > best:
+                            continue
+                        found = True
+                        sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
+                        e = sd - slack
+                        if e < best:
+                            best = e
+                            worst[b] = o
+                    if best < stop_below:
+                        done = True
+                        break
+        min_e[b] = best
+        if not found:
+            bound_e[b] = lower
+    return min_e, worst, bound_e
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel, on tiny inputs."""
     d = 2
@@ -291,6 +384,10 @@ def warm_up() -> None:
     distance_jacobians(bi, ni, si, pts, normal, frame, origins, world, 2, np.arange(len(bi)))
     cost_gradient(bi, ni, si, pts, normal, np.ones(len(bi)), frame, origins, world, 1, 2)
     collision_rows(bi, ni, oi, e, 0.0, 1, 1, 2, np.ones(1, dtype=np.bool_))
+    for stop in (-np.inf, 0.0):
+        min_excess(np.zeros((1, 2, d)), eye, zero, zero, axes, frame, np.zeros((2, 3)), np.full(2, 0.05),
+                   np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)), np.full(2, 0.05),
+                   table, np.array([0.1]), np.zeros(1, dtype=np.int64), 1, np.zeros(1), 1.0, 0.5, stop)
 
 
 @njit(cache=True, nogil=True)

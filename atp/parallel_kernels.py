@@ -28,7 +28,9 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "threadsafe"
 
 # Below this many seeds per thread the IK runs serially (a thread's start costs about one seed's IK).
-MIN_SEEDS_PER_CHUNK = 4
+MIN_SEEDS_PER_CHUNK = 16
+# Below this many configurations per thread a clearance check runs serially.
+MIN_CONFIGS_PER_CHUNK = 128
 
 _STATE: dict[str, bool] = {}
 
@@ -90,6 +92,26 @@ def _reach(chunks, seeds, goal, target_rot, held, lower, upper, iterations, tole
     return q, ok
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _min_excess(chunks, q, base, sin_part, cos_part, axes, frame, local, radii, members, g_start, g_frame, g_local,
+                g_radius, table, bound, row0, per_item, clearance, buffer_m, arc_half, stop_below):
+    """collision_kernels.min_excess of the trajectories q (B, N, D) in `chunks` contiguous chunks at once."""
+    b_count = q.shape[0]
+    min_e = np.empty(b_count)
+    worst = np.empty(b_count, dtype=np.int64)
+    bound_e = np.empty(b_count)
+    at = _bounds(b_count, chunks)
+    for c in prange(chunks):
+        lo, hi = at[c], at[c + 1]
+        out = collision_kernels.min_excess(q[lo:hi], base, sin_part, cos_part, axes, frame, local, radii, members,
+                                           g_start, g_frame, g_local, g_radius, table, bound, row0[lo:hi], per_item,
+                                           clearance[lo:hi], buffer_m, arc_half, stop_below)
+        min_e[lo:hi] = out[0]
+        worst[lo:hi] = out[1]
+        bound_e[lo:hi] = out[2]
+    return min_e, worst, bound_e
+
+
 def threads() -> int:
     """The threads the kernels here use (1: serial)."""
     return numba.get_num_threads() if available() else 1
@@ -124,6 +146,15 @@ def iterate(*args):
     return _iterate(chunks, *args)
 
 
+def min_excess(q, *args):
+    """collision_kernels.min_excess (the same arguments and results), its trajectories (B, N, D) spread
+    over the threads when there are at least MIN_CONFIGS_PER_CHUNK configurations a thread."""
+    chunks = min(threads(), q.shape[0], (q.shape[0] * q.shape[1]) // MIN_CONFIGS_PER_CHUNK)
+    if chunks < 2:
+        return collision_kernels.min_excess(q, *args)
+    return _min_excess(chunks, q, *args)
+
+
 def reach(seeds, *args):
     """chain_kernels.reach (the same arguments and results), its seeds spread over the threads."""
     chunks = min(threads(), seeds.shape[0] // MIN_SEEDS_PER_CHUNK)
@@ -133,14 +164,21 @@ def reach(seeds, *args):
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the IK's parallel kernel for the argument types reach_batch
-    passes; the iteration's is compiled by atp.avoidance.warm_up's tiny avoidance (two tracks)."""
+    """Compile (or load from numba's cache) the clearance check's and the IK's parallel kernels for the
+    argument types atp.avoidance.excess and atp.ik.reach_batch pass; the iteration's is compiled by
+    atp.avoidance.warm_up's tiny avoidance (two tracks)."""
     if not available():
         return
     d = 2
     eye = np.broadcast_to(np.eye(4), (d, 4, 4)).copy()
     zero = np.zeros((d, 4, 4))
     axes = np.tile([0.0, 0.0, 1.0], (d, 1))
+    for stop in (-np.inf, 0.0):
+        frame = np.array([-1, 1])
+        _min_excess(2, np.zeros((2, 2, d)), eye, zero, zero, axes, frame, np.zeros((2, 3)), np.full(2, 0.05),
+                    np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)),
+                    np.full(2, 0.05), np.zeros((1, 17)), np.array([0.1]), np.zeros(2, dtype=np.int64), 1, np.zeros(2),
+                    1.0, 0.5, stop)
     for held in (False, True):
         _reach(2, np.zeros((2 * MIN_SEEDS_PER_CHUNK, d)), np.zeros(3), np.eye(3), held, np.full(d, -1.0), np.ones(d),
                2, 1e-6, 1e-2, eye, zero, zero, axes, np.eye(4))

@@ -7,7 +7,7 @@ start, far from the taught style but clear: the avoidance then iterates it like 
 limits, via points and the swept certification as always). The same functions, with a much larger
 budget, are the benchmark's feasibility check (bench/scene_feasibility.py).
 
-Every edge is certified as the planner certifies a plan (avoidance.evaluate: spheres, clearance, the
+Every edge is certified as the planner certifies a plan (avoidance.excess: spheres, clearance, the
 swept margin between configurations) after subdividing it so that no joint moves more than
 EDGE_STEP_RAD. Deterministic for a given seed and budget (counted in extensions, not seconds).
 
@@ -51,24 +51,24 @@ class SceneCheck:
 
     def configs_free(self, q: np.ndarray) -> np.ndarray:
         """q (K, D) -> (K,) bool: every sphere keeps the clearance at that configuration."""
-        from atp.avoidance import evaluate
+        from atp.avoidance import excess
 
         k = len(q)
         if k == 0:
             return np.zeros(0, dtype=bool)
-        c = evaluate(self.robot, self.arm, self.batch, np.zeros(k, dtype=int), np.full(k, self.clearance),
-                     q[:, None, :], buffer_m=0.0)
+        min_e, _, _ = excess(self.robot, self.arm, self.batch, np.zeros(k, dtype=int), np.full(k, self.clearance),
+                             q[:, None, :], stop_below=0.0)
         self.checks += k
-        return ~(c.min_e < 0)
+        return ~(min_e < 0)
 
     def trajectory_free(self, xi: np.ndarray) -> bool:
         """The joint-linear motion through the configurations xi (N, D), certified with swept margins."""
-        from atp.avoidance import evaluate
+        from atp.avoidance import excess
 
-        c = evaluate(self.robot, self.arm, self.batch, np.zeros(1, dtype=int), np.array([self.clearance]),
-                     xi[None], buffer_m=0.0)
+        min_e, _, _ = excess(self.robot, self.arm, self.batch, np.zeros(1, dtype=int), np.array([self.clearance]),
+                             xi[None], stop_below=0.0)
         self.checks += len(xi)
-        return not bool(c.min_e[0] < 0)
+        return not bool(min_e[0] < 0)
 
     def motion_free(self, q: np.ndarray) -> bool:
         """trajectory_free on the polyline through q (N, D), subdivided to EDGE_STEP_RAD per joint."""
@@ -184,7 +184,7 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     allowed joint range, chunk at a time, until `enough` are found or max_seeds are spent.
     -> (the clear postures (G, D), how many IK solutions were checked, and for each obstacle of the
     scene how many of those solutions it was the closest (most penetrated) obstacle of (O,))."""
-    from atp.avoidance import evaluate
+    from atp.avoidance import excess
 
     dof = robot.dof
     found: list[np.ndarray] = []
@@ -198,12 +198,12 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
                          check.lower, check.upper, iterations)
         if len(q) == 0:
             continue
-        c = evaluate(robot, check.arm, check.batch, np.zeros(len(q), dtype=int), np.full(len(q), check.clearance),
-                     q[:, None, :], buffer_m=0.0)
+        min_e, worst, _ = excess(robot, check.arm, check.batch, np.zeros(len(q), dtype=int),
+                                 np.full(len(q), check.clearance), q[:, None, :])
         check.checks += len(q)
         solutions += len(q)
-        hit = c.min_e < 0
-        blocking += np.bincount(c.worst[hit], minlength=len(blocking))[:len(blocking)]
+        hit = min_e < 0
+        blocking += np.bincount(worst[hit], minlength=len(blocking))[:len(blocking)]
         found.append(q[~hit])
     return np.concatenate(found) if found else np.zeros((0, dof)), solutions, blocking
 

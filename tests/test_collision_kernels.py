@@ -1,8 +1,9 @@
 """The compiled kernels (atp/collision_kernels.py, atp/chain_kernels.py) against the numpy formulas they
 replace in the planning loop: the chain's transforms (CompiledChain), the signed distances
 (atp.obstacles.signed_distance), the near pairs (a brute force over every sphere-obstacle pair), the
-distance Jacobians and the cost gradient (finite differences), the collision rows, the covariant update
-(the dense linear algebra written out), the goal step and the IK (numpy FK)."""
+pruned clearance check (the near pairs), the distance Jacobians and the cost gradient (finite
+differences), the collision rows, the covariant update (the dense linear algebra written out), the goal
+step and the IK (numpy FK); the kernels over threads (atp/parallel_kernels.py) against the serial ones."""
 
 from __future__ import annotations
 
@@ -118,6 +119,76 @@ def test_near_pairs_are_every_pair_within_the_buffer(lwr4, rng, buffer_m):
         else:
             assert np.isinf(c.min_e[b]) and c.worst[b] == -1
             assert c.bound_e[b] <= e[b].min() + EXACT   # a lower bound of every e
+
+
+@pytest.mark.parametrize("buffer_m", [0.0, 0.03])
+def test_min_excess_is_near_pairs_without_the_pairs(lwr4, rng, buffer_m):
+    """kernels.min_excess (checks and rankings) gives near_pairs' smallest e, its obstacle and, with nothing
+    near, its lower bound, exactly, for trajectories of two items (one scene far away); with stop_below = 0
+    it says which collide."""
+    arm = arm_spheres(lwr4)
+    xi = _trajectories(lwr4, rng, 8)
+    obs = _on_path(lwr4, arm, xi[:3], rng, 3) + _scene(rng, 4)
+    far = _scene(rng, 2, around=(5.0, 5.0, 5.0), spread=0.1)
+    batch = BatchObstacles.of([obs, far])
+    items = np.array([0, 0, 0, 0, 0, 0, 1, 1])
+    clearance = np.linspace(0.0, 0.02, len(xi))
+    c = evaluate(lwr4, arm, batch, items, clearance, xi, buffer_m=buffer_m)
+    assert (c.min_e < 0).sum() >= 3 and np.isfinite(c.bound_e).sum() >= 2
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    ch = lwr4.chain
+
+    def run(stop):
+        return kernels.min_excess(xi, ch._base, ch._sin_part, ch._cos_part, ch.axes, arm.joint, arm.centers, arm.radii,
+                                  members, g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound,
+                                  items * batch.per_item, batch.per_item, clearance, buffer_m, ARC_FACTOR / 2, stop)
+
+    min_e, worst, bound_e = run(-np.inf)
+    assert np.array_equal(min_e, c.min_e) and np.array_equal(worst, c.worst)
+    assert np.array_equal(bound_e, c.bound_e, equal_nan=True)
+    quick, _, _ = run(0.0)
+    assert np.array_equal(quick < 0, c.min_e < 0)
+    assert np.array_equal(quick[c.min_e >= 0], c.min_e[c.min_e >= 0])
+
+
+def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
+    """atp/parallel_kernels.py splits tracks, seeds and trajectories over threads: the results are the
+    serial kernels' exactly, for every number of chunks (a thread-safe threading layer must load here)."""
+    from atp import parallel_kernels
+
+    assert parallel_kernels.available(), "no thread-safe numba threading layer (libgomp or TBB) loaded"
+    arm = arm_spheres(lwr4)
+    xi = _trajectories(lwr4, rng, 5, t_count=12)
+    obs = _on_path(lwr4, arm, xi, rng, 4)
+    batch = BatchObstacles.of([obs])
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    ch = lwr4.chain
+    n, t_count, dof = xi.shape
+    ebasis, egram, ekw, kwt = _row_basis(t_count, 1)
+    args = (xi, np.eye(t_count), np.zeros(n, dtype=np.int64), np.full(n, 0.01), lwr4.fk(xi[:, -1] + 0.02),
+            np.ones(n, dtype=bool), np.ones(n, dtype=bool), np.ones(n, dtype=bool), np.zeros((n, 3), dtype=np.int64),
+            np.zeros((n, 3, dof)), np.zeros((n, 3)), np.zeros(n, dtype=np.int64), ch._base, ch._sin_part,
+            ch._cos_part, ch.axes, ch.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local,
+            g_radius, batch.packed.table, batch.packed.bound, batch.per_item, 0.03, ARC_FACTOR / 2, 0.01, 0.05,
+            lwr4.lower + 0.01, lwr4.upper - 0.01, 0.003, 1e-2, 1e-3, ebasis, egram, ekw, kwt,
+            np.linspace(0.0, 1.0, t_count), 0.4)
+    serial = kernels.iterate(*args)
+    ex_args = (xi, ch._base, ch._sin_part, ch._cos_part, ch.axes, arm.joint, arm.centers, arm.radii, members, g_start,
+               g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, np.zeros(n, dtype=np.int64),
+               batch.per_item, np.full(n, 0.01), 0.0, ARC_FACTOR / 2, -np.inf)
+    ex_serial = kernels.min_excess(*ex_args)
+    seeds = rng.uniform(lwr4.lower, lwr4.upper, (40, dof))
+    ik_args = (lwr4.fk(lwr4.home[None])[0], np.eye(3), False, lwr4.lower, lwr4.upper, 30, 1e-5, 1e-2, ch._base,
+               ch._sin_part, ch._cos_part, ch.axes, ch.tail)
+    ik_serial = chain_kernels.reach(seeds, *ik_args)
+    assert (serial[1] < 0).any() and ik_serial[1].any()
+    for chunks in (2, 3, 5):
+        for got, want in zip(parallel_kernels._iterate(chunks, *args), serial):
+            assert np.array_equal(got, want, equal_nan=True)
+        for got, want in zip(parallel_kernels._min_excess(chunks, *ex_args), ex_serial):
+            assert np.array_equal(got, want, equal_nan=True)
+        for got, want in zip(parallel_kernels._reach(chunks, seeds, *ik_args), ik_serial):
+            assert np.array_equal(got, want)
 
 
 def test_distance_jacobians_and_cost_gradient_by_finite_differences(lwr4, rng):
@@ -325,7 +396,7 @@ reqs = [PlanRequest(goal=goal, c=0, constraints=Constraints(obstacles=wall)),
         PlanRequest(goal=goal, c=1, constraints=Constraints(obstacles=wall, hold_orientation=True)),
         PlanRequest(goal=goal, c=0, constraints=Constraints(obstacles=wall, via_points=(
             ViaPoint(index=10, joints=tuple(free.positions[10])),)))]
-outs = planner.plan_batch(reqs)
+outs = planner.plan_batch(reqs) + planner.plan_batch(reqs[:1])      # several tracks, then one
 print(json.dumps({"before": before, "after": signatures(),
                   "kinds": [getattr(o, "avoidance", type(o).__name__) for o in outs]}))
 """

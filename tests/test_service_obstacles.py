@@ -263,11 +263,12 @@ def _walls(goal, inner=0.06, wall=0.01) -> list[dict]:
 
 
 def test_plans_without_obstacles_are_not_queued_behind_plans_around_them(tmp_path):
-    """Two lanes: a plain plan sent while a slow obstacle plan (a walled-in goal, refused after the
-    escalation's search) is being worked on is answered first."""
+    """Two lanes: a plain plan sent while slow obstacle plans (walled-in goals, each refused after the
+    escalation's search, ~60 ms) are being worked on is answered before the last of them."""
     import threading
 
     goal = [0.0, -0.65, 0.25]
+    walled = 6
     with running_service(tmp_path, instance_id="lanes") as svc:
         with zenoh.open(zenoh_config(connect=[svc.endpoint])) as s:
             assert query(s, {"goal": GOAL, "c": 1})[0] == "ok"            # warm: model loaded, first plan done
@@ -277,14 +278,21 @@ def test_plans_without_obstacles_are_not_queued_behind_plans_around_them(tmp_pat
                 kind, out = query(s, body)
                 arrived[name] = (time.perf_counter(), kind, out)
 
-            slow = threading.Thread(target=ask, args=("walled", {"goal": goal, "c": 1,
-                                                                 "constraints": {"obstacles": _walls(goal)}}))
-            slow.start()
-            time.sleep(0.1)                                                  # the walled-in plan is being worked on
+            slow = [threading.Thread(target=ask, args=(f"walled{k}", {"goal": goal, "c": 1,
+                                                                      "constraints": {"obstacles": _walls(goal)}}))
+                    for k in range(walled)]
+            for t in slow:
+                t.start()
+            time.sleep(0.05)                                                 # the walled-in plans are being worked on
             ask("plain", {"goal": GOAL, "c": 1})
-            slow.join(60)
+            for t in slow:
+                t.join(60)
     t_plain, kind_plain, _ = arrived["plain"]
-    t_walled, kind_walled, err = arrived["walled"]
-    assert kind_plain == "ok" and kind_walled == "err" and err["code"] == "infeasible_constraints", err
-    assert "no collision-free posture" in err["message"]
-    assert t_plain < t_walled
+    ends = []
+    for k in range(walled):
+        t_walled, kind_walled, err = arrived[f"walled{k}"]
+        assert kind_walled == "err" and err["code"] == "infeasible_constraints", err
+        assert "no collision-free posture" in err["message"]
+        ends.append(t_walled)
+    assert kind_plain == "ok"
+    assert t_plain < max(ends)
