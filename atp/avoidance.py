@@ -460,44 +460,59 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     members, g_start, g_frame, g_local, g_radius = arm.groups
     per = batch.per_item
     w_cfg = interpolation(t_count, SUBSAMPLES)
+    changed = True
     while len(tr.item):
         nb = len(tr.item)
+        if changed:
+            # what each track's item asks, gathered once per change of the set of tracks
+            items_now = np.unique(tr.item)
+            row0, clear_m, goal_now = batch_items[tr.item] * per, clearance[tr.item], goal[tr.item]
+            plain = ~general[tr.item]
+            pushed, limit_rows = tr.kind != 3, limited[tr.item] & plain
+            slow = np.flatnonzero(~plain)
+            judged = np.flatnonzero(limited[tr.item])
+            row_t = np.zeros((nb, 3), dtype=np.int64)
+            row_w = np.zeros((nb, 3, dof))
+            row_r = np.zeros((nb, 3))
+            row_count = np.zeros(nb, dtype=np.int64)
         # --- the rows of the general tracks (via points, held orientation: projection.constraint_rows); the
         # others get goal and joint-limit rows in the kernel
-        slow = np.flatnonzero(general[tr.item])
         rows_of: dict[int, Rows] = {}
-        for j in slow:
-            i = tr.item[j]
-            rows_of[j] = constraint_rows(robot, tr.xi[j], goal[i], constraints[i], targets[i], vias[i],
-                                         goal_tolerance_m, joint_limit_margin_rad, eye)
-        r_max = max([3] + [len(r.t) for r in rows_of.values()])
-        row_t = np.zeros((nb, r_max), dtype=np.int64)
-        row_w = np.zeros((nb, r_max, dof))
-        row_r = np.zeros((nb, r_max))
-        row_count = np.zeros(nb, dtype=np.int64)
-        for j, r in rows_of.items():
-            k = len(r.t)
-            row_t[j, :k], row_w[j, :k], row_r[j, :k], row_count[j] = r.t, r.w, r.resid, k
+        if len(slow):
+            for j in slow:
+                i = tr.item[j]
+                rows_of[j] = constraint_rows(robot, tr.xi[j], goal[i], constraints[i], targets[i], vias[i],
+                                             goal_tolerance_m, joint_limit_margin_rad, eye)
+            r_max = max([3] + [len(r.t) for r in rows_of.values()])
+            row_t = np.zeros((nb, r_max), dtype=np.int64)
+            row_w = np.zeros((nb, r_max, dof))
+            row_r = np.zeros((nb, r_max))
+            row_count = np.zeros(nb, dtype=np.int64)
+            for j, r in rows_of.items():
+                k = len(r.t)
+                row_t[j, :k], row_w[j, :k], row_r[j, :k], row_count[j] = r.t, r.w, r.resid, k
         # --- the evaluation of every track and its next value, in one kernel; a sampled track is clear by
         # construction but for the waypoints' swept margins: the cost's push on everything in its buffer
         # (it hugs the obstacles) made it worse, so its rows alone take it out
-        plain = ~general[tr.item]
         nxt, min_e, worst, bound_e, end_hit, goal_err = parallel_kernels.iterate(
-            tr.xi, w_cfg, batch_items[tr.item] * per, clearance[tr.item], goal[tr.item], tr.kind != 3,
-            limited[tr.item] & plain, plain, row_t, row_w, row_r, row_count, chain._base, chain._sin_part,
-            chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,
-            batch.packed.table, batch.packed.bound, per, BUFFER_M, ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD,
-            lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING, COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
-        # within the joint limits as projection.constraint_rows judges it
-        within = ~limited[tr.item] | ((tr.xi >= robot.lower) & (tr.xi <= robot.upper)).all(axis=(1, 2))
-        ok = (goal_err < goal_tolerance_m) & within
+            tr.xi, w_cfg, row0, clear_m, goal_now, pushed, limit_rows, plain, row_t, row_w, row_r, row_count,
+            chain._base, chain._sin_part, chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii,
+            members, g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, per, BUFFER_M,
+            ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD, lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING,
+            COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
+        ok = goal_err < goal_tolerance_m
+        if len(judged):
+            # within the joint limits as projection.constraint_rows judges it
+            x = tr.xi[judged]
+            ok[judged] &= ((x >= robot.lower) & (x <= robot.upper)).all(axis=(1, 2))
         via_err: dict[int, list[float]] = {}
         for j, r in rows_of.items():
             via_err[j], ok[j], goal_err[j] = r.via_errors, r.ok, r.goal_error_m
         clear = ok & (min_e >= 0)
         # --- results and bookkeeping (tracks are in order: an item's first track before its others)
         alive = np.ones(nb, dtype=bool)
-        np.add.at(total, np.unique(tr.item), 1)
+        total[items_now] += 1
+        done_any = False
         for j in range(nb):
             i = tr.item[j]
             if results[i] is not None:
@@ -511,7 +526,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                                              int(worst[j]), float(goal_err[j]), via_err.get(j, []),
                                              start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
                 alive[j] = False
-        alive &= np.array([results[i] is None for i in tr.item])
+                done_any = True
+        if done_any:
+            alive &= np.array([results[i] is None for i in tr.item])
         joining: list[_Tracks] = []
         for j in np.flatnonzero(alive & (tr.iterations >= tr.budget)):
             i = tr.item[j]
@@ -537,7 +554,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 tr.budget[j] = max_iterations
                 joining.append(_Tracks.new(restart_seeds(tr.xi[j], restarts, seed=RESTART_SEED), i,
                                            RESTART_BUDGET, 2))
-        if restarts > 0 and SAMPLED_EXTENSIONS > 0:
+        if restarts > 0 and SAMPLED_EXTENSIONS > 0 and not alive.all():
             # an item whose every track ran out: one more from a sampling-based path, if one is found
             going = set(tr.item[alive].tolist()) | {int(p.item[0]) for p in joining}
             for i in sorted(set(tr.item.tolist()) - going):
@@ -558,10 +575,12 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                         joining.append(_Tracks.new(path[None], i, ESCALATION_ITERATIONS, 3))
         tr.xi = nxt
         tr.iterations += 1
-        parts = [tr.take(alive)] + joining
-        tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
-        if len(joining):
-            tr = tr.take(np.argsort(tr.item, kind="stable"))
+        changed = bool(joining) or not alive.all()
+        if changed:
+            parts = [tr.take(alive)] + joining
+            tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
+            if len(joining):
+                tr = tr.take(np.argsort(tr.item, kind="stable"))
     for i in range(b):
         if results[i] is None:
             bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
