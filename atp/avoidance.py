@@ -74,7 +74,11 @@ RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
 GOAL_POSTURE_AFTER = 2          # iterations of the first track before tracks to other final postures join
 GOAL_POSTURES = 10              # other final postures found
-GOAL_POSTURE_TRACKS = 4         # of them, the ones tried (those whose bent trajectory collides least)
+# Of them, the ones tried (those whose bent trajectory collides least). With the item's own track that is
+# 6 tracks, 3 per thread on 2 cores (atp/parallel_kernels.py): an iteration takes as long as with 5 (3 + 2),
+# and one more final posture is tried (measured on bench_obstacles' scenes against 4: the same 95 plans,
+# 56 from other final postures instead of 53, 5 restarts instead of 7, p50 7-9 % lower).
+GOAL_POSTURE_TRACKS = 5
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 GOAL_POSTURE_IK_ITERATIONS = 30
