@@ -81,7 +81,9 @@ GOAL_POSTURES = 10              # other final postures found
 GOAL_POSTURE_TRACKS = 5
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
-GOAL_POSTURE_IK_ITERATIONS = 30
+# IK iterations per seed (converged seeds stop): 43.8 of 48 seeds reach the goal in 15, 44.4 in 30 (60 of
+# the benchmark's scenes); the same 95 plans from the same starts, the goal postures' share of a plan halved
+GOAL_POSTURE_IK_ITERATIONS = 15
 GOAL_POSTURE_IK_TOLERANCE_M = 1e-5               # an IK start that ends farther from the goal is dropped
 GOAL_POSTURE_SEPARATION_RAD = 0.3                # postures chosen differ by at least this in some joint
 # The last resort of an item whose every track ran out: RRT-Connect (atp/sampling.py) from the start to
@@ -239,6 +241,8 @@ class BatchObstacles:
     def of(cls, obstacles: list) -> "BatchObstacles":
         pad = max(1, max(len(o) for o in obstacles))
         items = [pack(o, pad_to=pad) for o in obstacles]
+        if len(items) == 1:
+            return cls(items[0], pad)
         packed = PackedObstacles(*(np.concatenate([getattr(o, f) for o in items]) for f in
                                    ("center", "rot", "half", "rounding", "cylinder", "bound")))
         return cls(packed, pad)

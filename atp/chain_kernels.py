@@ -19,30 +19,59 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world):
-    """One configuration q (D,) -> acc (D, 4, 4), origins (D, 3), world axes (D, 3), filled in place."""
+    """One configuration q (D,) -> acc (D, 4, 4), origins (D, 3), world axes (D, 3), filled in place. The
+    running product is kept in scalars (its 3 x 4 part), the same arithmetic in the same order as
+    acc[i] = acc[i - 1] @ (base_i + sin q_i sin_part_i + (1 - cos q_i) cos_part_i)."""
     d = q.shape[0]
-    loc = np.empty((3, 4))
+    p00, p01, p02, p03 = 1.0, 0.0, 0.0, 0.0
+    p10, p11, p12, p13 = 0.0, 1.0, 0.0, 0.0
+    p20, p21, p22, p23 = 0.0, 0.0, 1.0, 0.0
     for i in range(d):
         s = np.sin(q[i])
         c1 = 1.0 - np.cos(q[i])
-        for r in range(3):
-            for col in range(4):
-                loc[r, col] = base[i, r, col] + s * sin_part[i, r, col] + c1 * cos_part[i, r, col]
-        if i == 0:
-            for r in range(3):
-                for col in range(4):
-                    acc[0, r, col] = loc[r, col]
+        b, sp, cp = base[i], sin_part[i], cos_part[i]
+        l00 = b[0, 0] + s * sp[0, 0] + c1 * cp[0, 0]
+        l01 = b[0, 1] + s * sp[0, 1] + c1 * cp[0, 1]
+        l02 = b[0, 2] + s * sp[0, 2] + c1 * cp[0, 2]
+        l03 = b[0, 3] + s * sp[0, 3] + c1 * cp[0, 3]
+        l10 = b[1, 0] + s * sp[1, 0] + c1 * cp[1, 0]
+        l11 = b[1, 1] + s * sp[1, 1] + c1 * cp[1, 1]
+        l12 = b[1, 2] + s * sp[1, 2] + c1 * cp[1, 2]
+        l13 = b[1, 3] + s * sp[1, 3] + c1 * cp[1, 3]
+        l20 = b[2, 0] + s * sp[2, 0] + c1 * cp[2, 0]
+        l21 = b[2, 1] + s * sp[2, 1] + c1 * cp[2, 1]
+        l22 = b[2, 2] + s * sp[2, 2] + c1 * cp[2, 2]
+        l23 = b[2, 3] + s * sp[2, 3] + c1 * cp[2, 3]
+        if i > 0:
+            n00 = p00 * l00 + p01 * l10 + p02 * l20
+            n01 = p00 * l01 + p01 * l11 + p02 * l21
+            n02 = p00 * l02 + p01 * l12 + p02 * l22
+            n03 = p00 * l03 + p01 * l13 + p02 * l23 + p03
+            n10 = p10 * l00 + p11 * l10 + p12 * l20
+            n11 = p10 * l01 + p11 * l11 + p12 * l21
+            n12 = p10 * l02 + p11 * l12 + p12 * l22
+            n13 = p10 * l03 + p11 * l13 + p12 * l23 + p13
+            n20 = p20 * l00 + p21 * l10 + p22 * l20
+            n21 = p20 * l01 + p21 * l11 + p22 * l21
+            n22 = p20 * l02 + p21 * l12 + p22 * l22
+            n23 = p20 * l03 + p21 * l13 + p22 * l23 + p23
+            p00, p01, p02, p03 = n00, n01, n02, n03
+            p10, p11, p12, p13 = n10, n11, n12, n13
+            p20, p21, p22, p23 = n20, n21, n22, n23
         else:
-            for r in range(3):
-                for col in range(4):
-                    v = acc[i - 1, r, 0] * loc[0, col] + acc[i - 1, r, 1] * loc[1, col] + acc[i - 1, r, 2] * loc[2, col]
-                    if col == 3:
-                        v += acc[i - 1, r, 3]
-                    acc[i, r, col] = v
-        acc[i, 3, 0], acc[i, 3, 1], acc[i, 3, 2], acc[i, 3, 3] = 0.0, 0.0, 0.0, 1.0
-        for r in range(3):
-            origins[i, r] = acc[i, r, 3]
-            world[i, r] = acc[i, r, 0] * axes[i, 0] + acc[i, r, 1] * axes[i, 1] + acc[i, r, 2] * axes[i, 2]
+            p00, p01, p02, p03 = l00, l01, l02, l03
+            p10, p11, p12, p13 = l10, l11, l12, l13
+            p20, p21, p22, p23 = l20, l21, l22, l23
+        a = acc[i]
+        a[0, 0], a[0, 1], a[0, 2], a[0, 3] = p00, p01, p02, p03
+        a[1, 0], a[1, 1], a[1, 2], a[1, 3] = p10, p11, p12, p13
+        a[2, 0], a[2, 1], a[2, 2], a[2, 3] = p20, p21, p22, p23
+        a[3, 0], a[3, 1], a[3, 2], a[3, 3] = 0.0, 0.0, 0.0, 1.0
+        origins[i, 0], origins[i, 1], origins[i, 2] = p03, p13, p23
+        ax, ay, az = axes[i, 0], axes[i, 1], axes[i, 2]
+        world[i, 0] = p00 * ax + p01 * ay + p02 * az
+        world[i, 1] = p10 * ax + p11 * ay + p12 * az
+        world[i, 2] = p20 * ax + p21 * ay + p22 * az
 
 
 @njit(cache=True, nogil=True)

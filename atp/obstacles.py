@@ -158,26 +158,30 @@ class PackedObstacles:
 def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
     """Obstacles -> PackedObstacles, padded to `pad_to` with points far away (they never come near)."""
     obstacles = list(obstacles)
-    n = max(len(obstacles), pad_to or 0)
+    k = len(obstacles)
+    n = max(k, pad_to or 0)
     center = np.full((n, 3), _FAR_M)
     rot = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     half = np.zeros((n, 3))
     rounding = np.zeros(n)
     cylinder = np.zeros(n, dtype=bool)
     bound = np.zeros(n)
-    for i, o in enumerate(obstacles):
-        center[i] = o.center
-        if o.rpy is not None:
-            rot[i] = rpy_matrix(np.asarray(o.rpy, dtype=np.float64))
-        if o.shape == "sphere":
-            rounding[i] = bound[i] = o.radius
-        elif o.shape == "box":
-            half[i] = o.half_extents
-            bound[i] = float(np.linalg.norm(o.half_extents))
-        else:
-            half[i] = (o.radius, _UNBOUNDED_M, o.height / 2)
-            cylinder[i] = True
-            bound[i] = math.hypot(o.radius, o.height / 2)
+    if k:
+        rows = []                  # per obstacle: half (3), rounding, cylinder, bound
+        for o in obstacles:
+            if o.shape == "sphere":
+                rows.append((0.0, 0.0, 0.0, o.radius, 0.0, o.radius))
+            elif o.shape == "box":
+                hx, hy, hz = o.half_extents
+                rows.append((hx, hy, hz, 0.0, 0.0, float(np.linalg.norm(o.half_extents))))
+            else:
+                rows.append((o.radius, _UNBOUNDED_M, o.height / 2, 0.0, 1.0, math.hypot(o.radius, o.height / 2)))
+        table = np.array(rows, dtype=np.float64)
+        center[:k] = [o.center for o in obstacles]
+        half[:k], rounding[:k], cylinder[:k], bound[:k] = table[:, :3], table[:, 3], table[:, 4] > 0.5, table[:, 5]
+        for i, o in enumerate(obstacles):
+            if o.rpy is not None:
+                rot[i] = rpy_matrix(np.asarray(o.rpy, dtype=np.float64))
     return PackedObstacles(center, rot, half, rounding, cylinder, bound)
 
 
