@@ -82,7 +82,7 @@ GOAL_POSTURE_TRACKS = 5
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 # IK iterations per seed (converged seeds stop): 43.8 of 48 seeds reach the goal in 15, 44.4 in 30 (60 of
-# the benchmark's scenes); the same 95 plans from the same starts, the goal postures' share of a plan halved
+# the benchmark's scenes); the same 95 plans from the same starts, p50 5-6 % lower (bench.avoidance_variants)
 GOAL_POSTURE_IK_ITERATIONS = 15
 GOAL_POSTURE_IK_TOLERANCE_M = 1e-5               # an IK start that ends farther from the goal is dropped
 GOAL_POSTURE_SEPARATION_RAD = 0.3                # postures chosen differ by at least this in some joint
