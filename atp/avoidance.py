@@ -302,6 +302,16 @@ def restart_seeds(xi: np.ndarray, count: int, seed: int = RESTART_SEED) -> np.nd
     return xi[None] + scales[:, None, None] * fade[None] * noise
 
 
+@lru_cache(maxsize=8)
+def _posture_noise(dof: int, seed: int, seeds: int, scales_rad: tuple) -> np.ndarray:
+    """The goal postures' IK seed offsets (seeds, dof) rad: standard normal draws of the seed's generator
+    times scales_rad in turn (the same every call: made once)."""
+    scales = np.repeat(scales_rad, -(-seeds // len(scales_rad)))
+    out = scales[:, None] * np.random.default_rng(seed).standard_normal((len(scales), dof))
+    out.setflags(write=False)
+    return out
+
+
 def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
                   q_end: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray,
                   upper: np.ndarray, count: int | None = None, seed: int = RESTART_SEED) -> np.ndarray:
@@ -312,24 +322,24 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
     GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
 
     count = GOAL_POSTURES if count is None else count
-    rng = np.random.default_rng(seed)
     dof = len(q_end)
-    scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-GOAL_POSTURE_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
-    q = reach_batch(robot, goal, target_rot, q_end + scales[:, None] * rng.standard_normal((len(scales), dof)), lower,
-                     upper, GOAL_POSTURE_IK_ITERATIONS, GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
+    seeds = q_end + _posture_noise(dof, seed, GOAL_POSTURE_SEEDS, GOAL_POSTURE_SCALES_RAD)
+    q = reach_batch(robot, goal, target_rot, seeds, lower, upper, GOAL_POSTURE_IK_ITERATIONS,
+                    GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
     min_e, _, _ = excess(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
                          stop_below=0.0)
     q = q[~(min_e < 0)]
     q = q[np.argsort(np.abs(q - q_end).sum(axis=1), kind="stable")]
-    chosen: list[np.ndarray] = []
-    for x in q:
-        if all(np.abs(x - y).max() > GOAL_POSTURE_SEPARATION_RAD for y in chosen):
-            chosen.append(x)
+    apart = (np.abs(q[:, None] - q[None]).max(axis=2) > GOAL_POSTURE_SEPARATION_RAD).tolist()    # (G, G)
+    chosen: list[int] = []
+    for k in range(len(q)):
+        if all(apart[k][c] for c in chosen):
+            chosen.append(k)
             if len(chosen) == count:
                 break
-    return np.array(chosen).reshape(-1, dof)
+    return q[chosen].reshape(-1, dof)
 
 
 def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, xi: np.ndarray, goal: np.ndarray,

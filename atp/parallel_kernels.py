@@ -27,9 +27,12 @@ from atp import chain_kernels, collision_kernels
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "threadsafe"
 
-# Below this many seeds per thread the IK runs serially (a thread's start costs about one seed's IK).
-MIN_SEEDS_PER_CHUNK = 16
-# Below this many configurations per thread a clearance check runs serially.
+# Below this many seeds per thread the IK runs serially: the goal postures' 48 seeds took as long either way
+# in plans (p50 0.49 ms) and the second thread sometimes starts late on this shared machine (>1 ms in 7 of
+# 184 plans, against 1 serially); the escalation's 1024 at a time gain (5.6 -> 3.4 ms a plan on average).
+MIN_SEEDS_PER_CHUNK = 128
+# Below this many configurations per thread a clearance check runs serially (the goal postures' 48 single
+# configurations: 44 us either way); the ranking of 10 bent trajectories (500): p50 276 against 366 us.
 MIN_CONFIGS_PER_CHUNK = 128
 
 _STATE: dict[str, bool] = {}
