@@ -412,6 +412,15 @@ def _row_basis(num_waypoints: int, subsamples: int) -> tuple[np.ndarray, np.ndar
     return out
 
 
+@lru_cache(maxsize=8)
+def _unit_ramp(num_waypoints: int) -> np.ndarray:
+    """The goal ramp M^+ e_T scaled to 1 at the last waypoint (T,): the bend that moves only the end."""
+    ramp = metric(num_waypoints).goal_ramp()
+    out = ramp / ramp[-1]
+    out.setflags(write=False)
+    return out
+
+
 @dataclass
 class _Tracks:
     """The trajectories being made collision-free, together: xi (B, T, D), the item each is for (B,), its
@@ -461,7 +470,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         batch, batch_items = BatchObstacles.of(obstacles), np.arange(b)
     ebasis, egram, ekw, kwt = _row_basis(t_count, SUBSAMPLES)
     eye = np.eye(dof)
-    ramp = metric(t_count).goal_ramp() / metric(t_count).goal_ramp()[-1]
+    ramp = _unit_ramp(t_count)
     lo, hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
     targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None for i in range(b)]
     general = np.array([bool(vias[i]) or targets[i] is not None for i in range(b)])
@@ -473,7 +482,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     escalations: list[Escalation | None] = [None] * b
     total = np.zeros(b, dtype=int)
     first_budget = max_iterations if restarts == 0 else min(max_iterations, GOAL_POSTURE_AFTER)
-    tr = _Tracks.join([_Tracks.new(xi[i:i + 1], i, first_budget, 0) for i in range(b)])
+    tr = _Tracks(xi.copy(), np.arange(b), np.zeros(b, dtype=int), np.full(b, first_budget), np.zeros(b, dtype=int))
     chain = robot.chain
     members, g_start, g_frame, g_local, g_radius = arm.groups
     per = batch.per_item

@@ -161,7 +161,8 @@ def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
     k = len(obstacles)
     n = max(k, pad_to or 0)
     center = np.full((n, 3), _FAR_M)
-    rot = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    rot = np.zeros((n, 3, 3))
+    rot[:, [0, 1, 2], [0, 1, 2]] = 1.0
     half = np.zeros((n, 3))
     rounding = np.zeros(n)
     cylinder = np.zeros(n, dtype=bool)
@@ -173,7 +174,7 @@ def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
                 rows.append((0.0, 0.0, 0.0, o.radius, 0.0, o.radius))
             elif o.shape == "box":
                 hx, hy, hz = o.half_extents
-                rows.append((hx, hy, hz, 0.0, 0.0, float(np.linalg.norm(o.half_extents))))
+                rows.append((hx, hy, hz, 0.0, 0.0, math.hypot(hx, hy, hz)))
             else:
                 rows.append((o.radius, _UNBOUNDED_M, o.height / 2, 0.0, 1.0, math.hypot(o.radius, o.height / 2)))
         table = np.array(rows, dtype=np.float64)
@@ -181,7 +182,7 @@ def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
         half[:k], rounding[:k], cylinder[:k], bound[:k] = table[:, :3], table[:, 3], table[:, 4] > 0.5, table[:, 5]
         for i, o in enumerate(obstacles):
             if o.rpy is not None:
-                rot[i] = rpy_matrix(np.asarray(o.rpy, dtype=np.float64))
+                rot[i] = rpy_matrix(o.rpy)
     return PackedObstacles(center, rot, half, rounding, cylinder, bound)
 
 

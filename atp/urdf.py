@@ -17,6 +17,7 @@ Transforms: (4, 4) homogeneous, metres; axes (3,) unit vectors in the joint fram
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import shutil
 import xml.etree.ElementTree as ET
@@ -149,8 +150,8 @@ def _float_attr(el: ET.Element, key: str, what: str, path: Path) -> float | None
 
 def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     """URDF roll-pitch-yaw (fixed axes x, y, z) -> (3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
                      [-sp, cp * sr, cp * cr]])
