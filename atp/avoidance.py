@@ -74,11 +74,16 @@ RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
 GOAL_POSTURE_AFTER = 2          # iterations of the first track before tracks to other final postures join
 GOAL_POSTURES = 10              # other final postures found
-# Of them, the ones tried (those whose bent trajectory collides least). With the item's own track that is
-# 6 tracks, 3 per thread on 2 cores (atp/parallel_kernels.py): an iteration takes as long as with 5 (3 + 2),
-# and one more final posture is tried (measured on bench_obstacles' scenes against 4: the same 95 plans,
-# 56 from other final postures instead of 53, 5 restarts instead of 7, p50 7-9 % lower).
+# Of them, the ones tried: the GOAL_POSTURE_TRACKS whose bent trajectory collides least; the first
+# GOAL_POSTURE_TRACKS_FIRST of those join at once, the others with the restarts (after RESTART_AFTER
+# iterations, if the item is still not clear). With the item's own track that is 4 tracks at first, 2 per
+# thread on 2 cores (atp/parallel_kernels.py: an iteration of 4 takes as long as one of 3, of 5 or 6 half as
+# long again). Measured on bench_obstacles' scenes (bench.avoidance_variants, alternated) against all 5 at
+# once: the same 95 plans, 24 of them the decoded motion itself instead of 21 (52 other final postures, 6
+# restarts, 13 sampled as before), p50 14 % lower; against 3 and none later (GOAL_POSTURE_TRACKS=3): 15
+# plans from the sampled last resort instead of 13.
 GOAL_POSTURE_TRACKS = 5
+GOAL_POSTURE_TRACKS_FIRST = 3
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 # IK iterations per seed (converged seeds stop): 43.8 of 48 seeds reach the goal in 15, 44.4 in 30 (60 of
@@ -458,8 +463,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     Every item starts from its own trajectory (its first track). If that is still not clear after
     GOAL_POSTURE_AFTER iterations and its final posture collides, tracks towards other final postures
     join (goal_postures; the trajectory bent onto each by the goal ramp, the minimum-M-norm change that
-    moves the last waypoint there); after RESTART_AFTER iterations, `restarts` tracks of smooth noise around the first
-    track join too. When every track of an item has run out, a sampled track (sampled_start) joins; when
+    moves the last waypoint there; GOAL_POSTURE_TRACKS_FIRST of them at once); after RESTART_AFTER
+    iterations, `restarts` tracks of smooth noise around the first track join too, with the other bent ones. When every track of an item has run out, a sampled track (sampled_start) joins; when
     that is missing or has run out too, the escalation (escalated_start) gives one more, once. Every track
     of every item is iterated together in one batch; an item's result is its first track to come out clear
     (the first track before the others of the same iteration). batch, batch_items (B,): the obstacles
@@ -480,6 +485,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     # 0: first track alone, 1: goal postures joined, 2: restarts joined, 3: sampled, 4: escalated
     stage = np.zeros(b, dtype=int)
     escalations: list[Escalation | None] = [None] * b
+    pending: dict[int, np.ndarray] = {}     # item -> the bent tracks that join with the restarts (P, T, D)
     total = np.zeros(b, dtype=int)
     first_budget = max_iterations if restarts == 0 else min(max_iterations, GOAL_POSTURE_AFTER)
     tr = _Tracks(xi.copy(), np.arange(b), np.zeros(b, dtype=int), np.full(b, first_budget), np.zeros(b, dtype=int))
@@ -569,18 +575,24 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                     ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], tr.xi[j, -1], goal[i],
                                          targets[i], lo, hi, seed=RESTART_SEED)
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
+                    order = np.arange(len(bent))
                     if len(bent) > GOAL_POSTURE_TRACKS:
                         # the bent trajectories that collide least, by one evaluation without Jacobians
                         min_e_bent, _, _ = excess(robot, arm, batch, np.full(len(bent), batch_items[i]),
                                                   np.full(len(bent), clearance[i]), bent)
-                        bent = bent[np.sort(np.argsort(-min_e_bent, kind="stable")[:GOAL_POSTURE_TRACKS])]
-                    if len(bent):
-                        joining.append(_Tracks.new(bent, i, RESTART_BUDGET, 1))
+                        order = np.argsort(-min_e_bent, kind="stable")[:GOAL_POSTURE_TRACKS]
+                    first, late = np.sort(order[:GOAL_POSTURE_TRACKS_FIRST]), np.sort(order[GOAL_POSTURE_TRACKS_FIRST:])
+                    if len(late):
+                        pending[i] = bent[late]
+                    if len(first):
+                        joining.append(_Tracks.new(bent[first], i, RESTART_BUDGET, 1))
             if tr.iterations[j] >= tr.budget[j]:
                 stage[i] = 2
                 tr.budget[j] = max_iterations
                 joining.append(_Tracks.new(restart_seeds(tr.xi[j], restarts, seed=RESTART_SEED), i,
                                            RESTART_BUDGET, 2))
+                if i in pending:
+                    joining.append(_Tracks.new(pending.pop(i), i, RESTART_BUDGET, 1))
         if restarts > 0 and SAMPLED_EXTENSIONS > 0 and not alive.all():
             # an item whose every track ran out: one more from a sampling-based path, if one is found
             going = set(tr.item[alive].tolist()) | {int(p.item[0]) for p in joining}
