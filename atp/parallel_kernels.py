@@ -1,10 +1,15 @@
 """The compiled kernels spread over the machine's cores: the collision-free projection's iteration
-(atp.collision_kernels.iterate) over its tracks, and the IK of many seeds (atp.chain_kernels.reach) over
-its seeds, each split into contiguous chunks, one per thread.
+(atp.collision_kernels.iterate) over its tracks, the clearance check (collision_kernels.min_excess) over
+its trajectories, and the IK of many seeds (atp.chain_kernels.reach) over its seeds, each split into
+contiguous chunks, one per thread.
 
-Every track and every seed is computed on its own (nothing is summed across them), so the results are
-the serial kernels' bit for bit, whatever the number of threads; tests check that. Measured on this
-2-core machine: a median obstacle plan's iterations in 0.6x the serial time.
+Every track, trajectory and seed is computed on its own (nothing is summed across them), so the results
+are the serial kernels' bit for bit, whatever the number of threads; tests check that. Measured on this
+2-core machine: the iterations of the benchmark's median plans replayed back to back in 0.6x the serial
+time; in plans (the kernels between Python bookkeeping) a plan's p50 10-13 % lower, alternated with the
+serial kernels. Small work stays serial (MIN_SEEDS_PER_CHUNK, MIN_CONFIGS_PER_CHUNK): here the second
+vCPU sometimes starts a parallel region milliseconds late (the host's scheduling), which a serial call
+does not wait for.
 
 The threading layer must be thread-safe, since the service's two lanes call these side by side:
 numba's "threadsafe" choice (TBB, else OpenMP; numba's own workqueue layer aborts on concurrent
