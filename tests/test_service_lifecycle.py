@@ -105,19 +105,27 @@ def test_signal_answers_in_flight_queries_and_exits_cleanly(tmp_path, sig):
             client.wait_for_service()
             outcomes = []
             big = {"codes": "all", "z_channel": 1, "z_values": [0.01 * i for i in range(60)]}
+            in_flight = [threading.Event() for _ in range(4)]
 
-            def stream():
+            def stream(k: int):
                 try:
-                    outcomes.append(("ok", len(list(client.plans(GOAL, **big)))))
+                    got = 0
+                    for _ in client.plans(GOAL, **big):
+                        got += 1
+                        in_flight[k].set()          # the service is answering this query
+                    outcomes.append(("ok", got))
                 except ServiceError as e:
                     outcomes.append(("err", e.code))
                 except Exception as e:  # noqa: BLE001 - asserted below
                     outcomes.append(("other", f"{type(e).__name__}: {e}"))
+                finally:
+                    in_flight[k].set()
 
-            ts = [threading.Thread(target=stream) for _ in range(4)]
+            ts = [threading.Thread(target=stream, args=(k,)) for k in range(4)]
             for th in ts:
                 th.start()
-            time.sleep(0.05)
+            # the signal comes while all four queries are being answered (each has had its first plan)
+            assert all(ev.wait(10.0) for ev in in_flight)
             t0 = time.monotonic()
             rc = svc.stop(sig)
             for th in ts:
