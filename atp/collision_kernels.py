@@ -459,10 +459,20 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
     out = np.zeros((b_count, t_count, dof))
     c = 0
     c_total = crow.shape[0]
+    pushed_at = np.empty(n_cfg, dtype=np.int64)
     for b in range(b_count):
         step = out[b]
+        # the configurations the cost pushes (the others' gradient rows are zero and change nothing)
+        n_pushed = 0
+        for n in range(n_cfg):
+            for i in range(dof):
+                if grad[b, n, i] != 0.0:
+                    pushed_at[n_pushed] = n
+                    n_pushed += 1
+                    break
         for t in range(t_count):
-            for n in range(n_cfg):
+            for a in range(n_pushed):
+                n = pushed_at[a]
                 k = kwt[t, n]
                 if k != 0.0:
                     for i in range(dof):
