@@ -276,7 +276,8 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
 
 
 def excess(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np.ndarray, clearance: np.ndarray,
-           xi: np.ndarray, buffer_m: float = 0.0, stop_below: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           xi: np.ndarray, buffer_m: float = 0.0,
+           stop_below: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """evaluate's (min_e, worst, bound_e) of xi (B, T, D) without its pairs, the signed distances that cannot
     be the smallest skipped (collision_kernels.min_excess; over the threads): for checks and rankings.
     stop_below = 0 stops a trajectory at its first e < 0 (then min_e < 0 says it collides, not by how much)."""
@@ -464,8 +465,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     GOAL_POSTURE_AFTER iterations and its final posture collides, tracks towards other final postures
     join (goal_postures; the trajectory bent onto each by the goal ramp, the minimum-M-norm change that
     moves the last waypoint there; GOAL_POSTURE_TRACKS_FIRST of them at once); after RESTART_AFTER
-    iterations, `restarts` tracks of smooth noise around the first track join too, with the other bent ones. When every track of an item has run out, a sampled track (sampled_start) joins; when
-    that is missing or has run out too, the escalation (escalated_start) gives one more, once. Every track
+    iterations, `restarts` tracks of smooth noise around the first track join too, with the other bent
+    ones. When every track of an item has run out, a sampled track (sampled_start) joins; when that is
+    missing or has run out too, the escalation (escalated_start) gives one more, once. Every track
     of every item is iterated together in one batch; an item's result is its first track to come out clear
     (the first track before the others of the same iteration). batch, batch_items (B,): the obstacles
     already packed (BatchObstacles.of) and each item's index in it, instead of packing `obstacles`."""

@@ -386,8 +386,9 @@ def warm_up() -> None:
     collision_rows(bi, ni, oi, e, 0.0, 1, 1, 2, np.ones(1, dtype=np.bool_))
     for stop in (-np.inf, 0.0):
         min_excess(np.zeros((1, 2, d)), eye, zero, zero, axes, frame, np.zeros((2, 3)), np.full(2, 0.05),
-                   np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)), np.full(2, 0.05),
-                   table, np.array([0.1]), np.zeros(1, dtype=np.int64), 1, np.zeros(1), 1.0, 0.5, stop)
+                   np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)),
+                   np.full(2, 0.05), table, np.array([0.1]), np.zeros(1, dtype=np.int64), 1, np.zeros(1), 1.0, 0.5,
+                   stop)
 
 
 @njit(cache=True, nogil=True)
