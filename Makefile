@@ -13,6 +13,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/python -m atp.warm_kernels
 	touch $(STAMP)
 
 # The page's tests drive Debian's Chromium headless through chromedriver (no browser download of its

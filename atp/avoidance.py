@@ -47,7 +47,7 @@ import numpy as np
 from atp import chain_kernels, collision_kernels as kernels, parallel_kernels
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
-from atp.ik import reach_arguments, reach_batch
+from atp.ik import reach_batch
 from atp.kinematics import Robot
 from atp.metric import metric
 from atp.obstacles import PackedObstacles, pack, signed_distance
@@ -160,7 +160,7 @@ def warm_up(robot: Robot | None = None) -> None:
     it: each kernel on tiny inputs, and, given a robot with collision geometry, tiny avoidances of one and
     of two trajectories at its home posture against a far obstacle, which compile the iteration kernel
     (serial, and over the threads: atp/parallel_kernels.py) for the argument types a real request passes
-    (numba compiles one version per type signature), then the iteration beside the IK for those types."""
+    (numba compiles one version per type signature)."""
     if "kernels" not in _WARM:
         chain_kernels.warm_up()
         kernels.warm_up()
@@ -179,10 +179,6 @@ def warm_up(robot: Robot | None = None) -> None:
     for tracks in (1, 2):
         xi = np.tile(np.asarray(robot.home, dtype=np.float64), (tracks, 4, 1))
         avoid_obstacles(robot, xi, robot.fk(xi[:, -1]), [far] * tracks, [[]] * tracks, ProjectionConfig())
-    # and the iteration beside the goal postures' IK, for the types the two were just compiled for
-    for it_sig in kernels.iterate.signatures:
-        for ik_sig in chain_kernels.reach.signatures:
-            parallel_kernels.compile_iterate_beside_reach(it_sig, ik_sig)
     _WARM.add("iterate")
 
 
@@ -322,31 +318,20 @@ def _posture_noise(dof: int, seed: int, seeds: int, scales_rad: tuple) -> np.nda
     return out
 
 
-def posture_ik_arguments(robot: Robot, q_end: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None,
-                         lower: np.ndarray, upper: np.ndarray, seed: int = RESTART_SEED) -> tuple:
-    """The goal postures' IK (goal_postures) as chain_kernels.reach's arguments, from q_end (D,)."""
-    seeds = q_end + _posture_noise(len(q_end), seed, GOAL_POSTURE_SEEDS, GOAL_POSTURE_SCALES_RAD)
-    return reach_arguments(robot, goal, target_rot, seeds, lower, upper, GOAL_POSTURE_IK_ITERATIONS,
-                           GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
-
-
 def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
                   q_end: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray,
-                  upper: np.ndarray, count: int | None = None, seed: int = RESTART_SEED,
-                  solved: np.ndarray | None = None) -> np.ndarray:
+                  upper: np.ndarray, count: int | None = None, seed: int = RESTART_SEED) -> np.ndarray:
     """Other final postures (G, D), G <= count, that put the hand on the goal (3,) (and keep the held
     orientation target_rot (3, 3), if any) with the whole arm keeping the clearance: damped least-squares
     IK (the position rows, or all six) from q_end (D,) plus Gaussian noise of GOAL_POSTURE_SCALES_RAD,
     within [lower, upper]; nearest to q_end first (joint-space L1), at least
-    GOAL_POSTURE_SEPARATION_RAD apart. Deterministic. solved: that IK's solutions (R, D) when already
-    computed (posture_ik_arguments, run beside an iteration)."""
+    GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
 
     count = GOAL_POSTURES if count is None else count
     dof = len(q_end)
-    if solved is None:
-        q, ok = parallel_kernels.reach(*posture_ik_arguments(robot, q_end, goal, target_rot, lower, upper, seed))
-        solved = q[ok]
-    q = solved
+    seeds = q_end + _posture_noise(dof, seed, GOAL_POSTURE_SEEDS, GOAL_POSTURE_SCALES_RAD)
+    q = reach_batch(robot, goal, target_rot, seeds, lower, upper, GOAL_POSTURE_IK_ITERATIONS,
+                    GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
     min_e, _, _ = excess(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
@@ -511,7 +496,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     per = batch.per_item
     w_cfg = interpolation(t_count, SUBSAMPLES)
     changed = True
-    hit_before = False            # the single track's last evaluation had a pair of its last configuration inside
     while len(tr.item):
         nb = len(tr.item)
         if changed:
@@ -545,23 +529,12 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         # --- the evaluation of every track and its next value, in one kernel; a sampled track is clear by
         # construction but for the waypoints' swept margins: the cost's push on everything in its buffer
         # (it hugs the obstacles) made it worse, so its rows alone take it out
-        args = (tr.xi, w_cfg, row0, clear_m, goal_now, pushed, limit_rows, plain, row_t, row_w, row_r, row_count,
-                chain._base, chain._sin_part, chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers,
-                arm.radii, members, g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, per,
-                BUFFER_M, ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD, lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING,
-                COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
-        solved = None
-        i = tr.item[0]
-        if nb == 1 and restarts > 0 and stage[i] == 0 and tr.iterations[0] >= tr.budget[0] and hit_before:
-            # the goal postures' IK this iteration's end will ask for if the final posture still collides:
-            # beside the iteration, from the same final posture (the same results as after it)
-            out, (q_ik, ok_ik) = parallel_kernels.iterate_beside_reach(
-                args, posture_ik_arguments(robot, tr.xi[0, -1], goal[i], targets[i], lo, hi))
-            solved = q_ik[ok_ik]
-        else:
-            out = parallel_kernels.iterate(*args)
-        nxt, min_e, worst, bound_e, end_hit, goal_err = out
-        hit_before = bool(end_hit[0])
+        nxt, min_e, worst, bound_e, end_hit, goal_err = parallel_kernels.iterate(
+            tr.xi, w_cfg, row0, clear_m, goal_now, pushed, limit_rows, plain, row_t, row_w, row_r, row_count,
+            chain._base, chain._sin_part, chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii,
+            members, g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, per, BUFFER_M,
+            ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD, lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING,
+            COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
         ok = goal_err < goal_tolerance_m
         if len(judged):
             # within the joint limits as projection.constraint_rows judges it
@@ -602,7 +575,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 tr.budget[j] = min(max_iterations, RESTART_AFTER)
                 if end_hit[j]:
                     ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], tr.xi[j, -1], goal[i],
-                                         targets[i], lo, hi, seed=RESTART_SEED, solved=solved)
+                                         targets[i], lo, hi, seed=RESTART_SEED)
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
                     order = np.arange(len(bent))
                     if len(bent) > GOAL_POSTURE_TRACKS:

@@ -125,18 +125,10 @@ def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, s
     started) -> the configurations (R, D) within tolerance_m (and rad) of the goal. Unlike solve_ik_batch:
     one goal for every seed, no pull in the null space (the seeds' spread is the point), and the solutions
     that miss are dropped."""
-    q, ok = parallel_kernels.reach(*reach_arguments(robot, goal, target_rot, seeds, lower, upper, iterations,
-                                                    tolerance_m, damping))
-    return q[ok]
-
-
-def reach_arguments(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
-                    lower: np.ndarray, upper: np.ndarray, iterations: int = REACH_ITERATIONS,
-                    tolerance_m: float = REACH_TOLERANCE_M, damping: float = REACH_DAMPING) -> tuple:
-    """reach_batch's arguments as chain_kernels.reach takes them (seeds first; its results (q, ok) then
-    give reach_batch's as q[ok])."""
     chain = robot.chain
     held = target_rot is not None
-    return (_c64(seeds).reshape(-1, robot.dof), _c64(goal), _c64(target_rot if held else np.eye(3)), held,
-            _c64(lower), _c64(upper), int(iterations), float(tolerance_m), float(damping), chain._base,
-            chain._sin_part, chain._cos_part, chain.axes, chain.tail)
+    q, ok = parallel_kernels.reach(_c64(seeds).reshape(-1, robot.dof), _c64(goal),
+                                _c64(target_rot if held else np.eye(3)), held, _c64(lower), _c64(upper),
+                                int(iterations), float(tolerance_m), float(damping), chain._base, chain._sin_part,
+                                chain._cos_part, chain.axes, chain.tail)
+    return q[ok]

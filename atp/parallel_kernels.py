@@ -101,44 +101,6 @@ def _reach(chunks, seeds, goal, target_rot, held, lower, upper, iterations, tole
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _iterate_beside_reach(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count,
-                          base, sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local,
-                          g_radius, table, bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower,
-                          upper, target, damping, collision_damping, ebasis, egram, ekw, kwt, ramp, max_step, seeds,
-                          ik_goal, ik_rot, ik_held, ik_lower, ik_upper, ik_iterations, ik_tolerance_m, ik_damping):
-    """collision_kernels.iterate of the tracks xi on one thread and chain_kernels.reach of the seeds (K, D)
-    (for the goal ik_goal (3,), rotation ik_rot (3, 3) if ik_held, within [ik_lower, ik_upper]) on the other."""
-    b_count = xi.shape[0]
-    nxt = np.empty_like(xi)
-    min_e = np.empty(b_count)
-    worst = np.empty(b_count, dtype=np.int64)
-    bound_e = np.empty(b_count)
-    end_hit = np.empty(b_count, dtype=np.bool_)
-    goal_err = np.empty(b_count)
-    q = np.empty_like(seeds)
-    ok = np.empty(seeds.shape[0], dtype=np.bool_)
-    for c in prange(2):
-        if c == 0:
-            out = collision_kernels.iterate(
-                xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count, base,
-                sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local, g_radius,
-                table, bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target, damping,
-                collision_damping, ebasis, egram, ekw, kwt, ramp, max_step)
-            nxt[:] = out[0]
-            min_e[:] = out[1]
-            worst[:] = out[2]
-            bound_e[:] = out[3]
-            end_hit[:] = out[4]
-            goal_err[:] = out[5]
-        else:
-            q_c, ok_c = chain_kernels.reach(seeds, ik_goal, ik_rot, ik_held, ik_lower, ik_upper, ik_iterations,
-                                            ik_tolerance_m, ik_damping, base, sin_part, cos_part, axes, tail)
-            q[:] = q_c
-            ok[:] = ok_c
-    return (nxt, min_e, worst, bound_e, end_hit, goal_err), (q, ok)
-
-
-@njit(cache=True, nogil=True, parallel=True)
 def _min_excess(chunks, q, base, sin_part, cos_part, axes, frame, local, radii, members, g_start, g_frame, g_local,
                 g_radius, table, bound, row0, per_item, clearance, buffer_m, arc_half, stop_below):
     """collision_kernels.min_excess of the trajectories q (B, N, D) in `chunks` contiguous chunks at once."""
@@ -190,22 +152,6 @@ def iterate(*args):
     if chunks < 2:
         return collision_kernels.iterate(*args)
     return _iterate(chunks, *args)
-
-
-def iterate_beside_reach(iterate_args: tuple, reach_args: tuple):
-    """(collision_kernels.iterate(*iterate_args), chain_kernels.reach(*reach_args)), the two side by side on
-    two threads (the same results as one after the other). reach_args as chain_kernels.reach's, whose chain
-    arrays (base, sin_part, cos_part, axes, tail) must be the iteration's."""
-    if threads() < 2:
-        return collision_kernels.iterate(*iterate_args), chain_kernels.reach(*reach_args)
-    return _iterate_beside_reach(*iterate_args, *reach_args[:9])
-
-
-def compile_iterate_beside_reach(iterate_signature: tuple, reach_signature: tuple) -> None:
-    """Compile iterate_beside_reach's kernel for these argument types (of collision_kernels.iterate and
-    chain_kernels.reach, as numba lists them in `signatures`), ahead of a request."""
-    if available():
-        _iterate_beside_reach.compile(tuple(iterate_signature) + tuple(reach_signature)[:9])
 
 
 def min_excess(q, *args):

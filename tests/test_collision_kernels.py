@@ -152,9 +152,8 @@ def test_min_excess_is_near_pairs_without_the_pairs(lwr4, rng, buffer_m):
 
 
 def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
-    """atp/parallel_kernels.py splits tracks, seeds and trajectories over threads, and runs an iteration
-    beside an IK: the results are the serial kernels' exactly, for every number of chunks (a thread-safe
-    threading layer must load here)."""
+    """atp/parallel_kernels.py splits tracks, seeds and trajectories over threads: the results are the
+    serial kernels' exactly, for every number of chunks (a thread-safe threading layer must load here)."""
     from atp import parallel_kernels
 
     assert parallel_kernels.available(), "no thread-safe numba threading layer (libgomp or TBB) loaded"
@@ -183,9 +182,6 @@ def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
                ch._sin_part, ch._cos_part, ch.axes, ch.tail)
     ik_serial = chain_kernels.reach(seeds, *ik_args)
     assert (serial[1] < 0).any() and ik_serial[1].any()
-    beside, ik_beside = parallel_kernels._iterate_beside_reach(*args, seeds, *ik_args[:8])
-    for got, want in list(zip(beside, serial)) + list(zip(ik_beside, ik_serial)):
-        assert np.array_equal(got, want, equal_nan=True)
     for chunks in (2, 3, 5):
         for got, want in zip(parallel_kernels._iterate(chunks, *args), serial):
             assert np.array_equal(got, want, equal_nan=True)
