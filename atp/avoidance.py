@@ -199,6 +199,13 @@ def interpolation(num_waypoints: int, subsamples: int = SUBSAMPLES) -> np.ndarra
     return w
 
 
+def swept_configurations(xi: np.ndarray, subsamples: int = SUBSAMPLES) -> np.ndarray:
+    """The configurations checked along trajectories xi (B, T, D): q_n = sum_t W[n, t] xi_t -> (B, N, D)
+    (xi itself for 1 subsample, W = I)."""
+    w = interpolation(xi.shape[1], subsamples)
+    return xi if w.shape[0] == xi.shape[1] else w @ xi
+
+
 @dataclass
 class Contacts:
     """The near pairs of one evaluation of a batch. Each pair k: item b, configuration n, sphere s,
@@ -258,8 +265,7 @@ def evaluate(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np
     """The pairs with e < buffer_m over the swept motion of xi (B, T, D), the trajectories of the batch's
     items (B,) (indices into `obstacles`), with their normals; clearance (B,) m."""
     b, t_count, dof = xi.shape
-    w = interpolation(t_count, subsamples or SUBSAMPLES)
-    q = xi if w.shape[0] == t_count else w @ xi                            # (B, N, D); W = I for 1 subsample
+    q = swept_configurations(xi, subsamples or SUBSAMPLES)
     n_cfg = q.shape[1]
     chain = robot.chain
     acc, origins, axes = chain_kernels.joint_transforms(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, dof),
@@ -281,9 +287,7 @@ def excess(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, items: np.n
     """evaluate's (min_e, worst, bound_e) of xi (B, T, D) without its pairs, the signed distances that cannot
     be the smallest skipped (collision_kernels.min_excess; over the threads): for checks and rankings.
     stop_below = 0 stops a trajectory at its first e < 0 (then min_e < 0 says it collides, not by how much)."""
-    b, t_count, dof = xi.shape
-    w = interpolation(t_count, SUBSAMPLES)
-    q = xi if w.shape[0] == t_count else w @ xi
+    q = swept_configurations(xi)
     chain = robot.chain
     members, g_start, g_frame, g_local, g_radius = arm.groups
     per = obstacles.per_item

@@ -101,6 +101,23 @@ def signed_distances(table, points, index):
 
 
 @njit(cache=True, nogil=True)
+def _swept_margins(centers, arc_half, margin):
+    """Each sphere's swept margin along one trajectory, into margin (N, S) (zeros on entry): arc_half times
+    the longer of the chords its centre (centers (N, S, 3)) travels to the neighbouring configurations."""
+    n_cfg, s_count, _ = centers.shape
+    for n in range(n_cfg - 1):
+        for s in range(s_count):
+            ddx = centers[n + 1, s, 0] - centers[n, s, 0]
+            ddy = centers[n + 1, s, 1] - centers[n, s, 1]
+            ddz = centers[n + 1, s, 2] - centers[n, s, 2]
+            ch = np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) * arc_half
+            if ch > margin[n, s]:
+                margin[n, s] = ch
+            if ch > margin[n + 1, s]:
+                margin[n + 1, s] = ch
+
+
+@njit(cache=True, nogil=True)
 def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bound, row0, per_item, clearance,
                buffer_m, arc_half):
     """The sphere-obstacle pairs with excess clearance e < buffer_m over the swept motions of B
@@ -122,16 +139,7 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
     margin = np.zeros((b_count, n_cfg, s_count))
     g_margin = np.zeros((b_count, n_cfg, g_count))
     for b in range(b_count):
-        for n in range(n_cfg - 1):
-            for s in range(s_count):
-                ddx = centers[b, n + 1, s, 0] - centers[b, n, s, 0]
-                ddy = centers[b, n + 1, s, 1] - centers[b, n, s, 1]
-                ddz = centers[b, n + 1, s, 2] - centers[b, n, s, 2]
-                ch = np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) * arc_half
-                if ch > margin[b, n, s]:
-                    margin[b, n, s] = ch
-                if ch > margin[b, n + 1, s]:
-                    margin[b, n + 1, s] = ch
+        _swept_margins(centers[b], arc_half, margin[b])
         for n in range(n_cfg):
             for g in range(g_count):
                 for a in range(g_start[g], g_start[g + 1]):
@@ -297,16 +305,7 @@ def min_excess(q, base, sin_part, cos_part, axes, frame, local, radii, members, 
         centers = sphere_centers(acc, frame, local)                      # (N, S, 3)
         g_centers = sphere_centers(acc, g_frame, g_local)                # (N, G, 3)
         margin = np.zeros((n_cfg, s_count))
-        for n in range(n_cfg - 1):
-            for s in range(s_count):
-                ddx = centers[n + 1, s, 0] - centers[n, s, 0]
-                ddy = centers[n + 1, s, 1] - centers[n, s, 1]
-                ddz = centers[n + 1, s, 2] - centers[n, s, 2]
-                ch = np.sqrt(ddx * ddx + ddy * ddy + ddz * ddz) * arc_half
-                if ch > margin[n, s]:
-                    margin[n, s] = ch
-                if ch > margin[n + 1, s]:
-                    margin[n + 1, s] = ch
+        _swept_margins(centers, arc_half, margin)
         best = np.inf
         found = False
         lower = np.inf

@@ -129,7 +129,6 @@ def available() -> bool:
     """Whether a thread-safe threading layer loaded (probed once, by running a parallel kernel)."""
     if "ok" not in _STATE:
         try:
-            _bounds(1, 1)
             _probe(np.zeros(2))
             _STATE["ok"] = numba.get_num_threads() > 1
         except (ValueError, ImportError, RuntimeError) as e:      # numba: "No threading layer could be loaded"
