@@ -480,7 +480,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     if batch is None:
         batch, batch_items = BatchObstacles.of(obstacles), np.arange(b)
     ebasis, egram, ekw, kwt = _row_basis(t_count, SUBSAMPLES)
-    eye = np.eye(dof)
     ramp = _unit_ramp(t_count)
     lo, hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
     targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None for i in range(b)]
@@ -505,11 +504,13 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         if changed:
             # what each track's item asks, gathered once per change of the set of tracks
             items_now = np.unique(tr.item)
+            item_of = tr.item.tolist()
             row0, clear_m, goal_now = batch_items[tr.item] * per, clearance[tr.item], goal[tr.item]
             plain = ~general[tr.item]
-            pushed, limit_rows = tr.kind != 3, limited[tr.item] & plain
+            pushed, judge = tr.kind != 3, limited[tr.item]
+            limit_rows = judge & plain
             slow = np.flatnonzero(~plain)
-            judged = np.flatnonzero(limited[tr.item])
+            any_judged, unjudged = bool(judge.any()), ~judge
             row_t = np.zeros((nb, 3), dtype=np.int64)
             row_w = np.zeros((nb, 3, dof))
             row_r = np.zeros((nb, 3))
@@ -521,7 +522,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             for j in slow:
                 i = tr.item[j]
                 rows_of[j] = constraint_rows(robot, tr.xi[j], goal[i], constraints[i], targets[i], vias[i],
-                                             goal_tolerance_m, joint_limit_margin_rad, eye)
+                                             goal_tolerance_m, joint_limit_margin_rad, np.eye(dof))
             r_max = max([3] + [len(r.t) for r in rows_of.values()])
             row_t = np.zeros((nb, r_max), dtype=np.int64)
             row_w = np.zeros((nb, r_max, dof))
@@ -540,37 +541,37 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD, lo, hi, TARGET_M, PSEUDO_INVERSE_DAMPING,
             COLLISION_DAMPING, ebasis, egram, ekw, kwt, ramp, MAX_STEP_RAD)
         ok = goal_err < goal_tolerance_m
-        if len(judged):
+        if any_judged:
             # within the joint limits as projection.constraint_rows judges it
-            x = tr.xi[judged]
-            ok[judged] &= ((x >= robot.lower) & (x <= robot.upper)).all(axis=(1, 2))
+            ok &= kernels.within_limits(tr.xi, robot.lower, robot.upper) | unjudged
         via_err: dict[int, list[float]] = {}
         for j, r in rows_of.items():
             via_err[j], ok[j], goal_err[j] = r.via_errors, r.ok, r.goal_error_m
-        clear = ok & (min_e >= 0)
-        # --- results and bookkeeping (tracks are in order: an item's first track before its others)
-        alive = np.ones(nb, dtype=bool)
+        # --- results and bookkeeping (tracks are in order: an item's first track before its others), on
+        # Python lists: a handful of tracks
         total[items_now] += 1
+        alive = [results[i] is None for i in item_of]
+        ok_of, min_of = ok.tolist(), min_e.tolist()
         done_any = False
         for j in range(nb):
-            i = tr.item[j]
-            if results[i] is not None:
-                alive[j] = False
+            i = item_of[j]
+            if not alive[j] or not ok_of[j]:
                 continue
-            if ok[j] and (best[i] is None or min_e[j] > best[i][0]):
-                best[i] = (float(min_e[j]), tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
-            if clear[j]:
+            if best[i] is None or min_of[j] > best[i][0]:
+                best[i] = (min_of[j], tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
+            if min_of[j] >= 0 and results[i] is None:
                 results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
-                                             _clearance_value(float(min_e[j]), float(bound_e[j]), clearance[i]),
+                                             _clearance_value(min_of[j], float(bound_e[j]), clearance[i]),
                                              int(worst[j]), float(goal_err[j]), via_err.get(j, []),
                                              start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
-                alive[j] = False
                 done_any = True
         if done_any:
-            alive &= np.array([results[i] is None for i in tr.item])
+            alive = [a and results[i] is None for a, i in zip(alive, item_of)]
         joining: list[_Tracks] = []
-        for j in np.flatnonzero(alive & (tr.iterations >= tr.budget)):
-            i = tr.item[j]
+        for j in np.flatnonzero(tr.iterations >= tr.budget).tolist():
+            if not alive[j]:
+                continue
+            i = item_of[j]
             if tr.kind[j] != 0 or restarts == 0 or stage[i] == 2:
                 alive[j] = False
                 continue
@@ -599,10 +600,11 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                                            RESTART_BUDGET, 2))
                 if i in pending:
                     joining.append(_Tracks.new(pending.pop(i), i, RESTART_BUDGET, 1))
-        if restarts > 0 and SAMPLED_EXTENSIONS > 0 and not alive.all():
+        all_alive = all(alive)
+        if restarts > 0 and SAMPLED_EXTENSIONS > 0 and not all_alive:
             # an item whose every track ran out: one more from a sampling-based path, if one is found
-            going = set(tr.item[alive].tolist()) | {int(p.item[0]) for p in joining}
-            for i in sorted(set(tr.item.tolist()) - going):
+            going = {i for a, i in zip(alive, item_of) if a} | {int(p.item[0]) for p in joining}
+            for i in sorted(set(item_of) - going):
                 if results[i] is not None:
                     continue
                 path = None
@@ -620,9 +622,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                         joining.append(_Tracks.new(path[None], i, ESCALATION_ITERATIONS, 3))
         tr.xi = nxt
         tr.iterations += 1
-        changed = bool(joining) or not alive.all()
+        changed = bool(joining) or not all_alive
         if changed:
-            parts = [tr.take(alive)] + joining
+            parts = [tr.take(np.array(alive, dtype=bool))] + joining
             tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
             if len(joining):
                 tr = tr.take(np.argsort(tr.item, kind="stable"))

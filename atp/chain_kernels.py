@@ -29,19 +29,18 @@ def _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world):
     for i in range(d):
         s = np.sin(q[i])
         c1 = 1.0 - np.cos(q[i])
-        b, sp, cp = base[i], sin_part[i], cos_part[i]
-        l00 = b[0, 0] + s * sp[0, 0] + c1 * cp[0, 0]
-        l01 = b[0, 1] + s * sp[0, 1] + c1 * cp[0, 1]
-        l02 = b[0, 2] + s * sp[0, 2] + c1 * cp[0, 2]
-        l03 = b[0, 3] + s * sp[0, 3] + c1 * cp[0, 3]
-        l10 = b[1, 0] + s * sp[1, 0] + c1 * cp[1, 0]
-        l11 = b[1, 1] + s * sp[1, 1] + c1 * cp[1, 1]
-        l12 = b[1, 2] + s * sp[1, 2] + c1 * cp[1, 2]
-        l13 = b[1, 3] + s * sp[1, 3] + c1 * cp[1, 3]
-        l20 = b[2, 0] + s * sp[2, 0] + c1 * cp[2, 0]
-        l21 = b[2, 1] + s * sp[2, 1] + c1 * cp[2, 1]
-        l22 = b[2, 2] + s * sp[2, 2] + c1 * cp[2, 2]
-        l23 = b[2, 3] + s * sp[2, 3] + c1 * cp[2, 3]
+        l00 = base[i, 0, 0] + s * sin_part[i, 0, 0] + c1 * cos_part[i, 0, 0]
+        l01 = base[i, 0, 1] + s * sin_part[i, 0, 1] + c1 * cos_part[i, 0, 1]
+        l02 = base[i, 0, 2] + s * sin_part[i, 0, 2] + c1 * cos_part[i, 0, 2]
+        l03 = base[i, 0, 3] + s * sin_part[i, 0, 3] + c1 * cos_part[i, 0, 3]
+        l10 = base[i, 1, 0] + s * sin_part[i, 1, 0] + c1 * cos_part[i, 1, 0]
+        l11 = base[i, 1, 1] + s * sin_part[i, 1, 1] + c1 * cos_part[i, 1, 1]
+        l12 = base[i, 1, 2] + s * sin_part[i, 1, 2] + c1 * cos_part[i, 1, 2]
+        l13 = base[i, 1, 3] + s * sin_part[i, 1, 3] + c1 * cos_part[i, 1, 3]
+        l20 = base[i, 2, 0] + s * sin_part[i, 2, 0] + c1 * cos_part[i, 2, 0]
+        l21 = base[i, 2, 1] + s * sin_part[i, 2, 1] + c1 * cos_part[i, 2, 1]
+        l22 = base[i, 2, 2] + s * sin_part[i, 2, 2] + c1 * cos_part[i, 2, 2]
+        l23 = base[i, 2, 3] + s * sin_part[i, 2, 3] + c1 * cos_part[i, 2, 3]
         if i > 0:
             n00 = p00 * l00 + p01 * l10 + p02 * l20
             n01 = p00 * l01 + p01 * l11 + p02 * l21
@@ -62,11 +61,10 @@ def _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world):
             p00, p01, p02, p03 = l00, l01, l02, l03
             p10, p11, p12, p13 = l10, l11, l12, l13
             p20, p21, p22, p23 = l20, l21, l22, l23
-        a = acc[i]
-        a[0, 0], a[0, 1], a[0, 2], a[0, 3] = p00, p01, p02, p03
-        a[1, 0], a[1, 1], a[1, 2], a[1, 3] = p10, p11, p12, p13
-        a[2, 0], a[2, 1], a[2, 2], a[2, 3] = p20, p21, p22, p23
-        a[3, 0], a[3, 1], a[3, 2], a[3, 3] = 0.0, 0.0, 0.0, 1.0
+        acc[i, 0, 0], acc[i, 0, 1], acc[i, 0, 2], acc[i, 0, 3] = p00, p01, p02, p03
+        acc[i, 1, 0], acc[i, 1, 1], acc[i, 1, 2], acc[i, 1, 3] = p10, p11, p12, p13
+        acc[i, 2, 0], acc[i, 2, 1], acc[i, 2, 2], acc[i, 2, 3] = p20, p21, p22, p23
+        acc[i, 3, 0], acc[i, 3, 1], acc[i, 3, 2], acc[i, 3, 3] = 0.0, 0.0, 0.0, 1.0
         origins[i, 0], origins[i, 1], origins[i, 2] = p03, p13, p23
         ax, ay, az = axes[i, 0], axes[i, 1], axes[i, 2]
         world[i, 0] = p00 * ax + p01 * ay + p02 * az

@@ -45,25 +45,25 @@ def sphere_centers(acc, frame, local):
 
 
 @njit(cache=True, nogil=True)
-def _signed_distance(t, px, py, pz):
-    """One point's signed distance (m) to the obstacle of table row t (17,) and its unit gradient:
+def _signed_distance(table, r, px, py, pz):
+    """One point's signed distance (m) to the obstacle of table (R, 17) row r and its unit gradient:
     atp.obstacles.signed_distance for one pair, the same formula and the same tie rules."""
-    dx, dy, dz = px - t[0], py - t[1], pz - t[2]
-    lx = t[3] * dx + t[6] * dy + t[9] * dz
-    ly = t[4] * dx + t[7] * dy + t[10] * dz
-    lz = t[5] * dx + t[8] * dy + t[11] * dz
-    cyl = t[16] > 0.5
+    dx, dy, dz = px - table[r, 0], py - table[r, 1], pz - table[r, 2]
+    lx = table[r, 3] * dx + table[r, 6] * dy + table[r, 9] * dz
+    ly = table[r, 4] * dx + table[r, 7] * dy + table[r, 10] * dz
+    lz = table[r, 5] * dx + table[r, 8] * dy + table[r, 11] * dz
+    cyl = table[r, 16] > 0.5
     rho = np.sqrt(lx * lx + ly * ly)
     if cyl:
         ux, uy = rho, 0.0
     else:
         ux, uy = abs(lx), abs(ly)
     uz = abs(lz)
-    qx, qy, qz = ux - t[12], uy - t[13], uz - t[14]
+    qx, qy, qz = ux - table[r, 12], uy - table[r, 13], uz - table[r, 14]
     ppx, ppy, ppz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
     out_len = np.sqrt(ppx * ppx + ppy * ppy + ppz * ppz)
     qmax = max(max(qx, qy), qz)
-    sd = out_len + min(qmax, 0.0) - t[15]
+    sd = out_len + min(qmax, 0.0) - table[r, 15]
     if out_len > 0:
         gx, gy, gz = ppx / out_len, ppy / out_len, ppz / out_len
     elif qx >= qy and qx >= qz:
@@ -84,8 +84,8 @@ def _signed_distance(t, px, py, pz):
     else:
         glx, gly = gx * sx, gy * sy
     glz = gz * sz
-    return (sd, t[3] * glx + t[4] * gly + t[5] * glz, t[6] * glx + t[7] * gly + t[8] * glz,
-            t[9] * glx + t[10] * gly + t[11] * glz)
+    return (sd, table[r, 3] * glx + table[r, 4] * gly + table[r, 5] * glz, table[r, 6] * glx + table[r, 7] * gly + table[r, 8] * glz,
+            table[r, 9] * glx + table[r, 10] * gly + table[r, 11] * glz)
 
 
 @njit(cache=True, nogil=True)
@@ -95,7 +95,7 @@ def signed_distances(table, points, index):
     sd = np.empty(k_count)
     grad = np.empty((k_count, 3))
     for k in range(k_count):
-        sd[k], grad[k, 0], grad[k, 1], grad[k, 2] = _signed_distance(table[index[k]], points[k, 0], points[k, 1],
+        sd[k], grad[k, 0], grad[k, 1], grad[k, 2] = _signed_distance(table, index[k], points[k, 0], points[k, 1],
                                                                      points[k, 2])
     return sd, grad
 
@@ -199,7 +199,7 @@ def near_pairs(centers, radii, g_centers, g_radius, members, g_start, table, bou
         b, n, s, o = found[k, 0], found[k, 1], found[k, 2], found[k, 3]
         r = row0[b] + o
         cx, cy, cz = centers[b, n, s, 0], centers[b, n, s, 1], centers[b, n, s, 2]
-        sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
+        sd, gx, gy, gz = _signed_distance(table, r, cx, cy, cz)
         bi[k], ni[k], si[k], oi[k] = b, n, s, o
         e[k] = sd - (margin[b, n, s] + radii[s] + clearance[b])
         pts[k, 0], pts[k, 1], pts[k, 2] = cx, cy, cz
@@ -349,7 +349,7 @@ def min_excess(q, base, sin_part, cos_part, axes, frame, local, radii, members, 
                         if found and np.sqrt(d2) - slack - bound[r] > best:
                             continue
                         found = True
-                        sd, gx, gy, gz = _signed_distance(table[r], cx, cy, cz)
+                        sd, gx, gy, gz = _signed_distance(table, r, cx, cy, cz)
                         e = sd - slack
                         if e < best:
                             best = e
@@ -383,6 +383,7 @@ def warm_up() -> None:
     distance_jacobians(bi, ni, si, pts, normal, frame, origins, world, 2, np.arange(len(bi)))
     cost_gradient(bi, ni, si, pts, normal, np.ones(len(bi)), frame, origins, world, 1, 2)
     collision_rows(bi, ni, oi, e, 0.0, 1, 1, 2, np.ones(1, dtype=np.bool_))
+    within_limits(np.zeros((1, 2, d)), np.full(d, -1.0), np.ones(d))
     for stop in (-np.inf, 0.0):
         min_excess(np.zeros((1, 2, d)), eye, zero, zero, axes, frame, np.zeros((2, 3)), np.full(2, 0.05),
                    np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)),
@@ -427,6 +428,22 @@ def _limit_rows(xi, lower, upper, active):
                         k += 1
                         worst_t = -1
     return rt, rd, rr
+
+
+@njit(cache=True, nogil=True)
+def within_limits(xi, lower, upper):
+    """Whether every waypoint of each trajectory xi (B, T, D) is within [lower, upper] (D,) -> (B,) bool."""
+    b_count, t_count, dof = xi.shape
+    out = np.ones(b_count, dtype=np.bool_)
+    for b in range(b_count):
+        for t in range(t_count):
+            for d in range(dof):
+                if not (lower[d] <= xi[b, t, d] <= upper[d]):
+                    out[b] = False
+                    break
+            if not out[b]:
+                break
+    return out
 
 
 @njit(cache=True, nogil=True)
