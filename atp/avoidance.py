@@ -83,6 +83,12 @@ GOAL_POSTURES = 10              # other final postures found
 # restarts, 13 sampled as before), p50 14 % lower; against 3 and none later (GOAL_POSTURE_TRACKS=3): 15
 # plans from the sampled last resort instead of 13.
 GOAL_POSTURE_TRACKS = 5
+# The ranking looks at every RANK_STRIDE-th waypoint of the bent trajectories (each sphere swept over the
+# longer chords between them: a fatter arm, a heuristic only; what is returned is certified at every
+# waypoint). Measured on bench_obstacles' scenes (bench.avoidance_variants, alternated, against every
+# waypoint): per-scene time 0.97x (5: 0.95x, 7: 0.94x), the same 95 plans, 24 decoded as before, 12 from
+# the sampled last resort instead of 13 (7: 14).
+RANK_STRIDE = 3
 GOAL_POSTURE_TRACKS_FIRST = 3
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
@@ -584,9 +590,9 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                     bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
                     order = np.arange(len(bent))
                     if len(bent) > GOAL_POSTURE_TRACKS:
-                        # the bent trajectories that collide least, by one evaluation without Jacobians
+                        # the bent trajectories that collide least, by one coarse evaluation without Jacobians
                         min_e_bent, _, _ = excess(robot, arm, batch, np.full(len(bent), batch_items[i]),
-                                                  np.full(len(bent), clearance[i]), bent)
+                                                  np.full(len(bent), clearance[i]), bent[:, ::RANK_STRIDE])
                         order = np.argsort(-min_e_bent, kind="stable")[:GOAL_POSTURE_TRACKS]
                     first, late = np.sort(order[:GOAL_POSTURE_TRACKS_FIRST]), np.sort(order[GOAL_POSTURE_TRACKS_FIRST:])
                     if len(late):
