@@ -32,13 +32,16 @@ from atp import chain_kernels, collision_kernels
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "threadsafe"
 
-# Below this many seeds per thread the IK runs serially: the goal postures' 48 seeds took as long either way
-# in plans (p50 0.49 ms) and the second thread sometimes starts late on this shared machine (>1 ms in 7 of
-# 184 plans, against 1 serially); the escalation's 1024 at a time gain (5.6 -> 3.4 ms a plan on average).
-MIN_SEEDS_PER_CHUNK = 128
+# Below this many seeds per thread the IK runs serially. The goal postures' 48 seeds (2 x 24): 98 against
+# 195 us with the second thread awake (a parallel region less than ~2 ms before), 143 against 154 us at
+# the median, 288 against 178 us at the 90th percentile when it has gone to sleep (the host schedules its
+# vCPU late: the round before measured >1 ms in 7 of 184 plans). In plans (bench.avoidance_variants,
+# alternated, the same plans) the per-scene time is 0.96x with 24 against 128.
+MIN_SEEDS_PER_CHUNK = 24
 # Below this many configurations per thread a clearance check runs serially (the goal postures' 48 single
-# configurations: 44 us either way); the ranking of 10 bent trajectories (500): p50 276 against 366 us.
-MIN_CONFIGS_PER_CHUNK = 128
+# configurations: 44 us either way). The ranking of 10 bent trajectories on every third waypoint (170):
+# with 64, on both threads; both thresholds together 0.93x per scene (alternated).
+MIN_CONFIGS_PER_CHUNK = 64
 
 _STATE: dict[str, bool] = {}
 

@@ -3,7 +3,7 @@
 The scenes are bench_obstacles' (same seed, same generator, same obstacle-free plans); each is planned by
 atp.avoidance.avoid under every variant in turn, so that the machine's load (timings here move 2-3x)
 falls on all of them alike. A variant is a comma-separated list of atp.avoidance constants,
-`NAME=value`; "" is the code as it is. No PyBullet check here (bench_obstacles does that): success is the
+`NAME=value` (atp.parallel_kernels' as `parallel_kernels.NAME=value`); "" is the code as it is. No PyBullet check here (bench_obstacles does that): success is the
 planner's own certification.
 
     python -m bench.avoidance_variants "" "GOAL_POSTURE_TRACKS=6,GOAL_POSTURES=6" "SAMPLED_EXTENSIONS=0" \
@@ -52,13 +52,19 @@ def scenes(planner: Planner, count: int, seed: int) -> list[dict]:
     return out
 
 
+MODULES = {"parallel_kernels": av.parallel_kernels}
+
+
 def parse(variant: str) -> dict:
+    """"NAME=value,..." -> {(module, NAME): value}; a name is atp.avoidance's, or "parallel_kernels.NAME"."""
     out = {}
     for item in filter(None, variant.split(",")):
         name, value = item.split("=", 1)
-        if not hasattr(av, name):
-            raise SystemExit(f"atp.avoidance has no constant {name}")
-        out[name] = type(getattr(av, name))(ast.literal_eval(value))
+        mod_name, _, const = name.rpartition(".")
+        mod = MODULES.get(mod_name, av) if mod_name else av
+        if (mod_name and mod_name not in MODULES) or not hasattr(mod, const):
+            raise SystemExit(f"no constant {name} (atp.avoidance's, or parallel_kernels.NAME)")
+        out[(mod, const)] = type(getattr(mod, const))(ast.literal_eval(value))
     return out
 
 
@@ -74,21 +80,21 @@ def main(argv=None) -> int:
     planner = Planner(load_model(STORE, "lwr4-grasp"))
     robot, arm = planner.robot, arm_spheres(planner.robot)
     variants = [parse(v) for v in args.variants]
-    defaults = {k: getattr(av, k) for v in variants for k in v}
+    defaults = {k: getattr(*k) for v in variants for k in v}
     rows = {v: [] for v in args.variants}
     for s in scenes(planner, args.scenes, args.seed):
         obs = list(s["obstacles"])
         cons = Constraints(obstacles=tuple(obs), clearance_m=CLEARANCE_M)
         for name, v in zip(args.variants, variants):
-            for k, x in {**defaults, **v}.items():
-                setattr(av, k, x)
+            for (mod, k), x in {**defaults, **v}.items():
+                setattr(mod, k, x)
             t0 = time.perf_counter()
             r = av.avoid(robot, arm, s["free"][None], s["goal"][None], [cons], [obs], np.array([CLEARANCE_M]), [[]],
                          GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD)[0]
             rows[name].append({"scene": s["scene"], "obstacles": len(obs), "success": r.success, "start": r.start,
                                "ms": (time.perf_counter() - t0) * 1e3})
-        for k, x in defaults.items():
-            setattr(av, k, x)
+        for (mod, k), x in defaults.items():
+            setattr(mod, k, x)
     summary = {}
     for name, rs in rows.items():
         ms = [r["ms"] for r in rs]
