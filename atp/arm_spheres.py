@@ -232,12 +232,19 @@ def fit_arm_spheres(robot: Robot, slab_ratio: float = SLAB_TO_HALF_WIDTH) -> Arm
 
 
 _CACHE: dict[tuple, ArmSpheres] = {}
+_BY_ROBOT: dict[int, tuple[Robot, ArmSpheres]] = {}
 
 
 def arm_spheres(robot: Robot) -> ArmSpheres:
-    """fit_arm_spheres, computed once per robot (URDF file, its modification time, tip and base)."""
+    """fit_arm_spheres, computed once per robot (URDF file, its modification time, tip and base), and
+    remembered per Robot object (a Robot is immutable: its kinematics are those of the file as it was
+    read), so that a plan does not look at the file."""
+    hit = _BY_ROBOT.get(id(robot))
+    if hit is not None and hit[0] is robot:
+        return hit[1]
     path = Path(robot.urdf_path)
     key = (str(path), path.stat().st_mtime_ns, robot.ee_link, robot.base_link)
     if key not in _CACHE:
         _CACHE[key] = fit_arm_spheres(robot)
+    _BY_ROBOT[id(robot)] = (robot, _CACHE[key])
     return _CACHE[key]

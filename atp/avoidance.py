@@ -696,23 +696,23 @@ def avoid_obstacles(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints:
     clearance = np.array([c.clearance_m for c in constraints], dtype=np.float64)
     batch = BatchObstacles.of([list(c.obstacles) for c in constraints])
     per = batch.per_item
+    # every item's goal against each of its obstacles (padding rows are far), and its start configuration
+    goal_sd, _ = kernels.signed_distances(batch.packed.table, np.repeat(goal, per, axis=0),
+                                          np.arange(b * per, dtype=np.int64))
+    start_e, start_worst, start_bound = excess(robot, arm, batch, np.arange(b), clearance, xi[:, :1],
+                                               buffer_m=BUFFER_M)
     todo = []
     for i, cons in enumerate(constraints):
-        obs = list(cons.obstacles)
-        sd, _ = kernels.signed_distances(batch.packed.table, np.tile(goal[i], (len(obs), 1)),
-                                         i * per + np.arange(len(obs), dtype=np.int64))
-        inside = np.flatnonzero(sd < clearance[i])
-        k = int(inside[0]) if len(inside) else None
-        if k is not None:
+        obs = cons.obstacles
+        inside = np.flatnonzero(goal_sd[i * per:i * per + len(obs)] < clearance[i])
+        if len(inside):
             out[i] = ObstacleOutcome(xi[i], None, 0, UnreachableGoalError(
                 f"the goal {np.round(goal[i], 4).tolist()} is within {clearance[i]:.3f} m of obstacle "
-                f"{obs[k].label}: the hand cannot reach it", best_distance_m=None, field="goal"))
+                f"{obs[int(inside[0])].label}: the hand cannot reach it", best_distance_m=None, field="goal"))
             continue
-        min_e, worst, bound_e = excess(robot, arm, batch, np.array([i]), clearance[i:i + 1], xi[i, :1][None],
-                                       buffer_m=BUFFER_M)
-        start_clear = _clearance_value(float(min_e[0]), float(bound_e[0]), clearance[i])
+        start_clear = _clearance_value(float(start_e[i]), float(start_bound[i]), clearance[i])
         if start_clear < clearance[i]:
-            o = obs[int(worst[0])]
+            o = obs[int(start_worst[i])]
             out[i] = ObstacleOutcome(xi[i], start_clear, 0, InfeasibleConstraintsError(
                 f"the start configuration is {start_clear:.3f} m from obstacle {o.label} (clearance "
                 f"{clearance[i]:.3f} m): no motion from there is collision-free",

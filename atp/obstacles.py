@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atp.errors import InvalidArgumentError
-from atp.urdf import rpy_matrix
+from atp.urdf import rpy_rows
 
 SHAPES = ("sphere", "box", "cylinder")
 MAX_OBSTACLES = 256                # per plan, request and scenes together
@@ -150,40 +150,49 @@ class PackedObstacles:
     def __post_init__(self):
         # One row per obstacle for signed_distance's single gather: center (3), rot row-major (9),
         # half (3), rounding, cylinder (1.0 / 0.0).
-        table = np.concatenate([self.center, self.rot.reshape(-1, 9), self.half, self.rounding[:, None],
-                                self.cylinder[:, None].astype(np.float64)], axis=1)
-        object.__setattr__(self, "table", table)
+        if "table" not in self.__dict__:
+            table = np.concatenate([self.center, self.rot.reshape(-1, 9), self.half, self.rounding[:, None],
+                                    self.cylinder[:, None].astype(np.float64)], axis=1)
+            object.__setattr__(self, "table", table)
+
+    @classmethod
+    def from_table(cls, table: np.ndarray, bound: np.ndarray) -> "PackedObstacles":
+        """The obstacles of a table (O, 17) (the layout above) and their bounds (O,); the fields are views
+        of the table."""
+        out = cls.__new__(cls)
+        object.__setattr__(out, "table", table)
+        for name, value in (("center", table[:, 0:3]), ("rot", table[:, 3:12].reshape(-1, 3, 3)),
+                            ("half", table[:, 12:15]), ("rounding", table[:, 15]), ("cylinder", table[:, 16] > 0.5),
+                            ("bound", bound)):
+            object.__setattr__(out, name, value)
+        return out
+
+
+_IDENTITY_ROWS = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_PAD_ROW = (_FAR_M, _FAR_M, _FAR_M) + _IDENTITY_ROWS + (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def pack(obstacles, pad_to: int | None = None) -> PackedObstacles:
-    """Obstacles -> PackedObstacles, padded to `pad_to` with points far away (they never come near)."""
-    obstacles = list(obstacles)
-    k = len(obstacles)
-    n = max(k, pad_to or 0)
-    center = np.full((n, 3), _FAR_M)
-    rot = np.zeros((n, 3, 3))
-    rot[:, [0, 1, 2], [0, 1, 2]] = 1.0
-    half = np.zeros((n, 3))
-    rounding = np.zeros(n)
-    cylinder = np.zeros(n, dtype=bool)
-    bound = np.zeros(n)
-    if k:
-        rows = []                  # per obstacle: half (3), rounding, cylinder, bound
-        for o in obstacles:
-            if o.shape == "sphere":
-                rows.append((0.0, 0.0, 0.0, o.radius, 0.0, o.radius))
-            elif o.shape == "box":
-                hx, hy, hz = o.half_extents
-                rows.append((hx, hy, hz, 0.0, 0.0, math.hypot(hx, hy, hz)))
-            else:
-                rows.append((o.radius, _UNBOUNDED_M, o.height / 2, 0.0, 1.0, math.hypot(o.radius, o.height / 2)))
-        table = np.array(rows, dtype=np.float64)
-        center[:k] = [o.center for o in obstacles]
-        half[:k], rounding[:k], cylinder[:k], bound[:k] = table[:, :3], table[:, 3], table[:, 4] > 0.5, table[:, 5]
-        for i, o in enumerate(obstacles):
-            if o.rpy is not None:
-                rot[i] = rpy_matrix(o.rpy)
-    return PackedObstacles(center, rot, half, rounding, cylinder, bound)
+    """Obstacles -> PackedObstacles, padded to `pad_to` with points far away (they never come near). One
+    row of the table per obstacle, built in Python and converted once (a request's obstacles are few)."""
+    rows = []
+    bounds = []
+    for o in obstacles:
+        rot = _IDENTITY_ROWS if o.rpy is None else rpy_rows(o.rpy)
+        if o.shape == "sphere":
+            shape = (0.0, 0.0, 0.0, float(o.radius), 0.0)
+            bounds.append(float(o.radius))
+        elif o.shape == "box":
+            hx, hy, hz = (float(v) for v in o.half_extents)
+            shape = (hx, hy, hz, 0.0, 0.0)
+            bounds.append(math.hypot(hx, hy, hz))
+        else:
+            shape = (float(o.radius), _UNBOUNDED_M, o.height / 2, 0.0, 1.0)
+            bounds.append(math.hypot(o.radius, o.height / 2))
+        rows.append(tuple(float(v) for v in o.center) + rot + shape)
+    pad = max(0, (pad_to or 0) - len(rows))
+    table = np.array(rows + [_PAD_ROW] * pad, dtype=np.float64).reshape(-1, 17)
+    return PackedObstacles.from_table(table, np.array(bounds + [0.0] * pad, dtype=np.float64))
 
 
 def signed_distance(obs: PackedObstacles, points: np.ndarray, index: np.ndarray,

@@ -148,13 +148,19 @@ def _float_attr(el: ET.Element, key: str, what: str, path: Path) -> float | None
     return x
 
 
-def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    """URDF roll-pitch-yaw (fixed axes x, y, z) -> (3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll)."""
+def rpy_rows(rpy) -> tuple[float, ...]:
+    """URDF roll-pitch-yaw (fixed axes x, y, z) -> the rotation Rz(yaw) Ry(pitch) Rx(roll) row-major (9
+    floats)."""
     r, p, y = (float(v) for v in rpy)
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    return (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+            -sp, cp * sr, cp * cr)
+
+
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """URDF roll-pitch-yaw (fixed axes x, y, z) -> (3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll)."""
+    return np.array(rpy_rows(rpy)).reshape(3, 3)
 
 
 def _origin(el: ET.Element | None, what: str, path: Path) -> np.ndarray:
