@@ -344,17 +344,13 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
                     GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
-    min_e, _, _ = excess(robot, arm, obstacles, np.full(len(q), item), np.full(len(q), clearance), q[:, None, :],
-                         stop_below=0.0)
-    q = q[~(min_e < 0)]
-    q = q[np.argsort(np.abs(q - q_end).sum(axis=1), kind="stable")]
-    apart = (np.abs(q[:, None] - q[None]).max(axis=2) > GOAL_POSTURE_SEPARATION_RAD).tolist()    # (G, G)
-    chosen: list[int] = []
-    for k in range(len(q)):
-        if all(apart[k][c] for c in chosen):
-            chosen.append(k)
-            if len(chosen) == count:
-                break
+    chain = robot.chain
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    chosen = kernels.pick_postures(
+        q, np.abs(q - q_end).sum(axis=1), int(count), float(GOAL_POSTURE_SEPARATION_RAD), chain._base,
+        chain._sin_part, chain._cos_part, chain.axes, arm.joint, arm.centers, arm.radii, members, g_start, g_frame,
+        g_local, g_radius, obstacles.packed.table, obstacles.packed.bound, int(item) * obstacles.per_item,
+        obstacles.per_item, float(clearance), ARC_FACTOR / 2)
     return q[chosen].reshape(-1, dof)
 
 

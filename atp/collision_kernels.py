@@ -363,6 +363,44 @@ def min_excess(q, base, sin_part, cos_part, axes, frame, local, radii, members, 
     return min_e, worst, bound_e
 
 
+@njit(cache=True, nogil=True)
+def pick_postures(q, l1, count, separation, base, sin_part, cos_part, axes, frame, local, radii, members, g_start,
+                  g_frame, g_local, g_radius, table, bound, r0, per_item, clearance, arc_half):
+    """Of configurations q (K, D) (IK solutions with the hand on a goal): those whose arm keeps the
+    clearance against the obstacle rows r0 .. r0 + per_item - 1 (min_excess of each alone, stopping at the
+    first e < 0), nearest first by l1 (K,) (their joint-space distances to the posture they came from; a
+    stable order), each differing by more than separation rad in some joint from every one chosen before
+    it, at most count -> the chosen rows of q, in order (G,)."""
+    k_count, dof = q.shape
+    min_e, _, _ = min_excess(q.reshape(k_count, 1, dof), base, sin_part, cos_part, axes, frame, local, radii,
+                             members, g_start, g_frame, g_local, g_radius, table, bound,
+                             np.full(k_count, r0, dtype=np.int64), per_item, np.full(k_count, clearance), 0.0,
+                             arc_half, 0.0)
+    kept = np.flatnonzero(min_e >= 0)
+    order = kept[np.argsort(l1[kept], kind="mergesort")]
+    chosen = np.empty(min(count, order.shape[0]), dtype=np.int64)
+    n_chosen = 0
+    for a in range(order.shape[0]):
+        if n_chosen == chosen.shape[0]:
+            break
+        qa = order[a]
+        apart = True
+        for c in range(n_chosen):
+            qc = chosen[c]
+            far = False
+            for i in range(dof):
+                if abs(q[qa, i] - q[qc, i]) > separation:
+                    far = True
+                    break
+            if not far:
+                apart = False
+                break
+        if apart:
+            chosen[n_chosen] = qa
+            n_chosen += 1
+    return chosen[:n_chosen]
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel, on tiny inputs."""
     d = 2
@@ -384,6 +422,9 @@ def warm_up() -> None:
     cost_gradient(bi, ni, si, pts, normal, np.ones(len(bi)), frame, origins, world, 1, 2)
     collision_rows(bi, ni, oi, e, 0.0, 1, 1, 2, np.ones(1, dtype=np.bool_))
     within_limits(np.zeros((1, 2, d)), np.full(d, -1.0), np.ones(d))
+    pick_postures(np.zeros((2, d)), np.zeros(2), 10, 0.3, eye, zero, zero, axes, frame, np.zeros((2, 3)),
+                  np.full(2, 0.05), np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame,
+                  np.zeros((2, 3)), np.full(2, 0.05), table, np.array([0.1]), 0, 1, 0.01, 0.5)
     for stop in (-np.inf, 0.0):
         min_excess(np.zeros((1, 2, d)), eye, zero, zero, axes, frame, np.zeros((2, 3)), np.full(2, 0.05),
                    np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)),
