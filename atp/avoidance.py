@@ -83,13 +83,13 @@ GOAL_POSTURES = 10              # other final postures found
 # restarts, 13 sampled as before), p50 14 % lower; against 3 and none later (GOAL_POSTURE_TRACKS=3): 15
 # plans from the sampled last resort instead of 13.
 GOAL_POSTURE_TRACKS = 5
+GOAL_POSTURE_TRACKS_FIRST = 3
 # The ranking looks at every RANK_STRIDE-th waypoint of the bent trajectories (each sphere swept over the
 # longer chords between them: a fatter arm, a heuristic only; what is returned is certified at every
 # waypoint). Measured on bench_obstacles' scenes (bench.avoidance_variants, alternated, against every
 # waypoint): per-scene time 0.97x (5: 0.95x, 7: 0.94x), the same 95 plans, 24 decoded as before, 12 from
 # the sampled last resort instead of 13 (7: 14).
 RANK_STRIDE = 3
-GOAL_POSTURE_TRACKS_FIRST = 3
 GOAL_POSTURE_SEEDS = 48         # IK starts around the final posture
 GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 # IK iterations per seed (converged seeds stop): 43.8 of 48 seeds reach the goal in 15, 44.4 in 30 (60 of

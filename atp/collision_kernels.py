@@ -1,7 +1,8 @@
 """Compiled kernels (numba) of the collision-free projection's inner loop: the arm's sphere centres, the
 near sphere-obstacle pairs with their signed distances and normals, the CHOMP cost's joint-space
 gradient, the pairs' distance Jacobians, the collision rows, the joint-limit rows and the covariant
-update of each trajectory.
+update of each trajectory; the clearance check without pairs (min_excess), the goal postures' pick and
+the joint-limit judgement.
 
 They compute the formulas that atp/avoidance.py documents (atp/obstacles.signed_distance and
 atp/projection._limit_rows stay the numpy references; tests compare the kernels with them). Loops over

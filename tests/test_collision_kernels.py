@@ -1,7 +1,8 @@
 """The compiled kernels (atp/collision_kernels.py, atp/chain_kernels.py) against the numpy formulas they
 replace in the planning loop: the chain's transforms (CompiledChain), the signed distances
 (atp.obstacles.signed_distance), the near pairs (a brute force over every sphere-obstacle pair), the
-pruned clearance check (the near pairs), the distance Jacobians and the cost gradient (finite
+pruned clearance check (the near pairs), the goal postures' pick (the numpy it replaced), the joint-limit
+judgement and the packed obstacle table, the distance Jacobians and the cost gradient (finite
 differences), the collision rows, the covariant update (the dense linear algebra written out), the goal
 step and the IK (numpy FK); the kernels over threads (atp/parallel_kernels.py) against the serial ones."""
 
@@ -149,6 +150,60 @@ def test_min_excess_is_near_pairs_without_the_pairs(lwr4, rng, buffer_m):
     quick, _, _ = run(0.0)
     assert np.array_equal(quick < 0, c.min_e < 0)
     assert np.array_equal(quick[c.min_e >= 0], c.min_e[c.min_e >= 0])
+
+
+def test_pick_postures_is_the_check_then_the_nearest_apart(lwr4, rng):
+    """kernels.pick_postures (goal postures: clear ones, nearest first, at least the separation apart, at
+    most count) against the numpy it replaced: the clearance of each posture alone by the brute force,
+    a stable sort by the given distance, the greedy separation."""
+    arm = arm_spheres(lwr4)
+    q = rng.uniform(lwr4.lower, lwr4.upper, (60, lwr4.dof)) * 0.8
+    obs = _on_path(lwr4, arm, q[:5, None, :], rng, 2)
+    batch = BatchObstacles.of([obs])
+    clearance, separation = 0.01, 0.4
+    l1 = np.round(np.abs(q - q[0]).sum(axis=1), 1)         # rounded: ties, which the order must keep stable
+    clear = _brute_force(lwr4, arm, obs, clearance, q[:, None, :]).min(axis=(1, 2, 3)) >= 0
+    assert 5 < clear.sum() < len(q)
+    kept = np.flatnonzero(clear)
+    order = kept[np.argsort(l1[kept], kind="stable")]
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    ch = lwr4.chain
+    for count in (1, 4, 100):
+        want: list[int] = []
+        for k in order:
+            if len(want) < count and all(np.abs(q[k] - q[c]).max() > separation for c in want):
+                want.append(int(k))
+        got = kernels.pick_postures(q, l1, count, separation, ch._base, ch._sin_part, ch._cos_part, ch.axes,
+                                    arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local, g_radius,
+                                    batch.packed.table, batch.packed.bound, 0, batch.per_item, clearance,
+                                    ARC_FACTOR / 2)
+        assert got.tolist() == want and len(want) == min(count, len(want))
+    assert len(want) > 1
+
+
+def test_within_limits_and_the_packed_table(lwr4, rng):
+    """kernels.within_limits against numpy; pack's table (built row by row) against its fields as the
+    module's formula states them: centre, rotation (urdf.rpy_matrix) row-major, half extents, rounding,
+    cylinder; padding far away."""
+    xi = rng.uniform(lwr4.lower - 0.05, lwr4.upper + 0.05, (40, 6, lwr4.dof))
+    xi[::3] = np.clip(xi[::3], lwr4.lower, lwr4.upper)
+    want = ((xi >= lwr4.lower) & (xi <= lwr4.upper)).all(axis=(1, 2))
+    assert want.any() and not want.all()
+    assert np.array_equal(kernels.within_limits(xi, lwr4.lower, lwr4.upper), want)
+    from atp.urdf import rpy_matrix
+    obs = _scene(rng, 7) + [Obstacle("box", (0.1, 0.2, 0.3), half_extents=(0.1, 0.2, 0.05), name="axis-aligned")]
+    packed = pack(obs, pad_to=10)
+    for k, o in enumerate(obs):
+        row = packed.table[k]
+        assert np.array_equal(row[:3], o.center)
+        rot = np.eye(3) if o.rpy is None else rpy_matrix(o.rpy)
+        assert np.array_equal(row[3:12], rot.reshape(9)) and np.array_equal(packed.rot[k], rot)
+        half = ((0, 0, 0) if o.shape == "sphere" else o.half_extents if o.shape == "box"
+                else (o.radius, 1e3, o.height / 2))
+        assert np.array_equal(row[12:15], half)
+        assert row[15] == (o.radius if o.shape == "sphere" else 0.0) and row[16] == (o.shape == "cylinder")
+    assert (packed.table[len(obs):, :3] >= 1e5).all() and packed.table.shape == (10, 17)
+    assert np.array_equal(packed.cylinder, packed.table[:, 16] > 0.5)
 
 
 def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
