@@ -17,6 +17,7 @@ Shapes: S spheres; centers (S, 3) m in their joint's frame; acc (B, D, 4, 4) cha
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -232,7 +233,7 @@ def fit_arm_spheres(robot: Robot, slab_ratio: float = SLAB_TO_HALF_WIDTH) -> Arm
 
 
 _CACHE: dict[tuple, ArmSpheres] = {}
-_BY_ROBOT: dict[int, tuple[Robot, ArmSpheres]] = {}
+_BY_ROBOT: dict[int, tuple[weakref.ref, ArmSpheres]] = {}       # id(robot) -> (the robot, its spheres)
 
 
 def arm_spheres(robot: Robot) -> ArmSpheres:
@@ -240,11 +241,12 @@ def arm_spheres(robot: Robot) -> ArmSpheres:
     remembered per Robot object (a Robot is immutable: its kinematics are those of the file as it was
     read), so that a plan does not look at the file."""
     hit = _BY_ROBOT.get(id(robot))
-    if hit is not None and hit[0] is robot:
+    if hit is not None and hit[0]() is robot:
         return hit[1]
     path = Path(robot.urdf_path)
     key = (str(path), path.stat().st_mtime_ns, robot.ee_link, robot.base_link)
     if key not in _CACHE:
         _CACHE[key] = fit_arm_spheres(robot)
-    _BY_ROBOT[id(robot)] = (robot, _CACHE[key])
+    _BY_ROBOT[id(robot)] = (weakref.ref(robot), _CACHE[key])
+    weakref.finalize(robot, _BY_ROBOT.pop, id(robot), None)
     return _CACHE[key]
