@@ -550,8 +550,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         via_err: dict[int, list[float]] = {}
         for j, r in rows_of.items():
             via_err[j], ok[j], goal_err[j] = r.via_errors, r.ok, r.goal_error_m
-        # --- results and bookkeeping (tracks are in order: an item's first track before its others), on
-        # Python lists: a handful of tracks
+        # --- results and bookkeeping (tracks are in order: an item's first track before its others): with
+        # numpy for one item, else a loop over the handful of tracks
         total[items_now] += 1
         alive = [True] * nb                 # (an item's tracks leave the batch once it has its result)
         if len(items_now) == 1:
