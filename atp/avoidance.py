@@ -634,17 +634,18 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                                                            targets[i], lo, hi)
                     if path is not None:
                         joining.append(_Tracks.new(path[None], i, ESCALATION_ITERATIONS, 3))
+        if not joining and not any(alive):
+            break                           # every item has its result or has run out
         tr.xi = nxt
         tr.iterations += 1
         due_in -= 1
         changed = bool(joining) or not all_alive
         if changed:
-            parts = [tr.take(np.array(alive, dtype=bool))] + joining
+            parts = ([tr] if all_alive else [tr.take(np.array(alive, dtype=bool))]) + joining
             tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
-            if len(joining):
-                tr = tr.take(np.argsort(tr.item, kind="stable"))
-            if len(tr.item):
-                due_in = int((tr.budget - tr.iterations).min())
+            if joining and b > 1:
+                tr = tr.take(np.argsort(tr.item, kind="stable"))     # (one item's tracks are in order already)
+            due_in = int((tr.budget - tr.iterations).min())
     for i in range(b):
         if results[i] is None:
             bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
