@@ -500,7 +500,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     members, g_start, g_frame, g_local, g_radius = arm.groups
     per = batch.per_item
     w_cfg = interpolation(t_count, SUBSAMPLES)
-    due_in = int((tr.budget - tr.iterations).min()) if b else 0    # iterations until a track's budget is due
     changed = True
     while len(tr.item):
         nb = len(tr.item)
@@ -550,38 +549,24 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         via_err: dict[int, list[float]] = {}
         for j, r in rows_of.items():
             via_err[j], ok[j], goal_err[j] = r.via_errors, r.ok, r.goal_error_m
-        # --- results and bookkeeping (tracks are in order: an item's first track before its others): with
-        # numpy for one item, else a loop over the handful of tracks
+        # --- results and bookkeeping (tracks are in order: an item's first track before its others), on
+        # Python lists: a handful of tracks (an item's tracks leave the batch once it has its result)
         total[items_now] += 1
-        alive = [True] * nb                 # (an item's tracks leave the batch once it has its result)
-        if len(items_now) == 1:
-            # one item: its best ok track (the first of the largest min_e) and its first clear one
-            i = item_of[0]
-            scored = np.where(ok, min_e, -np.inf)
-            j = int(scored.argmax())
-            if ok[j] and (best[i] is None or scored[j] > best[i][0]):
-                best[i] = (float(scored[j]), tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
-            clear = np.flatnonzero(ok & (min_e >= 0))
-            if len(clear):
-                j = int(clear[0])
-                results[i] = _clear_result(tr, j, total[i] - 1, min_e, bound_e, worst, goal_err, clearance[i],
-                                           via_err, escalations[i])
-                alive = [False] * nb
-        else:
-            ok_of, min_of = ok.tolist(), min_e.tolist()
-            for j in range(nb):
-                i = item_of[j]
-                if not ok_of[j]:
-                    continue
-                if best[i] is None or min_of[j] > best[i][0]:
-                    best[i] = (min_of[j], tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
-                if min_of[j] >= 0 and results[i] is None:
-                    results[i] = _clear_result(tr, j, total[i] - 1, min_e, bound_e, worst, goal_err, clearance[i],
-                                               via_err, escalations[i])
-            alive = [results[i] is None for i in item_of]
+        ok_of, min_of = ok.tolist(), min_e.tolist()
+        for j in range(nb):
+            i = item_of[j]
+            if not ok_of[j]:
+                continue
+            if best[i] is None or min_of[j] > best[i][0]:
+                best[i] = (min_of[j], tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
+            if min_of[j] >= 0 and results[i] is None:
+                results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
+                                             _clearance_value(min_of[j], float(bound_e[j]), clearance[i]),
+                                             int(worst[j]), float(goal_err[j]), via_err.get(j, []),
+                                             start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
+        alive = [results[i] is None for i in item_of]
         joining: list[_Tracks] = []
-        due = np.flatnonzero(tr.iterations >= tr.budget).tolist() if due_in <= 0 else []
-        for j in due:
+        for j in np.flatnonzero(tr.iterations >= tr.budget).tolist():
             if not alive[j]:
                 continue
             i = item_of[j]
@@ -614,7 +599,6 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 if i in pending:
                     joining.append(_Tracks.new(pending.pop(i), i, RESTART_BUDGET, 1))
         all_alive = all(alive)
-        due_in = int((tr.budget - tr.iterations).min()) if due else due_in
         if restarts > 0 and SAMPLED_EXTENSIONS > 0 and not all_alive:
             # an item whose every track ran out: one more from a sampling-based path, if one is found
             going = {i for a, i in zip(alive, item_of) if a} | {int(p.item[0]) for p in joining}
@@ -638,29 +622,18 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             break                           # every item has its result or has run out
         tr.xi = nxt
         tr.iterations += 1
-        due_in -= 1
         changed = bool(joining) or not all_alive
         if changed:
             parts = ([tr] if all_alive else [tr.take(np.array(alive, dtype=bool))]) + joining
             tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
             if joining and b > 1:
                 tr = tr.take(np.argsort(tr.item, kind="stable"))     # (one item's tracks are in order already)
-            due_in = int((tr.budget - tr.iterations).min())
     for i in range(b):
         if results[i] is None:
             bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
             results[i] = AvoidanceResult(bx, False, int(total[i]), _clearance_value(bm, np.inf, clearance[i]), bw,
                                          ge, [], reason="no collision-free motion found", escalation=escalations[i])
     return results  # type: ignore[return-value]
-
-
-def _clear_result(tr: _Tracks, j: int, iterations: int, min_e: np.ndarray, bound_e: np.ndarray, worst: np.ndarray,
-                  goal_err: np.ndarray, clearance: float, via_err: dict, escalation) -> AvoidanceResult:
-    """The result of track j of tr, clear at this evaluation (min_e, bound_e, worst, goal_err (B,))."""
-    return AvoidanceResult(tr.xi[j].copy(), True, int(iterations),
-                           _clearance_value(float(min_e[j]), float(bound_e[j]), clearance), int(worst[j]),
-                           float(goal_err[j]), via_err.get(j, []), start=TRACK_KINDS[tr.kind[j]],
-                           escalation=escalation)
 
 
 def _clearance_value(min_e: float, bound_e: float, clearance: float) -> float:
