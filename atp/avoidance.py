@@ -76,14 +76,17 @@ GOAL_POSTURE_AFTER = 2          # iterations of the first track before tracks to
 GOAL_POSTURES = 10              # other final postures found
 # Of them, the ones tried: the GOAL_POSTURE_TRACKS whose bent trajectory collides least; the first
 # GOAL_POSTURE_TRACKS_FIRST of those join at once, the others with the restarts (after RESTART_AFTER
-# iterations, if the item is still not clear). With the item's own track that is 4 tracks at first, 2 per
-# thread on 2 cores (atp/parallel_kernels.py: an iteration of 4 takes as long as one of 3, of 5 or 6 half as
-# long again). Measured on bench_obstacles' scenes (bench.avoidance_variants, alternated) against all 5 at
-# once: the same 95 plans, 24 of them the decoded motion itself instead of 21 (52 other final postures, 6
-# restarts, 13 sampled as before), p50 14 % lower; against 3 and none later (GOAL_POSTURE_TRACKS=3): 15
-# plans from the sampled last resort instead of 13.
+# iterations, if the item is still not clear). With the item's own track that is 2 tracks at first, one per
+# thread on 2 cores (an iteration of 2 takes ~1.2x one of 1; of 4, 2 a thread, ~2x). A trade, measured with
+# bench.avoidance_variants (whole plans, alternated, 4 rounds; bench/results/avoidance_tracks_seed*.json)
+# on bench_obstacles' scenes of seeds 0-3 against 3 at once: per-scene time 0.95, 0.97, 0.97, 0.97x; p50
+# -7, +4, -15, 0 %; mean +0.4, +0.4, -0.1, +1 %; the same plans refused and as many from the sampled last
+# resort in every seed. The scenes whose best-ranked bent motion does not come clear wait for the other bent
+# ones until the restarts join: the p50 of the 7-10-obstacle scenes rose in seeds 0 and 3 (5.2 -> 7.4 ms,
+# 5.6 -> 8.3 ms; of the 4-6-obstacle ones in seed 3, 2.3 -> 3.7 ms) and stayed in seeds 1 and 2. Before
+# (session 5) 3 at once had beaten all 5 at once.
 GOAL_POSTURE_TRACKS = 5
-GOAL_POSTURE_TRACKS_FIRST = 3
+GOAL_POSTURE_TRACKS_FIRST = 1
 # The ranking looks at every RANK_STRIDE-th waypoint of the bent trajectories (each sphere swept over the
 # longer chords between them: a fatter arm, a heuristic only; what is returned is certified at every
 # waypoint). Measured on bench_obstacles' scenes (bench.avoidance_variants, alternated, against every

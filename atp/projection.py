@@ -38,6 +38,10 @@ DEFAULT_MAX_ITERATIONS = 30
 # so the one or two extra iterations (~50 us each) take the error from ~1e-5 m to ~1e-14 m, as
 # precise as a general constrained optimizer gets.
 REFINE_FACTOR = 1e-8
+# With obstacles the trajectory goes on to atp.avoidance, which takes the goal on itself (goal rows and a
+# goal step on every iteration; its plan is accepted below the tolerance): the projection before it stops
+# at this fraction of the tolerance (1e-7 m), one Gauss-Newton iteration (~0.1 ms) earlier.
+AVOIDANCE_REFINE_FACTOR = 1e-3
 MAX_STEP_RAD = 0.2                  # largest joint change of one general-path iteration
 
 
@@ -267,12 +271,12 @@ def _project_general(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Const
 
 
 def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: ProjectionConfig,
-                        active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                        active: np.ndarray, refine: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Goal-only covariant projection of the active items of the batch at once (the common case).
 
     xi (B, T, D) is updated in place; goal (B, 3). An item leaves the loop once its error is below
-    the refinement target. Returns (xi, iterations (B,), raw goal error (B,), final goal error (B,));
-    the errors of inactive items are NaN.
+    its refinement target, refine (B,) times the tolerance. Returns (xi, iterations (B,), raw goal
+    error (B,), final goal error (B,)); the errors of inactive items are NaN.
     """
     b, t_count, dof = xi.shape
     ramp = metric(t_count).goal_ramp()
@@ -282,7 +286,7 @@ def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: Pro
     final = np.full(b, np.nan)
     todo = np.nonzero(active)[0]
     lam2 = PSEUDO_INVERSE_DAMPING**2
-    target = cfg.goal_tolerance_m * REFINE_FACTOR
+    target = cfg.goal_tolerance_m * np.asarray(refine, dtype=np.float64)
     for it in range(cfg.max_iterations + 1):
         if len(todo) == 0:
             break
@@ -292,7 +296,7 @@ def _project_goal_batch(robot: Robot, xi: np.ndarray, goal: np.ndarray, cfg: Pro
         if it == 0:
             raw[todo] = err
         final[todo] = err
-        moving = err >= target
+        moving = err >= target[todo]
         if it == cfg.max_iterations or not moving.any():
             break
         todo, dx, jp = todo[moving], dx[moving], jacs[moving, :3]
@@ -342,7 +346,8 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
 
     simple = np.array([not vias[i] and not constraints[i].hold_orientation for i in range(b)])
     original = xi.copy()
-    xi, iters, raw_goal_err, goal_err = _project_goal_batch(robot, xi, goal, cfg, simple)
+    refine = np.array([AVOIDANCE_REFINE_FACTOR if c.obstacles else REFINE_FACTOR for c in constraints])
+    xi, iters, raw_goal_err, goal_err = _project_goal_batch(robot, xi, goal, cfg, simple, refine)
     converged = goal_err < cfg.goal_tolerance_m
     via_errs: list[list[float]] = [[] for _ in range(b)]
     limits_on = np.array([c.joint_limits for c in constraints])

@@ -1,13 +1,17 @@
 """Settings of the obstacle avoidance side by side, on bench_obstacles' scenes, alternated scene by scene.
 
-The scenes are bench_obstacles' (same seed, same generator, same obstacle-free plans); each is planned by
-atp.avoidance.avoid under every variant in turn, so that the machine's load (timings here move 2-3x)
-falls on all of them alike. A variant is a comma-separated list of atp.avoidance constants,
-`NAME=value` (atp.parallel_kernels' as `parallel_kernels.NAME=value`); "" is the code as it is. No PyBullet check here (bench_obstacles does that): success is the
-planner's own certification.
+The scenes are bench_obstacles' (same seed, same generator, same obstacle-free plans). Each is planned
+whole (Planner.plan_batch, as bench_obstacles times it) under every variant in turn, in `--rounds` rounds
+whose order of variants is reversed every other round (the variant run first in a row was measured ~4 %
+slower), each plan the best of two calls, a scene's time the best of its rounds; the obstacle-free plan of
+the same goal is timed in the same loop. A variant is a comma-separated list of atp.avoidance constants,
+`NAME=value` (atp.parallel_kernels' as `parallel_kernels.NAME=value`); "" is the code as it is. Reported:
+p50, p90 and mean, the p50 against the obstacle-free p50, the median per-scene time ratio to the first
+variant, the p50 by obstacle count, and how many plans came from which start or were refused. No PyBullet check here
+(bench_obstacles does that): success is the planner's own certification.
 
     python -m bench.avoidance_variants "" "GOAL_POSTURE_TRACKS=6,GOAL_POSTURES=6" "SAMPLED_EXTENSIONS=0" \
-        [--scenes 100] [--out bench/results/avoidance_variants.json]
+        [--scenes 100] [--seed 0] [--rounds 4] [--out bench/results/avoidance_variants.json]
 """
 
 from __future__ import annotations
@@ -16,13 +20,14 @@ import argparse
 import ast
 import sys
 import time
+from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 import atp.avoidance as av
 from atp.arm_spheres import arm_spheres
-from atp.constants import GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD
 from atp.errors import AtpError
 from atp.planner import Planner, PlanRequest
 from atp.projection import Constraints
@@ -73,40 +78,60 @@ def main(argv=None) -> int:
     ap.add_argument("variants", nargs="+")
     ap.add_argument("--scenes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     import torch
     torch.set_num_threads(1)
     planner = Planner(load_model(STORE, "lwr4-grasp"))
-    robot, arm = planner.robot, arm_spheres(planner.robot)
     variants = [parse(v) for v in args.variants]
     defaults = {k: getattr(*k) for v in variants for k in v}
-    rows = {v: [] for v in args.variants}
+    requests, frees = [], []
     for s in scenes(planner, args.scenes, args.seed):
-        obs = list(s["obstacles"])
-        cons = Constraints(obstacles=tuple(obs), clearance_m=CLEARANCE_M)
-        for name, v in zip(args.variants, variants):
-            for (mod, k), x in {**defaults, **v}.items():
-                setattr(mod, k, x)
-            t0 = time.perf_counter()
-            r = av.avoid(robot, arm, s["free"][None], s["goal"][None], [cons], [obs], np.array([CLEARANCE_M]), [[]],
-                         GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD)[0]
-            rows[name].append({"scene": s["scene"], "obstacles": len(obs), "success": r.success, "start": r.start,
-                               "ms": (time.perf_counter() - t0) * 1e3})
-        for (mod, k), x in defaults.items():
-            setattr(mod, k, x)
+        named = tuple(replace(o, field=f"constraints.obstacles.{k}") for k, o in enumerate(s["obstacles"]))
+        goal, c = tuple(map(float, s["goal"])), s["scene"] % 2
+        requests.append(PlanRequest(goal=goal, c=c, constraints=Constraints(obstacles=named, clearance_m=CLEARANCE_M)))
+        frees.append(PlanRequest(goal=goal, c=c))
+    n = len(requests)
+    ms = np.full((len(variants), args.rounds, n), np.inf)
+    free_ms = np.full((args.rounds, n), np.inf)
+    outcome: list[list[str]] = [[""] * n for _ in variants]
+    for r in range(args.rounds):
+        order = list(range(len(variants)))[::(-1 if r % 2 else 1)]
+        for i in range(n):
+            for _ in range(2):
+                t0 = time.perf_counter()
+                planner.plan_batch([frees[i]])
+                free_ms[r, i] = min(free_ms[r, i], (time.perf_counter() - t0) * 1e3)
+            for k in order:
+                for (mod, name), x in {**defaults, **variants[k]}.items():
+                    setattr(mod, name, x)
+                for _ in range(2):
+                    t0 = time.perf_counter()
+                    out = planner.plan_batch([requests[i]])[0]
+                    ms[k, r, i] = min(ms[k, r, i], (time.perf_counter() - t0) * 1e3)
+                outcome[k][i] = out.code if isinstance(out, AtpError) else out.avoidance
+        for (mod, name), x in defaults.items():
+            setattr(mod, name, x)
+    best, free_p50 = ms.min(axis=1), float(np.median(free_ms.min(axis=0)))
+    counts = [len(r.constraints.obstacles) for r in requests]
     summary = {}
-    for name, rs in rows.items():
-        ms = [r["ms"] for r in rs]
-        starts = {}
-        for r in rs:
-            if r["success"]:
-                starts[r["start"]] = starts.get(r["start"], 0) + 1
-        summary[name or "as is"] = {"success": sum(r["success"] for r in rs), "scenes": len(rs),
-                                    "p50_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
-                                    "started_from": starts}
+    for k, name in enumerate(args.variants):
+        t = best[k]
+        summary[name or "as is"] = {
+            "p50_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "mean_ms": float(t.mean()),
+            "p50_against_free_p50": float(np.median(t)) / free_p50,
+            "per_scene_ratio_to_first": float(np.median(t / best[0])),
+            "p50_ms_by_obstacles": {f"{lo}-{hi}": float(np.median([t[i] for i in range(n) if lo <= counts[i] <= hi]))
+                                    for lo, hi in ((1, 3), (4, 6), (7, 10)) if any(lo <= c <= hi for c in counts)},
+            "p50_ms_per_round": [float(np.median(ms[k, r])) for r in range(args.rounds)],
+            "outcomes": dict(Counter(outcome[k]).most_common())}
         print(f"{name or 'as is'}: {summary[name or 'as is']}", file=sys.stderr)
-    emit({"variants": summary, "rows": rows, "config": {"seed": args.seed, "scenes": args.scenes}}, args.out)
+    rows = [{"scene": i, "obstacles": len(requests[i].constraints.obstacles), "free_ms": float(free_ms[:, i].min()),
+             **{(name or "as is"): {"ms": float(best[k, i]), "outcome": outcome[k][i]}
+                for k, name in enumerate(args.variants)}} for i in range(n)]
+    emit({"variants": summary, "free_p50_ms": free_p50, "rows": rows,
+          "config": {"seed": args.seed, "scenes": args.scenes, "rounds": args.rounds}}, args.out)
     return 0
 
 
