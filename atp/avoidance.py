@@ -73,6 +73,11 @@ RESTART_SCALES_RAD = (0.3, 0.6, 1.0)
 RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
 GOAL_POSTURE_AFTER = 2          # iterations of the first track before tracks to other final postures join
+# 1 was measured and not adopted (bench.avoidance_variants, bench/results/avoidance_goal_posture_after_seed*.json,
+# seeds 0-3): p50 -10, -15, -4.5, -8 %, per-scene time 0.98-1.00x, mean +20, 0, -2, -11 %, but 3, 1, 2, 4
+# fewer plans that are the decoded motion itself, and what that costs showed in tests/test_sim_obstacles.py:
+# the plan around the test's ball then ends in another final posture whose link 5 grazes the bundled
+# scene's bottle (13 um in PyBullet), an object the request did not name; the taught approach did not.
 GOAL_POSTURES = 10              # other final postures found
 # Of them, the ones tried: the GOAL_POSTURE_TRACKS whose bent trajectory collides least; the first
 # GOAL_POSTURE_TRACKS_FIRST of those join at once, the others with the restarts (after RESTART_AFTER
