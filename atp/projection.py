@@ -40,7 +40,8 @@ DEFAULT_MAX_ITERATIONS = 30
 REFINE_FACTOR = 1e-8
 # With obstacles the trajectory goes on to atp.avoidance, which takes the goal on itself (goal rows and a
 # goal step on every iteration; its plan is accepted below the tolerance): the projection before it stops
-# at this fraction of the tolerance (1e-7 m), one Gauss-Newton iteration (~0.1 ms) earlier.
+# at this fraction of the tolerance (1e-7 m): in many plans one Gauss-Newton iteration (~0.1 ms) fewer
+# (per scene 0.98x on bench_obstacles' scenes, the same plans).
 AVOIDANCE_REFINE_FACTOR = 1e-3
 MAX_STEP_RAD = 0.2                  # largest joint change of one general-path iteration
 
