@@ -21,7 +21,6 @@ import ast
 import sys
 import time
 from collections import Counter
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +29,9 @@ import atp.avoidance as av
 from atp.arm_spheres import arm_spheres
 from atp.errors import AtpError
 from atp.planner import Planner, PlanRequest
-from atp.projection import Constraints
 from atp.region import GoalRegion
 from atp.store import load_model
-from bench.bench_obstacles import CLEARANCE_M, STORE, make_scene
+from bench.bench_obstacles import STORE, make_scene, scene_request
 from bench.common import emit
 
 
@@ -88,10 +86,8 @@ def main(argv=None) -> int:
     defaults = {k: getattr(*k) for v in variants for k in v}
     requests, frees = [], []
     for s in scenes(planner, args.scenes, args.seed):
-        named = tuple(replace(o, field=f"constraints.obstacles.{k}") for k, o in enumerate(s["obstacles"]))
-        goal, c = tuple(map(float, s["goal"])), s["scene"] % 2
-        requests.append(PlanRequest(goal=goal, c=c, constraints=Constraints(obstacles=named, clearance_m=CLEARANCE_M)))
-        frees.append(PlanRequest(goal=goal, c=c))
+        requests.append(scene_request(s["goal"], s["scene"] % 2, s["obstacles"]))
+        frees.append(PlanRequest(goal=requests[-1].goal, c=requests[-1].c))
     n = len(requests)
     ms = np.full((len(variants), args.rounds, n), np.inf)
     free_ms = np.full((args.rounds, n), np.inf)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -190,6 +191,14 @@ def slsqp_plan(planner: Planner, arm, xi_decoded: np.ndarray, xi0: np.ndarray, g
             "slsqp_iterations": int(res.nit), "slsqp_goal_error_m": goal_err, "slsqp_min_clearance_m": dist}
 
 
+def scene_request(goal, c: int, obstacles) -> PlanRequest:
+    """The benchmark's plan of a scene: goal (3,), code c, the obstacles named by their field in a request
+    (`constraints.obstacles.k`, as the service names them), clearance CLEARANCE_M."""
+    named = tuple(replace(o, field=f"constraints.obstacles.{k}") for k, o in enumerate(obstacles))
+    return PlanRequest(goal=tuple(map(float, goal)), c=c, constraints=Constraints(obstacles=named,
+                                                                                   clearance_m=CLEARANCE_M))
+
+
 def percentile(values, q):
     return float(np.percentile(values, q)) if len(values) else None
 
@@ -254,10 +263,8 @@ def main(argv=None) -> int:
             drawn += 1
             if only is not None and i not in only:
                 continue
-            named = tuple(Obstacle(o.shape, o.center, radius=o.radius, half_extents=o.half_extents, height=o.height,
-                                   rpy=o.rpy, name=o.name, field=f"constraints.obstacles.{k}")
-                          for k, o in enumerate(obstacles))
-            req = PlanRequest(goal=tuple(goal), c=c, constraints=Constraints(obstacles=named, clearance_m=CLEARANCE_M))
+            req = scene_request(goal, c, obstacles)
+            named = req.constraints.obstacles
             out, obs_s = timed_plan(planner, req, repeats=3)
             row = {"scene": i, "goal": goal.tolist(), "c": c, "obstacles": count, "free_ms": free_s * 1e3,
                    "obstacles_ms": obs_s * 1e3, "free_plan_bullet_m": pybullet_distance(world, free.positions, named),
