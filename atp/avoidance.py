@@ -59,6 +59,13 @@ from atp.projection import PSEUDO_INVERSE_DAMPING, Rows, constraint_rows
 SUBSAMPLES = 1
 ARC_FACTOR = 1.01               # arc length / chord of a sphere centre between two samples, bounded
 BUFFER_M = 0.03                 # CHOMP's epsilon: the cost acts this far beyond the clearance
+# Other buffers, measured and not adopted (bench.avoidance_variants, 4 rounds, against 0.03 m;
+# bench/results/avoidance_buffer_seed*.json):
+# - 0.015 m: per-scene time 0.97-0.98x in seeds 0-3, p50 -3 to -8 % in three of them (+2 % in seed 2);
+#   but seed 2 refused one more plan (its scene 47: 5.5 ms planned with 0.03, refused after 426 ms).
+# - 0.02 m: 0.97-0.99x, the same refusals, p50 within +-2 % (the target's figure does not move).
+# - 0.01 and 0.0075 m (seed 0): mean +19 % and +2 %, more plans from the sampled last resort (15, 14
+#   against 12). 0.04 m: 1.01x.
 TARGET_M = 0.003                # a pinned penetration is pushed to this excess clearance
 CHOMP_STEP = 0.01               # eta, rad^2 / m: the cost's covariant gradient step
 CHOMP_MAX_STEP_RAD = 0.05       # the cost step's largest joint change

@@ -22,7 +22,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from atp import chain_kernels, kernel_cache
 from atp.chain_kernels import _chain_into, _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
+
+# the chain kernels are compiled into these: their cache goes with chain_kernels.py (atp/kernel_cache.py)
+kernel_cache.drop_stale(__file__, [chain_kernels.__file__])
 
 
 @njit(cache=True, nogil=True)

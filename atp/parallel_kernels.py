@@ -27,7 +27,10 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from atp import chain_kernels, collision_kernels
+from atp import chain_kernels, collision_kernels, kernel_cache
+
+# the serial kernels are compiled into these: their cache goes with those files (atp/kernel_cache.py)
+kernel_cache.drop_stale(__file__, [chain_kernels.__file__, collision_kernels.__file__])
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "threadsafe"
