@@ -9,9 +9,9 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
 from atp.kernel_cache import drop_stale
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _touch(path: Path, mtime: float) -> Path:
@@ -89,7 +89,7 @@ def test_a_kernel_that_calls_a_changed_kernel_of_another_module_is_recompiled(tm
     assert list((guarded / "__pycache__").glob("caller.g-*.nbi"))
     _change_dep(plain)
     _change_dep(guarded)
-    assert _run(plain) == 4                                            # numba alone: stale
+    assert _run(plain) == 4                      # numba alone (0.68): stale; if this fails, numba learnt it
     assert _run(guarded) == 6
     index = next((guarded / "__pycache__").glob("caller.g-*.nbi"))
     saved = index.stat().st_mtime
