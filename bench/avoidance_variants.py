@@ -31,7 +31,7 @@ from atp.errors import AtpError
 from atp.planner import Planner, PlanRequest
 from atp.region import GoalRegion
 from atp.store import load_model
-from bench.bench_obstacles import STORE, make_scene, scene_request
+from bench.bench_obstacles import OBSTACLE_COUNT_BINS, STORE, make_scene, scene_request
 from bench.common import emit
 
 
@@ -84,8 +84,9 @@ def main(argv=None) -> int:
     planner = Planner(load_model(STORE, "lwr4-grasp"))
     variants = [parse(v) for v in args.variants]
     defaults = {k: getattr(*k) for v in variants for k in v}
-    requests, frees = [], []
+    requests, frees, numbers = [], [], []
     for s in scenes(planner, args.scenes, args.seed):
+        numbers.append(s["scene"])
         requests.append(scene_request(s["goal"], s["scene"] % 2, s["obstacles"]))
         frees.append(PlanRequest(goal=requests[-1].goal, c=requests[-1].c))
     n = len(requests)
@@ -119,11 +120,11 @@ def main(argv=None) -> int:
             "p50_against_free_p50": float(np.median(t)) / free_p50,
             "per_scene_ratio_to_first": float(np.median(t / best[0])),
             "p50_ms_by_obstacles": {f"{lo}-{hi}": float(np.median([t[i] for i in range(n) if lo <= counts[i] <= hi]))
-                                    for lo, hi in ((1, 3), (4, 6), (7, 10)) if any(lo <= c <= hi for c in counts)},
+                                    for lo, hi in OBSTACLE_COUNT_BINS if any(lo <= c <= hi for c in counts)},
             "p50_ms_per_round": [float(np.median(ms[k, r])) for r in range(args.rounds)],
             "outcomes": dict(Counter(outcome[k]).most_common())}
         print(f"{name or 'as is'}: {summary[name or 'as is']}", file=sys.stderr)
-    rows = [{"scene": i, "obstacles": len(requests[i].constraints.obstacles), "free_ms": float(free_ms[:, i].min()),
+    rows = [{"scene": numbers[i], "obstacles": counts[i], "free_ms": float(free_ms[:, i].min()),
              **{(name or "as is"): {"ms": float(best[k, i]), "outcome": outcome[k][i]}
                 for k, name in enumerate(args.variants)}} for i in range(n)]
     emit({"variants": summary, "free_p50_ms": free_p50, "rows": rows,

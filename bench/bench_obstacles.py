@@ -191,6 +191,10 @@ def slsqp_plan(planner: Planner, arm, xi_decoded: np.ndarray, xi0: np.ndarray, g
             "slsqp_iterations": int(res.nit), "slsqp_goal_error_m": goal_err, "slsqp_min_clearance_m": dist}
 
 
+# The obstacle counts the results are split by (inclusive ranges).
+OBSTACLE_COUNT_BINS = ((1, 3), (4, 6), (7, 10))
+
+
 def scene_request(goal, c: int, obstacles) -> PlanRequest:
     """The benchmark's plan of a scene: goal (3,), code c, the obstacles named by their field in a request
     (`constraints.obstacles.k`, as the service names them), clearance CLEARANCE_M."""
@@ -303,7 +307,7 @@ def main(argv=None) -> int:
     refused = [r for r in rows if not r["success"]]
     colliding_successes = [r for r in ok if r["bullet_m"] <= 0.0]
     ratio_by_count = {}
-    for lo, hi in ((1, 3), (4, 6), (7, 10)):
+    for lo, hi in OBSTACLE_COUNT_BINS:
         sel = [r for r in rows if lo <= r["obstacles"] <= hi]
         if sel:
             ratio_by_count[f"{lo}-{hi}"] = {
