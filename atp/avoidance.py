@@ -79,12 +79,31 @@ RESTART_BUDGET = 25             # iterations of each restart
 RESTART_SCALES_RAD = (0.3, 0.6, 1.0)
 RESTART_SEED = 0
 MAX_STEP_RAD = 0.4             # trust region: the largest joint change of one iteration
-GOAL_POSTURE_AFTER = 2          # iterations of the first track before tracks to other final postures join
-# 1 was measured and not adopted (bench.avoidance_variants, bench/results/avoidance_goal_posture_after_seed*.json,
-# seeds 0-3): p50 -10, -15, -4.5, -8 %, per-scene time 0.98-1.00x, mean +20, 0, -2, -11 %, but 3, 1, 2, 4
-# fewer plans that are the decoded motion itself, and what that costs showed in tests/test_sim_obstacles.py:
-# the plan around the test's ball then ends in another final posture whose link 5 grazes the bundled
-# scene's bottle (13 um in PyBullet), an object the request did not name; the taught approach did not.
+# The bent motions (other final postures) are made from the own track's trajectory after this many updates
+# (0: the decoded motion), if the final posture collides: with BEND_AHEAD, as seen in the iteration that made
+# it, and they join the next (the own track iterates alone this many times); without, as seen in the
+# iteration that evaluates it, joining the one after. Measured (bench.avoidance_variants, 4 rounds, seeds
+# 0-3, bench/results/avoidance_bend_ahead_seed*.json), 1 with BEND_AHEAD and the hold below against the
+# code before (2, neither: the own track alone for 3 iterations): p50 -14, -17, -6, -14 %, per scene
+# 0.99-1.01x, mean +20, -0.5, -1, -11 %, the same refusals, sampled plans +3, -3, 0, -1, and 3, 1, 1, 4
+# fewer plans that are the decoded motion itself. 1 without either had been measured before (p50 -4.5 to
+# -15 %, 1-4 fewer decoded plans) and not adopted for tests/test_sim_obstacles.py, whose plan then grazed
+# the simulator's bottle, an object of its cell the request did not name; the test now names the cell's
+# objects.
+GOAL_POSTURE_AFTER = 1
+# BEND_AHEAD alone (GOAL_POSTURE_AFTER = 2, no hold; seed 0): the same bent motions one iteration sooner,
+# p50 -1.6 %, per scene 0.99x, but 10 of 27 decoded plans became bent ones.
+BEND_AHEAD = True
+# When another track of an item comes out clear while the item's own track is closing in (its smallest
+# excess rose in its last iteration, and would be >= 0 after the next at HOLD_RATE_FACTOR times that rate,
+# or is within HOLD_WITHIN_M m of it), the own track gets HOLD_ITERATIONS more iterations (0: no hold): its
+# plan if it comes clear in them, else the other one (the same plan as without the hold, later). Measured
+# in the same runs, plans that are the decoded motion itself (the code before: 27, 15, 19, 26): 24, 14, 18,
+# 22 as set; 17, 10, 11, 16 without the hold (per scene 0.98-0.99x of as set); 24, 14, 17, 19 with the rate
+# alone (factor 1); 24, 14, 17, 22 with 30 mm alone.
+HOLD_ITERATIONS = 1
+HOLD_RATE_FACTOR = 2.0
+HOLD_WITHIN_M = 0.03
 GOAL_POSTURES = 10              # other final postures found
 # Of them, the ones tried: the GOAL_POSTURE_TRACKS whose bent trajectory collides least; the first
 # GOAL_POSTURE_TRACKS_FIRST of those join at once, the others with the restarts (after RESTART_AFTER
@@ -459,13 +478,14 @@ class _Tracks:
     budget: np.ndarray
     kind: np.ndarray
 
+    FIELDS = ("xi", "item", "iterations", "budget", "kind")
+
     def take(self, keep: np.ndarray) -> "_Tracks":
-        return _Tracks(self.xi[keep], self.item[keep], self.iterations[keep], self.budget[keep], self.kind[keep])
+        return _Tracks(*(getattr(self, f)[keep] for f in _Tracks.FIELDS))
 
     @staticmethod
     def join(parts: list["_Tracks"]) -> "_Tracks":
-        return _Tracks(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                         ("xi", "item", "iterations", "budget", "kind")))
+        return _Tracks(*(np.concatenate([getattr(p, f) for p in parts]) for f in _Tracks.FIELDS))
 
     @staticmethod
     def new(xi: np.ndarray, item: int, budget: int, kind) -> "_Tracks":
@@ -482,16 +502,18 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     against its obstacles (a list of Obstacle per item), keeping goal (B, 3), constraints (projection.
     Constraints per item) and vias (per item: (t, kind, target, tol)) met. Never raises for an item.
 
-    Every item starts from its own trajectory (its first track). If that is still not clear after
-    GOAL_POSTURE_AFTER iterations and its final posture collides, tracks towards other final postures
-    join (goal_postures; the trajectory bent onto each by the goal ramp, the minimum-M-norm change that
-    moves the last waypoint there; GOAL_POSTURE_TRACKS_FIRST of them at once); after RESTART_AFTER
-    iterations, `restarts` tracks of smooth noise around the first track join too, with the other bent
-    ones. When every track of an item has run out, a sampled track (sampled_start) joins; when that is
-    missing or has run out too, the escalation (escalated_start) gives one more, once. Every track
-    of every item is iterated together in one batch; an item's result is its first track to come out clear
-    (the first track before the others of the same iteration). batch, batch_items (B,): the obstacles
-    already packed (BatchObstacles.of) and each item's index in it, instead of packing `obstacles`."""
+    Every item starts from its own trajectory (its first track). If that is not clear after
+    GOAL_POSTURE_AFTER iterations alone and its final posture collides, tracks towards other final
+    postures join (goal_postures; the trajectory after GOAL_POSTURE_AFTER updates bent onto each by the
+    goal ramp, the minimum-M-norm change that moves the last waypoint there; GOAL_POSTURE_TRACKS_FIRST of
+    them at once); after RESTART_AFTER iterations, `restarts` tracks of smooth noise around the first track
+    join too, with the other bent ones. When every track of an item has run out, a sampled track
+    (sampled_start) joins; when that is missing or has run out too, the escalation (escalated_start) gives
+    one more, once. Every track of every item is iterated together in one batch; an item's result is its
+    first track to come out clear (the first track before the others of the same iteration), except that
+    a clear track other than the first waits HOLD_ITERATIONS while the first is closing in (_closing_in).
+    batch, batch_items (B,): the obstacles already packed (BatchObstacles.of) and each item's index in it,
+    instead of packing `obstacles`."""
     b, t_count, dof = xi.shape
     xi = np.array(xi, dtype=np.float64)
     if batch is None:
@@ -515,7 +537,28 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
     members, g_start, g_frame, g_local, g_radius = arm.groups
     per = batch.per_item
     w_cfg = interpolation(t_count, SUBSAMPLES)
+
+    def bend(i: int, xi_i: np.ndarray) -> list[_Tracks]:
+        """Item i's trajectory xi_i (T, D) bent onto other final postures (goal_postures): the
+        GOAL_POSTURE_TRACKS_FIRST that collide least as new tracks, the next ones pending for the restarts."""
+        ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], xi_i[-1], goal[i], targets[i], lo, hi,
+                             seed=RESTART_SEED)
+        bent = xi_i[None] + ramp[None, :, None] * (ends - xi_i[-1])[:, None, :]
+        order = np.arange(len(bent))
+        if len(bent) > GOAL_POSTURE_TRACKS:
+            # the bent trajectories that collide least, by one coarse evaluation without Jacobians
+            min_e_bent, _, _ = excess(robot, arm, batch, np.full(len(bent), batch_items[i]),
+                                      np.full(len(bent), clearance[i]), bent[:, ::RANK_STRIDE])
+            order = np.argsort(-min_e_bent, kind="stable")[:GOAL_POSTURE_TRACKS]
+        first, late = np.sort(order[:GOAL_POSTURE_TRACKS_FIRST]), np.sort(order[GOAL_POSTURE_TRACKS_FIRST:])
+        if len(late):
+            pending[i] = bent[late]
+        return [_Tracks.new(bent[first], i, RESTART_BUDGET, 1)] if len(first) else []
+
+    held: dict[int, tuple[AvoidanceResult, int]] = {}   # item -> a clear result of another track, its iteration
+    own: dict[int, float] = {}          # item -> its own track's smallest excess in this evaluation
     changed = True
+    step = 0                            # the iterations so far (every item's own track has as many)
     while len(tr.item):
         nb = len(tr.item)
         if changed:
@@ -568,19 +611,40 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         # Python lists: a handful of tracks (an item's tracks leave the batch once it has its result)
         total[items_now] += 1
         ok_of, min_of = ok.tolist(), min_e.tolist()
+        own_prev, own = own, {}
         for j in range(nb):
             i = item_of[j]
+            if tr.kind[j] == 0:
+                own[i] = min_of[j]
             if not ok_of[j]:
                 continue
             if best[i] is None or min_of[j] > best[i][0]:
                 best[i] = (min_of[j], tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
-            if min_of[j] >= 0 and results[i] is None:
-                results[i] = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
-                                             _clearance_value(min_of[j], float(bound_e[j]), clearance[i]),
-                                             int(worst[j]), float(goal_err[j]), via_err.get(j, []),
-                                             start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
+            if min_of[j] >= 0 and results[i] is None and (i not in held or tr.kind[j] == 0):
+                res = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
+                                      _clearance_value(min_of[j], float(bound_e[j]), clearance[i]),
+                                      int(worst[j]), float(goal_err[j]), via_err.get(j, []),
+                                      start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
+                if HOLD_ITERATIONS and tr.kind[j] != 0 and _closing_in(own.get(i, -np.inf), own_prev.get(i, -np.inf)):
+                    held[i] = (res, int(total[i]))   # the item's own track, closing in, gets HOLD_ITERATIONS more
+                else:
+                    results[i] = res
+        for i in [i for i, (_, at) in held.items() if total[i] - at >= HOLD_ITERATIONS]:
+            res, _ = held.pop(i)
+            if results[i] is None:
+                results[i] = res
         alive = [results[i] is None for i in item_of]
         joining: list[_Tracks] = []
+        if step == first_budget - 1 and restarts > 0 and BEND_AHEAD:
+            # the items whose own track's final posture collides in its last lone iteration: their bent
+            # motions are made from its next trajectory (this iteration's update) and join the next iteration
+            # beside it (if that one is clear, it is the result: an item's own track comes first)
+            for j in np.flatnonzero((tr.kind == 0) & end_hit).tolist():
+                i = item_of[j]
+                if alive[j] and stage[i] == 0:
+                    stage[i] = 1
+                    tr.budget[j] = min(max_iterations, RESTART_AFTER)
+                    joining += bend(i, nxt[j])
         for j in np.flatnonzero(tr.iterations >= tr.budget).tolist():
             if not alive[j]:
                 continue
@@ -592,20 +656,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
                 stage[i] = 1
                 tr.budget[j] = min(max_iterations, RESTART_AFTER)
                 if end_hit[j]:
-                    ends = goal_postures(robot, arm, batch, batch_items[i], clearance[i], tr.xi[j, -1], goal[i],
-                                         targets[i], lo, hi, seed=RESTART_SEED)
-                    bent = tr.xi[j][None] + ramp[None, :, None] * (ends - tr.xi[j, -1])[:, None, :]
-                    order = np.arange(len(bent))
-                    if len(bent) > GOAL_POSTURE_TRACKS:
-                        # the bent trajectories that collide least, by one coarse evaluation without Jacobians
-                        min_e_bent, _, _ = excess(robot, arm, batch, np.full(len(bent), batch_items[i]),
-                                                  np.full(len(bent), clearance[i]), bent[:, ::RANK_STRIDE])
-                        order = np.argsort(-min_e_bent, kind="stable")[:GOAL_POSTURE_TRACKS]
-                    first, late = np.sort(order[:GOAL_POSTURE_TRACKS_FIRST]), np.sort(order[GOAL_POSTURE_TRACKS_FIRST:])
-                    if len(late):
-                        pending[i] = bent[late]
-                    if len(first):
-                        joining.append(_Tracks.new(bent[first], i, RESTART_BUDGET, 1))
+                    joining += bend(i, tr.xi[j])
             if tr.iterations[j] >= tr.budget[j]:
                 stage[i] = 2
                 tr.budget[j] = max_iterations
@@ -618,6 +669,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             # an item whose every track ran out: one more from a sampling-based path, if one is found
             going = {i for a, i in zip(alive, item_of) if a} | {int(p.item[0]) for p in joining}
             for i in sorted(set(item_of) - going):
+                if i in held:
+                    results[i] = held.pop(i)[0]     # no track of the item goes on: the clear one held stands
                 if results[i] is not None:
                     continue
                 path = None
@@ -637,18 +690,28 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
             break                           # every item has its result or has run out
         tr.xi = nxt
         tr.iterations += 1
+        step += 1
         changed = bool(joining) or not all_alive
         if changed:
             parts = ([tr] if all_alive else [tr.take(np.array(alive, dtype=bool))]) + joining
             tr = _Tracks.join(parts) if len(parts) > 1 else parts[0]
             if joining and b > 1:
                 tr = tr.take(np.argsort(tr.item, kind="stable"))     # (one item's tracks are in order already)
+    for i, (res, _) in held.items():
+        if results[i] is None:
+            results[i] = res
     for i in range(b):
         if results[i] is None:
             bm, bx, bw, ge = best[i] if best[i] is not None else (-np.inf, xi[i].copy(), -1, np.nan)
             results[i] = AvoidanceResult(bx, False, int(total[i]), _clearance_value(bm, np.inf, clearance[i]), bw,
                                          ge, [], reason="no collision-free motion found", escalation=escalations[i])
     return results  # type: ignore[return-value]
+
+
+def _closing_in(now: float, before: float) -> bool:
+    """Whether a track whose smallest excess went from before to now (m) comes clear in its next iteration
+    at HOLD_RATE_FACTOR times the rate of its last one."""
+    return now > before and now + max(HOLD_RATE_FACTOR * (now - before), HOLD_WITHIN_M) >= 0
 
 
 def _clearance_value(min_e: float, bound_e: float, clearance: float) -> float:

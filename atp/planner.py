@@ -201,7 +201,9 @@ class Planner:
                     continue
                 positions, goal_err, iters, conv, via = xi[j], float(raw_err[j]), 0, False, []
             try:
-                timing = parametrize(positions, self.robot.velocity_limits, req.duration_s)
+                # with the joint limits on, the executed curve keeps within them between waypoints too
+                limits = (self.robot.lower, self.robot.upper) if req.constraints.joint_limits else (None, None)
+                timing = parametrize(positions, self.robot.velocity_limits, req.duration_s, *limits)
             except AtpError as e:
                 out[i] = e
                 continue

@@ -408,19 +408,23 @@ def test_goal_postures_reach_the_goal_clear_and_apart(planner):
     assert certified_clearance(robot, arm_spheres(robot), q_end[None, None], [[ob]], np.array([0.01]))[0][0] < 0.01
 
 
-@pytest.mark.parametrize("after", [None, 0])
-def test_a_blocked_final_posture_is_planned_clear(planner, monkeypatch, after):
-    """As it is (the decoded motion bends around this one ball in its first iterations), and with the
-    other final postures joining at once (then the first of them to come out clear wins)."""
+@pytest.mark.parametrize("settings, expected", [
+    ({}, "decoded"), ({"HOLD_ITERATIONS": 0}, "other_final_posture"), ({"GOAL_POSTURE_AFTER": 0}, "decoded"),
+    ({"GOAL_POSTURE_AFTER": 0, "HOLD_ITERATIONS": 0}, "other_final_posture")])
+def test_a_blocked_final_posture_is_planned_clear(planner, monkeypatch, settings, expected):
+    """As it is: the decoded motion bends around this one ball in its first iterations; a motion bent onto
+    another final posture comes out clear one iteration sooner, while the decoded one, closing in (from
+    -108 to -39 mm), gets that iteration (the hold) and is the plan. Without the hold the bent one is. The
+    same with the other final postures made from the decoded motion itself."""
     import atp.avoidance
-    if after is not None:
-        monkeypatch.setattr(atp.avoidance, "GOAL_POSTURE_AFTER", after)
+    for name, value in settings.items():
+        monkeypatch.setattr(atp.avoidance, name, value)
     free = _free_plan(planner)
     ob = _elbow_ball_at_the_goal(planner, free)
     assert pybullet_min_distance(planner.robot, free.positions[-1:], [ob]) < 0      # the decoded end collides
     res = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=1, constraints=Constraints(obstacles=(ob,)))])[0]
     assert not isinstance(res, Exception), res
-    assert res.avoidance == ("decoded" if after is None else "other_final_posture")
+    assert res.avoidance == expected
     assert res.goal_error_m < GOAL_TOLERANCE_M and res.min_clearance_m >= 0.01
     np.testing.assert_allclose(res.positions[0], planner.home, atol=1e-12)
     assert planner.robot.within_limits(res.positions).all()

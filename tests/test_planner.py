@@ -93,3 +93,55 @@ def test_velocities_stay_within_limits_between_waypoints_on_the_hermite_curve(lw
     assert np.all(peak <= VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits * (1 + 1e-6))
     # ... and is tight: the binding joint reaches the limit fraction (to the sampling's resolution).
     assert np.max(peak / (VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits)) > 0.999
+
+
+def test_hermite_position_range_is_the_curves(lwr4):
+    """hermite_position_range against the curve sampled densely (scipy's Hermite spline), random segments:
+    the range holds every sample and is reached to the sampling's resolution."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    from atp.timing import hermite_position_range
+    rng = np.random.default_rng(5)
+    positions = rng.normal(0, 0.3, size=(40, 3))
+    tangents = rng.normal(0, 0.5, size=(40, 3))
+    tangents[::7] = 0.0                                     # flat ends, and segments whose velocity is linear
+    low, high = hermite_position_range(positions, tangents)
+    s = np.linspace(0, 1, 4001)
+    curve = CubicHermiteSpline(np.arange(40.0), positions, tangents)
+    for k in range(39):
+        x = curve(k + s)
+        assert np.all(x >= low[k] - 1e-12) and np.all(x <= high[k] + 1e-12)
+        np.testing.assert_allclose(x.min(axis=0), low[k], atol=1e-6)
+        np.testing.assert_allclose(x.max(axis=0), high[k], atol=1e-6)
+
+
+def test_the_executed_curve_keeps_within_the_joint_limits(lwr4):
+    """A motion that runs up to 1 mm below a joint limit and stays there: with central-difference
+    velocities the Hermite curve an executor follows overshoots that waypoint past the limit; given the
+    limits, parametrize slows the motion there so that the curve stays within them (densely checked), within
+    the velocity limits too, and leaves the velocities elsewhere as they were."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    q = np.tile(lwr4.home, (50, 1))
+    top = lwr4.upper[1] - 1e-3
+    q[:21, 1] = np.linspace(top - 1.2, top, 21)             # 0.06 rad a waypoint up to the margin ...
+    q[21:, 1] = top - 5e-4 * np.arange(1, 30)               # ... then a slow drift back
+    t = np.linspace(0, 1, 20001)
+
+    def peak_position(timing):
+        curve = CubicHermiteSpline(timing.time_from_start, q, timing.velocities)
+        return curve(t * timing.duration_s)[:, 1].max()
+
+    free = parametrize(q, lwr4.velocity_limits)
+    assert peak_position(free) > lwr4.upper[1] + 1e-3          # the overshoot this guards against
+    kept = parametrize(q, lwr4.velocity_limits, None, lwr4.lower, lwr4.upper)
+    assert peak_position(kept) <= lwr4.upper[1]
+    curve = CubicHermiteSpline(kept.time_from_start, q, kept.velocities)
+    speed = np.abs(curve(t * kept.duration_s, 1)).max(axis=0)
+    assert np.all(speed <= VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits * (1 + 1e-6))
+    assert kept.duration_s == free.duration_s
+    changed = np.flatnonzero(np.any(kept.velocities != free.velocities, axis=1))
+    assert 0 < len(changed) and set(changed) <= set(range(18, 24))     # only around the waypoint at the limit
+    # without the limits (a plan with joint limits off) the velocities are the central differences
+    dt = free.duration_s / 49
+    np.testing.assert_allclose(free.velocities[1:-1], (q[2:] - q[:-2]) / (2 * dt), rtol=1e-12, atol=1e-15)

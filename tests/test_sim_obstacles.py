@@ -1,5 +1,6 @@
 """Scenes in the simulator, as real processes on loopback (`atp-service up`, `atp-sim up --scene shelf`):
-one put on atp/scene/shelf reaches both; the plan made against it executes with no contacts, the plan
+one put on atp/scene/shelf reaches both; the plan made against it (and the cell's table, bottle and bag,
+named in the request: the planner answers for what it is told of) executes with no contacts, the plan
 that ignored it shows them; the paper's objects are collision bodies the demonstrated motions do not
 touch, and a grasp target's collision can be excluded by name; pictures draw the scene."""
 
@@ -18,6 +19,7 @@ from atp.kinematics import get_robot
 from atp_client import sim
 from atp_client.errors import InvalidArgument
 from atp_sim.launch import client_config, endpoint, free_port, service_process, sim_process
+from atp_sim.world import PAPER_OBJECTS
 
 ROBOT = "lwr4"
 PREFIX = "atpscene"
@@ -64,7 +66,10 @@ def test_the_demonstrated_motions_do_not_touch_the_table_bottle_or_bag(session):
 def test_scene_plan_is_contact_free_and_the_ignoring_plan_is_not(session):
     free = plan(session, {"goal": list(PAPER_GOAL_M), "c": 1})
     session.put(f"{PREFIX}/scene/{SCENE}", json.dumps({"obstacles": [ball_on(free["positions"])]}).encode())
-    avoiding = plan(session, {"goal": list(PAPER_GOAL_M), "c": 1, "scene": SCENE})
+    # the planner is told of every body the simulator checks: the ball by the scene, the cell's table, bottle
+    # and bag (the simulator's own) with the request, as a user names the fixed objects of a cell
+    cell = [o.to_dict() for o in PAPER_OBJECTS]
+    avoiding = plan(session, {"goal": list(PAPER_GOAL_M), "c": 1, "scene": SCENE, "constraints": {"obstacles": cell}})
     assert avoiding["scenes"][0]["name"] == SCENE and avoiding["min_clearance_m"] >= 0.01
     end = time.monotonic() + 10
     while "ball" not in sim.scene(session, PREFIX, ROBOT)["bodies"] and time.monotonic() < end:
