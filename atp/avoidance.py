@@ -44,7 +44,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from atp import chain_kernels, collision_kernels as kernels, parallel_kernels
+from atp import chain_kernels, collision_kernels as kernels, parallel_kernels, timing_kernels
 from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
 from atp.ik import reach_batch
@@ -205,6 +205,7 @@ def warm_up(robot: Robot | None = None) -> None:
         chain_kernels.warm_up()
         kernels.warm_up()
         parallel_kernels.warm_up()
+        timing_kernels.warm_up()
         _WARM.add("kernels")
     if robot is None or "iterate" in _WARM:
         return

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atp import timing_kernels
 from atp.errors import InvalidArgumentError
 
 VELOCITY_LIMIT_FRACTION = 0.9       # plan at most this share of each joint's velocity limit
@@ -88,8 +89,7 @@ def hermite_position_range(positions: np.ndarray, tangents: np.ndarray) -> tuple
     return low, high
 
 
-# A tangent's deviation from the chord's smoothstep is at most 4/27 of it (max of s (1 - s)^2 on [0, 1])
-_DEVIATION_BOUND = 4.0 / 27.0
+_DEVIATION_BOUND = timing_kernels.DEVIATION_BOUND   # a tangent's largest deviation from the chord's smoothstep
 TANGENT_HALVINGS = 20       # then a tangent that still takes the curve past a limit is set to zero
 
 
@@ -131,15 +131,23 @@ def minimum_duration(positions: np.ndarray, velocity_limits: np.ndarray,
 def parametrize(positions: np.ndarray, velocity_limits: np.ndarray, duration_s: float | None = None,
                 lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> Timing:
     """Times and velocities for positions (T, D); with the joint limits lower, upper (D,) rad, the curve
-    between two waypoints within them stays within them (limit_tangents)."""
+    between two waypoints within them stays within them (limit_tangents). Computed by
+    atp.timing_kernels.hermite_timing, the compiled central_tangents, limit_tangents and minimum_duration."""
     if duration_s is not None and not (MIN_DURATION_S <= duration_s <= MAX_DURATION_S):
         raise InvalidArgumentError(f"duration_s must be in [{MIN_DURATION_S}, {MAX_DURATION_S}] s, got {duration_s}",
                                    field="duration_s")
     t_count = positions.shape[0]
-    m = central_tangents(positions)
-    if lower is not None and upper is not None:
-        m = limit_tangents(positions, m, lower, upper)
-    shortest = minimum_duration(positions, velocity_limits, tangents=m)
+    limited = lower is not None and upper is not None
+    dof = positions.shape[1]
+    # central_tangents, limit_tangents and minimum_duration's segment time, compiled into one loop
+    q = np.ascontiguousarray(positions, dtype=np.float64)
+    if not q.flags.writeable:
+        q = q.copy()                    # (numba compiles another version for read-only arrays)
+    m, per_segment = timing_kernels.hermite_timing(
+        q, VELOCITY_LIMIT_FRACTION * np.asarray(velocity_limits, dtype=np.float64),
+        np.asarray(lower if limited else np.zeros(dof), dtype=np.float64),
+        np.asarray(upper if limited else np.zeros(dof), dtype=np.float64), limited, TANGENT_HALVINGS)
+    shortest = float(per_segment * (t_count - 1))
     wanted = DEFAULT_DURATION_S if duration_s is None else float(duration_s)
     duration = max(wanted, shortest)
     times = np.linspace(0.0, duration, t_count)

@@ -426,7 +426,7 @@ WARM_CHECK = r"""
 import json
 import numpy as np
 from pathlib import Path
-from atp import chain_kernels, collision_kernels, parallel_kernels
+from atp import chain_kernels, collision_kernels, parallel_kernels, timing_kernels
 from atp.obstacles import Obstacle
 from atp.planner import Planner, PlanRequest
 from atp.projection import Constraints, ViaPoint
@@ -434,7 +434,7 @@ from atp.store import load_model
 
 def signatures():
     out = {}
-    for mod in (chain_kernels, collision_kernels, parallel_kernels):
+    for mod in (chain_kernels, collision_kernels, parallel_kernels, timing_kernels):
         for name in dir(mod):
             f = getattr(mod, name)
             if hasattr(f, "signatures"):
@@ -474,3 +474,4 @@ def test_warm_up_compiles_what_a_request_uses():
     assert all(k in ("decoded", "other_final_posture", "restart", "sampled") for k in res["kinds"]), res["kinds"]
     assert res["before"]["atp.collision_kernels.iterate"]
     assert res["before"]["atp.parallel_kernels._iterate"] and res["before"]["atp.parallel_kernels._reach"]
+    assert res["before"]["atp.timing_kernels.hermite_timing"]

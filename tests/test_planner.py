@@ -145,3 +145,28 @@ def test_the_executed_curve_keeps_within_the_joint_limits(lwr4):
     # without the limits (a plan with joint limits off) the velocities are the central differences
     dt = free.duration_s / 49
     np.testing.assert_allclose(free.velocities[1:-1], (q[2:] - q[:-2]) / (2 * dt), rtol=1e-12, atol=1e-15)
+
+
+def test_the_compiled_timing_is_the_numpy_formulas(lwr4):
+    """parametrize runs atp.timing_kernels.hermite_timing: its tangents and shortest duration against the
+    numpy functions it compiles (central_tangents, limit_tangents, minimum_duration), on random motions
+    and on motions pushed against the joint limits, with and without the limits."""
+    from atp.timing import central_tangents, limit_tangents, minimum_duration
+    from atp.timing_kernels import hermite_timing
+
+    rng = np.random.default_rng(11)
+    speed = VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits
+    changed = 0
+    for k in range(60):
+        q = lwr4.home + np.cumsum(rng.normal(0, 0.04, size=(50, 7)), axis=0)
+        if k % 2:
+            q = np.clip(q * 3, lwr4.lower + 1e-3, lwr4.upper - 1e-3)     # runs along and into the limits
+        for limited in (False, True):
+            ref = central_tangents(q)
+            if limited:
+                ref = limit_tangents(q, ref, lwr4.lower, lwr4.upper)
+                changed += not np.array_equal(ref, central_tangents(q))
+            m, per_segment = hermite_timing(q, speed, lwr4.lower, lwr4.upper, limited, 20)
+            np.testing.assert_array_equal(m, ref)
+            assert per_segment * 49 == minimum_duration(q, lwr4.velocity_limits, tangents=ref)
+    assert changed >= 5                     # the limits did change the tangents of several (8 of the 30)
