@@ -565,7 +565,7 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         if changed:
             # what each track's item asks, gathered once per change of the set of tracks
             items_now = np.unique(tr.item)
-            item_of = tr.item.tolist()
+            item_of, kind_of = tr.item.tolist(), tr.kind.tolist()
             row0, clear_m, goal_now = batch_items[tr.item] * per, clearance[tr.item], goal[tr.item]
             plain = ~general[tr.item]
             pushed, judge = tr.kind != 3, limited[tr.item]
@@ -615,18 +615,18 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
         own_prev, own = own, {}
         for j in range(nb):
             i = item_of[j]
-            if tr.kind[j] == 0:
+            if kind_of[j] == 0:
                 own[i] = min_of[j]
             if not ok_of[j]:
                 continue
             if best[i] is None or min_of[j] > best[i][0]:
                 best[i] = (min_of[j], tr.xi[j].copy(), int(worst[j]), float(goal_err[j]))
-            if min_of[j] >= 0 and results[i] is None and (i not in held or tr.kind[j] == 0):
+            if min_of[j] >= 0 and results[i] is None and (i not in held or kind_of[j] == 0):
                 res = AvoidanceResult(tr.xi[j].copy(), True, int(total[i]) - 1,
                                       _clearance_value(min_of[j], float(bound_e[j]), clearance[i]),
                                       int(worst[j]), float(goal_err[j]), via_err.get(j, []),
-                                      start=TRACK_KINDS[tr.kind[j]], escalation=escalations[i])
-                if HOLD_ITERATIONS and tr.kind[j] != 0 and _closing_in(own.get(i, -np.inf), own_prev.get(i, -np.inf)):
+                                      start=TRACK_KINDS[kind_of[j]], escalation=escalations[i])
+                if HOLD_ITERATIONS and kind_of[j] != 0 and _closing_in(own.get(i, -np.inf), own_prev.get(i, -np.inf)):
                     held[i] = (res, int(total[i]))   # the item's own track, closing in, gets HOLD_ITERATIONS more
                 else:
                     results[i] = res
@@ -710,8 +710,8 @@ def avoid(robot: Robot, arm: ArmSpheres, xi: np.ndarray, goal: np.ndarray, const
 
 
 def _closing_in(now: float, before: float) -> bool:
-    """Whether a track whose smallest excess went from before to now (m) comes clear in its next iteration
-    at HOLD_RATE_FACTOR times the rate of its last one."""
+    """Whether a track whose smallest excess went from before to now (m) is closing in: it rose, and would
+    be >= 0 after one more iteration at HOLD_RATE_FACTOR times that rise, or is within HOLD_WITHIN_M of 0."""
     return now > before and now + max(HOLD_RATE_FACTOR * (now - before), HOLD_WITHIN_M) >= 0
 
 

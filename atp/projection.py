@@ -40,9 +40,11 @@ DEFAULT_MAX_ITERATIONS = 30
 REFINE_FACTOR = 1e-8
 # With obstacles the trajectory goes on to atp.avoidance, which takes the goal on itself (goal rows and a
 # goal step on every iteration; its plan is accepted below the tolerance): the projection before it stops
-# at this fraction of the tolerance (1e-7 m): in many plans one Gauss-Newton iteration (~0.1 ms) fewer
-# (per scene 0.98x on bench_obstacles' scenes, the same plans).
-AVOIDANCE_REFINE_FACTOR = 1e-3
+# once within the tolerance. 1e-3 of it (1e-7 m) had saved one Gauss-Newton iteration (~0.1 ms) in many
+# plans against 1e-8 (per scene 0.98x, the same plans); the tolerance itself another (bench.avoidance_variants,
+# 4 rounds, seeds 0-3, against 1e-3: per scene 0.975-0.99x, p50 0, +2, -4, -5 %, the same refusals,
+# sampled plans +1, -2, -2, -1, decoded ones +1, +1, 0, +2: other plans, from a start ~1e-5 m off the goal).
+AVOIDANCE_REFINE_FACTOR = 1.0
 MAX_STEP_RAD = 0.2                  # largest joint change of one general-path iteration
 
 

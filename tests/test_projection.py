@@ -199,17 +199,17 @@ def test_bad_inputs_are_typed(lwr4):
 
 
 def test_projection_before_the_avoidance_stops_earlier(lwr4):
-    """With obstacles the goal projection hands over at AVOIDANCE_REFINE_FACTOR of the tolerance (the
-    avoidance takes the goal on); without, it refines to REFINE_FACTOR. Same trajectory, same goal, one
-    item of each in one batch: the obstacle item stops an iteration earlier, both within their targets, and
-    a far obstacle leaves the decoded motion as it was projected."""
+    """With obstacles the goal projection hands over once within AVOIDANCE_REFINE_FACTOR of the tolerance
+    (the avoidance takes the goal on); without, it refines to REFINE_FACTOR. Same trajectory, same goal, one
+    item of each in one batch: the obstacle item stops two iterations earlier, both within their targets,
+    and a far obstacle leaves the decoded motion as it was projected."""
     demos = np.load("model_store/demos/paper_grasps_lwr4.npz")["positions"]
     goal = lwr4.fk(demos[2, -1]) + np.array([0.03, 0.02, -0.01])   # 6e-12 m after 3 iterations, 2e-16 after 4
     far = Constraints(obstacles=(Obstacle("sphere", (1.5, 1.5, 1.5), radius=0.1),))
     free, with_obstacle = project(lwr4, np.stack([demos[2], demos[2]]), np.stack([goal, goal]), [Constraints(), far])
     assert free.goal_error_m < GOAL_TOLERANCE_M * REFINE_FACTOR
     assert with_obstacle.goal_error_m < GOAL_TOLERANCE_M * AVOIDANCE_REFINE_FACTOR
-    assert with_obstacle.iterations == free.iterations - 1
+    assert with_obstacle.iterations == free.iterations - 2
     assert with_obstacle.avoidance_start == "decoded" and with_obstacle.min_clearance_m > 1.0
     assert with_obstacle.goal_error_m == pytest.approx(np.linalg.norm(lwr4.fk(with_obstacle.positions[-1]) - goal),
                                                        abs=1e-15)
