@@ -22,6 +22,12 @@ DEVIATION_BOUND = 4.0 / 27.0
 
 
 @njit(cache=True, nogil=True)
+def _velocity(p0, p1, m0, m1):
+    """The velocity q'(s) = a s^2 + b s + c of one Hermite segment, c = m0 -> (a, b) (atp.timing._coefficients)."""
+    return 6 * (p0 - p1) + 3 * (m0 + m1), -6 * (p0 - p1) - 4 * m0 - 2 * m1
+
+
+@njit(cache=True, nogil=True)
 def _extreme(p0, p1, a, b, c, s, low, high):
     """(low, high) widened by the segment's position at s when 0 < s < 1: q(s) = p0 + c s + b s^2/2 + a s^3/3."""
     if 0.0 < s < 1.0:
@@ -35,8 +41,7 @@ def _extreme(p0, p1, a, b, c, s, low, high):
 def segment_range(p0, p1, m0, m1):
     """The lowest and highest position of one Hermite segment from p0 to p1 with end tangents m0, m1:
     atp.timing.hermite_position_range for one segment (its ends, or where q'(s) = 0 inside)."""
-    a = 6 * (p0 - p1) + 3 * (m0 + m1)
-    b = -6 * (p0 - p1) - 4 * m0 - 2 * m1
+    a, b = _velocity(p0, p1, m0, m1)
     c = m0
     low, high = min(p0, p1), max(p0, p1)
     if abs(a) <= 1e-12 * (abs(b) + abs(c) + 1e-300):
@@ -95,8 +100,7 @@ def hermite_timing(positions, speed, lower, upper, limited, halvings):
     for t in range(t_count - 1):
         for j in range(dof):
             p0, p1, m0, m1 = positions[t, j], positions[t + 1, j], m[t, j], m[t + 1, j]
-            a = 6 * (p0 - p1) + 3 * (m0 + m1)
-            b = -6 * (p0 - p1) - 4 * m0 - 2 * m1
+            a, b = _velocity(p0, p1, m0, m1)
             s = -b / (2 * a) if abs(a) > 1e-300 else 0.0
             s = min(max(s, 0.0), 1.0)
             rate = max(abs(m0), abs(m1), abs(a * s**2 + b * s + m0))
