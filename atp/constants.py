@@ -12,7 +12,7 @@ PAPER_GOAL_M = (0.0, -0.7, 0.2)        # x_g, base frame, metres
 PAPER_WORKSPACE_BOX_M = ((-0.15, 0.15), (-0.75, -0.55), (0.05, 0.35))
 LEGACY_WORKSPACE_MARGIN_M = 0.25       # such models plan this far outside the box
 
-# --- a model's goal region (atp/region.py) -------------------------------------------------------
+# --- a model's goal region (atp/learn/region.py) -------------------------------------------------------
 GOAL_REGION_PERCENTILES = (2.5, 97.5)  # per axis, of the augmented training goals: the region's box
 GOAL_REGION_MARGIN_M = 0.10            # a goal may lie this far from the nearest training goal
 GOAL_REGION_POINTS = 512               # training goals kept in the manifest for that test

@@ -27,9 +27,9 @@ from pathlib import Path
 import torch
 
 from atp.errors import AtpError, ModelStoreError, UnknownModelError
-from atp.kinematics import Robot, get_robot, robot_from_urdf, with_home
-from atp.model import JointVAE, ModelConfig, Normalizer
-from atp.urdf import copy_robot_files, read_urdf
+from atp.robot.kinematics import Robot, get_robot, robot_from_urdf, with_home
+from atp.learn.model import JointVAE, ModelConfig, Normalizer
+from atp.robot.urdf import copy_robot_files, read_urdf
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"

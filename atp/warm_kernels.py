@@ -3,8 +3,8 @@
 The install step (`make venv`) runs this once, so that a first service start, test or benchmark after
 an install loads the kernels (~0.3 s) instead of compiling them (~45 s on this 2-core machine, the kernels
 over the threads being most of it). The kernels' versions depend on the argument types only, not on the
-arm, so the built-in lwr4's warm-up (atp.avoidance.warm_up) serves every robot. numba recompiles by
-itself whenever a kernel's own source file changes; atp/kernel_cache.py drops the cache of kernels that
+arm, so the built-in lwr4's warm-up (atp.plan.avoidance.warm_up) serves every robot. numba recompiles by
+itself whenever a kernel's own source file changes; atp/kernels/cache.py drops the cache of kernels that
 compile in another module's kernels when that module's file changes.
 """
 
@@ -13,8 +13,8 @@ from __future__ import annotations
 import sys
 import time
 
-from atp import avoidance
-from atp.kinematics import get_robot
+from atp.plan import avoidance
+from atp.robot.kinematics import get_robot
 
 
 def main() -> int:

@@ -4,8 +4,8 @@ The scenes are bench_obstacles' (same seed, same generator, same obstacle-free p
 whole (Planner.plan_batch, as bench_obstacles times it) under every variant in turn, in `--rounds` rounds
 whose order of variants is reversed every other round (the variant run first in a row was measured ~4 %
 slower), each plan the best of two calls, a scene's time the best of its rounds; the obstacle-free plan of
-the same goal is timed in the same loop. A variant is a comma-separated list of atp.avoidance constants,
-`NAME=value` (atp.parallel_kernels' and atp.projection's as `parallel_kernels.NAME=value`,
+the same goal is timed in the same loop. A variant is a comma-separated list of atp.plan.avoidance constants,
+`NAME=value` (atp.kernels.parallel' and atp.plan.projection's as `parallel_kernels.NAME=value`,
 `projection.NAME=value`); "" is the code as it is. Reported:
 p50, p90 and mean, the p50 against the obstacle-free p50, the median per-scene time ratio to the first
 variant, the p50 by obstacle count, and how many plans came from which start or were refused. No PyBullet check here
@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-import atp.avoidance as av
-import atp.projection
-from atp.arm_spheres import arm_spheres
+import atp.plan.avoidance as av
+import atp.plan.projection
+from atp.robot.spheres import arm_spheres
 from atp.errors import AtpError
-from atp.planner import Planner, PlanRequest
-from atp.region import GoalRegion
+from atp.plan.planner import Planner, PlanRequest
+from atp.learn.region import GoalRegion
 from atp.store import load_model
 from bench.bench_obstacles import OBSTACLE_COUNT_BINS, STORE, make_scene, scene_request
 from bench.common import emit
@@ -57,11 +57,11 @@ def scenes(planner: Planner, count: int, seed: int) -> list[dict]:
     return out
 
 
-MODULES = {"parallel_kernels": av.parallel_kernels, "projection": atp.projection}
+MODULES = {"parallel_kernels": av.parallel_kernels, "projection": atp.plan.projection}
 
 
 def parse(variant: str) -> dict:
-    """"NAME=value,..." -> {(module, NAME): value}; a name is atp.avoidance's, or "parallel_kernels.NAME",
+    """"NAME=value,..." -> {(module, NAME): value}; a name is atp.plan.avoidance's, or "parallel_kernels.NAME",
     "projection.NAME"."""
     out = {}
     for item in filter(None, variant.split(",")):
@@ -69,7 +69,7 @@ def parse(variant: str) -> dict:
         mod_name, _, const = name.rpartition(".")
         mod = MODULES.get(mod_name, av) if mod_name else av
         if (mod_name and mod_name not in MODULES) or not hasattr(mod, const):
-            raise SystemExit(f"no constant {name} (atp.avoidance's, or parallel_kernels.NAME, projection.NAME)")
+            raise SystemExit(f"no constant {name} (atp.plan.avoidance's, or parallel_kernels.NAME, projection.NAME)")
         out[(mod, const)] = type(getattr(mod, const))(ast.literal_eval(value))
     return out
 

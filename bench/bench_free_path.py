@@ -36,7 +36,7 @@ import numpy as np
 import torch
 torch.set_num_threads(1)
 from pathlib import Path
-from atp.planner import PlanRequest
+from atp.plan.planner import PlanRequest
 from atp_client.wire import PlanQuery
 from atp_service.registry import ModelRegistry
 from atp_service.translate import expand, plan_reply
@@ -65,9 +65,9 @@ import torch
 torch.set_num_threads(1)
 from pathlib import Path
 from atp.errors import AtpError
-from atp.obstacles import Obstacle
-from atp.planner import Planner, PlanRequest
-from atp.projection import Constraints
+from atp.plan.obstacles import Obstacle
+from atp.plan.planner import Planner, PlanRequest
+from atp.plan.projection import Constraints
 from atp.store import load_model
 src = json.loads(Path(SCENES).read_text())
 pl = Planner(load_model(Path(STORE), "lwr4-grasp"))

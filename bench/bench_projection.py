@@ -1,7 +1,7 @@
 """Projection speed and accuracy against a general constrained optimizer, side by side in one run.
 
 Problem: the decoded trajectory of the bundled model for goals spread through the workspace box.
-  ours:  covariant goal projection (atp.projection.project), tolerance 0.1 mm
+  ours:  covariant goal projection (atp.plan.projection.project), tolerance 0.1 mm
   SLSQP: scipy.optimize.minimize(method="SLSQP") minimising the M-norm distance to the decoded
          trajectory, subject to FK(q_T) = goal (equality) and the joint bounds, start held fixed,
          with analytic gradients of the objective and the constraint (its best case).
@@ -23,7 +23,7 @@ from scipy.optimize import minimize
 
 from bench.common import emit, slsqp_goal_problem
 from atp.constants import PAPER_WORKSPACE_BOX_M
-from atp.projection import project
+from atp.plan.projection import project
 from atp.store import load_model
 
 TARGET_SPEEDUP = 200.0

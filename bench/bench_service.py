@@ -174,7 +174,7 @@ def planner_alone(queries: int) -> dict:
     """The core planner in this process, batch of 1: the part of the added latency that is planning."""
     import torch
 
-    from atp.planner import PlanRequest, Planner
+    from atp.plan.planner import PlanRequest, Planner
     from atp.store import load_model
     torch.set_num_threads(1)
     planner = Planner(load_model(ROOT / "model_store", "lwr4-grasp"))

@@ -25,7 +25,7 @@ import numpy as np
 import zenoh
 
 from atp.constants import PAPER_GOAL_M
-from atp.planner import Planner, PlanRequest
+from atp.plan.planner import Planner, PlanRequest
 from atp.store import load_model
 from atp_client import sim
 from atp_sim.config import DEFAULT_STATE_RATE_HZ

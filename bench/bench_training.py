@@ -20,12 +20,12 @@ import numpy as np
 import torch
 
 from bench.common import emit
-from atp.augmentation import AugmentationConfig, augment
-from atp.demos import load_demonstrations
-from atp.kinematics import get_robot
-from atp.model import _mlp
-from atp.pipeline import build_model
-from atp.training import TrainConfig, train
+from atp.learn.augmentation import AugmentationConfig, augment
+from atp.learn.demos import load_demonstrations
+from atp.robot.kinematics import get_robot
+from atp.learn.model import _mlp
+from atp.learn.pipeline import build_model
+from atp.learn.training import TrainConfig, train
 
 DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
 TARGET_RATIO = 1.5

@@ -4,7 +4,7 @@ demonstration.
 Ground truth: the teacher of the paper's demonstrations (`model_store/demos/make_paper_demos.py`,
 key poses joined by minimum-jerk segments through IK) teaches each of the four styles at held-out
 goals: the cell centres of a 5x5x5 grid over the box of the bundled model's goal region (its augmented
-training goals' 2.5-97.5 percentiles, as `atp.region` computes it) that the region contains (within
+training goals' 2.5-97.5 percentiles, as `atp.learn.region` computes it) that the region contains (within
 0.1 m of a training goal), none at a demonstration's goal. Styles the teacher cannot teach at a goal
 are skipped and counted (bench/ground_truth.py: the teacher's procedure batched over the goals, ~5 min,
 cached).
@@ -16,10 +16,10 @@ Every method gets the Cartesian goal and the style's training demonstration (Pro
   dmp             movement_primitives.dmp.DMP fit to the demonstration in joint space (resampled to
                   100 Hz by a cubic spline: fit on the 50 waypoints alone it misses its own demo by
                   0.028 rad), goal configuration by position IK of the goal from the demo's last
-                  configuration (atp.ik.solve_ik)
+                  configuration (atp.robot.ik.solve_ik)
   promp           movement_primitives.promp.ProMP fit to the type's two demonstrations, conditioned on
                   that goal configuration at the last step and on the demonstrations' start at the first
-  projected_demo  the demonstration projected onto the goal (atp.projection.project)
+  projected_demo  the demonstration projected onto the goal (atp.plan.projection.project)
 and, beyond the issue, references: dmp+orientation and projected_demo+orientation (the same, told the
 demonstration's final hand orientation too) and hand_path_warp (the hand_path augmentation's rule
 applied to the demonstration directly: what a perfect decoder of that augmentation would plan).
@@ -46,13 +46,13 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from atp.augmentation import AugmentationConfig, augment, hand_path_perturbations, progress_profile
-from atp.demos import load_demonstrations
-from atp.ik import solve_ik
-from atp.kinematics import Robot
-from atp.planner import PlanRequest, Planner
-from atp.projection import Constraints, project
-from atp.region import GoalRegion, region_from_goals
+from atp.learn.augmentation import AugmentationConfig, augment, hand_path_perturbations, progress_profile
+from atp.learn.demos import load_demonstrations
+from atp.robot.ik import solve_ik
+from atp.robot.kinematics import Robot
+from atp.plan.planner import PlanRequest, Planner
+from atp.plan.projection import Constraints, project
+from atp.learn.region import GoalRegion, region_from_goals
 from atp.store import list_versions, load_model
 from bench.common import emit
 from bench.ground_truth import STATUS_OK, ground_truth
@@ -104,7 +104,7 @@ def augmentation_from_manifest(manifest: dict) -> AugmentationConfig:
 
 def goal_region(robot: Robot, demos: np.ndarray, manifest: dict) -> tuple[GoalRegion, str]:
     """The model's goal region and where it came from: the one its manifest carries (models trained
-    since issue 8), else the one training computes (`atp.region.region_from_goals`) over its augmented
+    since issue 8), else the one training computes (`atp.learn.region.region_from_goals`) over its augmented
     training goals, redrawn with the manifest's augmentation config (the bundled v1 predates regions;
     `GoalRegion.from_manifest` would give it the paper's smaller workspace box)."""
     if manifest.get("goal_region") is not None:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from atp.constants import NUM_WAYPOINTS
-from atp.kinematics import Robot
+from atp.robot.kinematics import Robot
 
 ROOT = Path(__file__).resolve().parent.parent
 TEACHER_SCRIPT = ROOT / "model_store" / "demos" / "make_paper_demos.py"
@@ -75,7 +75,7 @@ def teach_many(robot: Robot, key_sets: list, num_waypoints: int) -> list[tuple[n
     `solve_ik` item by item), the same sampling and final refinement; ~100x faster than one at a time
     (tests/test_generalization.py checks it against the teacher's function). -> [(traj (T, D) | None,
     status)] per key set."""
-    from atp.ik import solve_ik_batch
+    from atp.robot.ik import solve_ik_batch
     from atp_sim.teach import DEMO_GOAL_TOL_M, KeyPose, cartesian_path
 
     home_pose = robot.fk_pose(robot.home)

@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import emit
-from atp.augmentation import GOAL_PERTURBATIONS, AugmentationConfig
-from atp.demos import load_demonstrations
-from atp.kinematics import get_robot
-from atp.pipeline import evaluate, fit
-from atp.region import legacy_region
+from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig
+from atp.learn.demos import load_demonstrations
+from atp.robot.kinematics import get_robot
+from atp.learn.pipeline import evaluate, fit
+from atp.learn.region import legacy_region
 from atp.cli.train import GOAL_FK_STD_M
-from atp.training import TrainConfig, motion_types_overrides
+from atp.learn.training import TrainConfig, motion_types_overrides
 
 DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
 

@@ -20,9 +20,9 @@ import numpy as np
 import pybullet as p
 
 from atp.cli.train import main as atp_train
-from atp.demos import Demonstrations, save_demonstrations
-from atp.kinematics import resolve_robot
-from atp.planner import Planner, PlanRequest
+from atp.learn.demos import Demonstrations, save_demonstrations
+from atp.robot.kinematics import resolve_robot
+from atp.plan.planner import Planner, PlanRequest
 from atp.store import load_model
 from atp_sim.config import SimConfig
 from atp_sim.controller import Controller

@@ -2,7 +2,7 @@
 
 The planner is local: it bends the decoded motion. When it refuses a scene, either no collision-free
 motion exists, or one exists that the local method did not find. This tells them apart, with the
-planner's own arm model and certification (atp/avoidance.py: spheres fitted to the URDF, the clearance,
+planner's own arm model and certification (atp/plan/avoidance.py: spheres fitted to the URDF, the clearance,
 the swept margin between configurations), and nothing of the planner's method:
 
 1. goal configurations: damped least-squares IK for the goal position from `--ik-seeds` random
@@ -35,10 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from atp.arm_spheres import arm_spheres
+from atp.robot.spheres import arm_spheres
 from atp.constants import JOINT_LIMIT_MARGIN_RAD
-from atp.obstacles import Obstacle
-from atp.sampling import (EDGE_STEP_RAD, EXTEND_STEP_RAD, SceneCheck, goal_configurations, resample, rrt_connect,
+from atp.plan.obstacles import Obstacle
+from atp.plan.sampling import (EDGE_STEP_RAD, EXTEND_STEP_RAD, SceneCheck, goal_configurations, resample, rrt_connect,
                           shortcut)
 from atp.store import load_model
 from bench.common import emit
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
         want = {int(s) for s in args.scenes.split(",")}
         rows = [r for r in rows if r["scene"] in want]
     loaded = load_model(STORE, "lwr4-grasp")
-    from atp.planner import Planner
+    from atp.plan.planner import Planner
     planner = Planner(loaded)
     robot = planner.robot
     arm = arm_spheres(robot)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from atp.kinematics import get_robot
+from atp.robot.kinematics import get_robot
 
 PAPER_DEMOS = "model_store/demos/paper_grasps_lwr4.npz"
 

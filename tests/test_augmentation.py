@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from atp.augmentation import (AugmentationConfig, augment, goal_perturbations, goal_shifts, hand_path_perturbations,
+from atp.learn.augmentation import (AugmentationConfig, augment, goal_perturbations, goal_shifts, hand_path_perturbations,
                               pinned_smooth_noise, progress_profile, smooth_noise)
-from atp.demos import load_demonstrations
+from atp.learn.demos import load_demonstrations
 from atp.errors import InvalidArgumentError
 from atp.metric import chomp_metric, metric
 

@@ -1,22 +1,23 @@
-"""The compiled kernels (atp/collision_kernels.py, atp/chain_kernels.py) against the numpy formulas they
+"""The compiled kernels (atp/kernels/collision.py, atp/kernels/chain.py) against the numpy formulas they
 replace in the planning loop: the chain's transforms (CompiledChain), the signed distances
-(atp.obstacles.signed_distance), the near pairs (a brute force over every sphere-obstacle pair), the
+(atp.plan.obstacles.signed_distance), the near pairs (a brute force over every sphere-obstacle pair), the
 pruned clearance check (the near pairs), the goal postures' pick (the numpy it replaced), the joint-limit
 judgement and the packed obstacle table, the distance Jacobians and the cost gradient (finite
 differences), the collision rows, the covariant update (the dense linear algebra written out), the goal
-step and the IK (numpy FK); the kernels over threads (atp/parallel_kernels.py) against the serial ones."""
+step and the IK (numpy FK); the kernels over threads (atp/kernels/parallel.py) against the serial ones."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from atp import chain_kernels, collision_kernels as kernels
-from atp.arm_spheres import arm_spheres
-from atp.avoidance import ARC_FACTOR, BatchObstacles, _row_basis, evaluate
-from atp.ik import reach_batch
-from atp.obstacles import Obstacle, pack, signed_distance
-from atp.projection import _limit_rows
+from atp.kernels import chain as chain_kernels
+from atp.kernels import collision as kernels
+from atp.robot.spheres import arm_spheres
+from atp.plan.avoidance import ARC_FACTOR, BatchObstacles, _row_basis, evaluate
+from atp.robot.ik import reach_batch
+from atp.plan.obstacles import Obstacle, pack, signed_distance
+from atp.plan.projection import _limit_rows
 
 EXACT = 1e-12          # m or rad: the same arithmetic in another order
 FD_STEP = 1e-6         # rad or m: central differences
@@ -190,7 +191,7 @@ def test_within_limits_and_the_packed_table(lwr4, rng):
     want = ((xi >= lwr4.lower) & (xi <= lwr4.upper)).all(axis=(1, 2))
     assert want.any() and not want.all()
     assert np.array_equal(kernels.within_limits(xi, lwr4.lower, lwr4.upper), want)
-    from atp.urdf import rpy_matrix
+    from atp.robot.urdf import rpy_matrix
     obs = _scene(rng, 7) + [Obstacle("box", (0.1, 0.2, 0.3), half_extents=(0.1, 0.2, 0.05), name="axis-aligned")]
     packed = pack(obs, pad_to=10)
     for k, o in enumerate(obs):
@@ -207,9 +208,9 @@ def test_within_limits_and_the_packed_table(lwr4, rng):
 
 
 def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
-    """atp/parallel_kernels.py splits tracks, seeds and trajectories over threads: the results are the
+    """atp/kernels/parallel.py splits tracks, seeds and trajectories over threads: the results are the
     serial kernels' exactly, for every number of chunks (a thread-safe threading layer must load here)."""
-    from atp import parallel_kernels
+    from atp.kernels import parallel as parallel_kernels
 
     assert parallel_kernels.available(), "no thread-safe numba threading layer (libgomp or TBB) loaded"
     arm = arm_spheres(lwr4)
@@ -298,7 +299,7 @@ def test_collision_rows_take_the_deepest_pair_of_each_run(lwr4, rng):
 def test_covariant_update_is_the_damped_projection(lwr4, rng):
     """The kernel's step against the same formula in dense numpy: dxi = s + K^-1 E^T (lam w),
     lam = (E K^-1 E^T o (w w^T) + damping)^-1 (r - w . E s), s the clipped cost step; the joint-limit rows
-    as atp.projection._limit_rows makes them."""
+    as atp.plan.projection._limit_rows makes them."""
     t_count, dof = 10, lwr4.dof
     arm = arm_spheres(lwr4)
     xi = _trajectories(lwr4, rng, 2, t_count=t_count)
@@ -367,7 +368,7 @@ def test_goal_steps_and_reach(lwr4, rng):
 
 
 def test_iterate_is_the_evaluation_then_the_update_then_the_goal_step(lwr4, rng):
-    """kernels.iterate (what atp.avoidance.avoid runs per iteration) against its parts called one by one:
+    """kernels.iterate (what atp.plan.avoidance.avoid runs per iteration) against its parts called one by one:
     evaluate, the CHOMP weights, the goal rows from FK, cost_gradient, collision_rows, covariant_update,
     goal_steps; a sampled track (no cost), a track with given rows (no goal rows, no polish)."""
     t_count, dof, n_tracks = 12, lwr4.dof, 3
@@ -426,10 +427,13 @@ WARM_CHECK = r"""
 import json
 import numpy as np
 from pathlib import Path
-from atp import chain_kernels, collision_kernels, parallel_kernels, timing_kernels
-from atp.obstacles import Obstacle
-from atp.planner import Planner, PlanRequest
-from atp.projection import Constraints, ViaPoint
+from atp.kernels import chain as chain_kernels
+from atp.kernels import collision as collision_kernels
+from atp.kernels import parallel as parallel_kernels
+from atp.kernels import timing as timing_kernels
+from atp.plan.obstacles import Obstacle
+from atp.plan.planner import Planner, PlanRequest
+from atp.plan.projection import Constraints, ViaPoint
 from atp.store import load_model
 
 def signatures():
@@ -472,6 +476,6 @@ def test_warm_up_compiles_what_a_request_uses():
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["after"] == res["before"], {k: v for k, v in res["after"].items() if res["before"].get(k) != v}
     assert all(k in ("decoded", "other_final_posture", "restart", "sampled") for k in res["kinds"]), res["kinds"]
-    assert res["before"]["atp.collision_kernels.iterate"]
-    assert res["before"]["atp.parallel_kernels._iterate"] and res["before"]["atp.parallel_kernels._reach"]
-    assert res["before"]["atp.timing_kernels.hermite_timing"]
+    assert res["before"]["atp.kernels.collision.iterate"]
+    assert res["before"]["atp.kernels.parallel._iterate"] and res["before"]["atp.kernels.parallel._reach"]
+    assert res["before"]["atp.kernels.timing.hermite_timing"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from atp.constants import NUM_WAYPOINTS, PAPER_GOAL_M
-from atp.demos import Demonstrations, load_demonstrations, save_demonstrations
+from atp.learn.demos import Demonstrations, load_demonstrations, save_demonstrations
 from atp.errors import DemonstrationFileError
 from atp.metric import smoothness_cost
 

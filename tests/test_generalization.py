@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from atp.demos import load_demonstrations
+from atp.learn.demos import load_demonstrations
 from atp_sim.teach import KeyPose, teach_by_key_poses
 from bench.generalization import HELDOUT_MIN_DISTANCE_M, goal_region, heldout_goals
 from bench.ground_truth import STATUS_OK, STATUS_UNREACHABLE, load_teacher, teach_many

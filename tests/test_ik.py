@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from atp.demos import load_demonstrations
-from atp.ik import solve_ik, solve_ik_batch
+from atp.learn.demos import load_demonstrations
+from atp.robot.ik import solve_ik, solve_ik_batch
 
 from conftest import PAPER_DEMOS
 

@@ -1,4 +1,4 @@
-"""atp.kernel_cache: a kernel that compiles in another module's kernel gets recompiled when that module
+"""atp.kernels.cache: a kernel that compiles in another module's kernel gets recompiled when that module
 changes (numba alone keeps serving the old code)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from atp.kernel_cache import drop_stale
+from atp.kernels.cache import drop_stale
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,10 +81,10 @@ def _change_dep(folder: Path) -> None:
 
 def test_a_kernel_that_calls_a_changed_kernel_of_another_module_is_recompiled(tmp_path):
     """g(1) = 2 f(1): 4 with f(x) = x + 1, 6 once dep.py says x + 2. Without the guard numba serves the
-    cached g, with the old f compiled in (4): the reason atp/kernel_cache.py exists."""
+    cached g, with the old f compiled in (4): the reason atp/kernels/cache.py exists."""
     plain, guarded = tmp_path / "plain", tmp_path / "guarded"
     _package(plain, guard="")
-    _package(guarded, guard="from atp.kernel_cache import drop_stale\ndrop_stale(__file__, [dep.__file__])")
+    _package(guarded, guard="from atp.kernels.cache import drop_stale\ndrop_stale(__file__, [dep.__file__])")
     assert _run(plain) == 4 and _run(guarded) == 4                     # compiled and cached
     assert list((guarded / "__pycache__").glob("caller.g-*.nbi"))
     _change_dep(plain)

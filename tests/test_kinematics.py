@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from atp.constants import FK_AGREEMENT_TOL_M, PAPER_GOAL_M
-from atp.ik import solve_ik
-from atp.kinematics import get_robot, resolve_robot
+from atp.robot.ik import solve_ik
+from atp.robot.kinematics import get_robot, resolve_robot
 from atp_sim.tasks import EXAMPLE_ARMS
-from atp.robots.lwr4_urdf import URDF_PATH, make_urdf
+from atp.robot.builtin.lwr4_urdf import URDF_PATH, make_urdf
 
 ROBOTS = ["lwr4", "iiwa"]
 ARMS = sorted(EXAMPLE_ARMS)          # arms the project does not ship, from pybullet_data URDFs
@@ -116,7 +116,7 @@ def test_limits_and_published_kinematics(lwr4):
 
 
 def test_committed_urdf_is_current():
-    assert URDF_PATH.read_text() == make_urdf(), "run: python -m atp.robots.lwr4_urdf"
+    assert URDF_PATH.read_text() == make_urdf(), "run: python -m atp.robot.builtin.lwr4_urdf"
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -135,7 +135,7 @@ def test_wrong_shape_is_a_clear_error(lwr4):
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_torch_fk_matches_and_its_gradient_is_the_jacobian(name, rng):
-    from atp.torch_kinematics import TorchChainFK
+    from atp.robot.torch_kinematics import TorchChainFK
 
     robot = get_robot(name)
     fk = TorchChainFK(robot.chain, dtype=torch.float64)

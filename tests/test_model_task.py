@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from atp.cli.train import main as atp_train
-from atp.demos import Demonstrations, common_start, load_demonstrations, resample, save_demonstrations
+from atp.learn.demos import Demonstrations, common_start, load_demonstrations, resample, save_demonstrations
 from atp.errors import DemonstrationFileError, InvalidArgumentError, ModelStoreError, UnreachableGoalError
-from atp.kinematics import resolve_robot
-from atp.planner import Planner, PlanRequest
-from atp.region import legacy_region, region_from_goals
+from atp.robot.kinematics import resolve_robot
+from atp.plan.planner import Planner, PlanRequest
+from atp.learn.region import legacy_region, region_from_goals
 from atp.store import load_model, model_robot
 from atp_sim.tasks import EXAMPLE_ARMS, grasp_demonstrations
 

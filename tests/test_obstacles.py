@@ -11,16 +11,16 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from atp.arm_spheres import arm_spheres, cover_polytope
-from atp.avoidance import avoid_obstacles, certified_clearance, interpolation
+from atp.robot.spheres import arm_spheres, cover_polytope
+from atp.plan.avoidance import avoid_obstacles, certified_clearance, interpolation
 from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
-from atp.kinematics import get_robot, link_placements, link_poses, resolve_robot
-from atp.obstacles import Obstacle, obstacle_from_dict, pack, signed_distance
-from atp.planner import Planner, PlanRequest
-from atp.projection import Constraints, ProjectionConfig, ViaPoint, project
+from atp.robot.kinematics import get_robot, link_placements, link_poses, resolve_robot
+from atp.plan.obstacles import Obstacle, obstacle_from_dict, pack, signed_distance
+from atp.plan.planner import Planner, PlanRequest
+from atp.plan.projection import Constraints, ProjectionConfig, ViaPoint, project
 from atp.store import load_model
-from atp.urdf import chain_joints, read_urdf
+from atp.robot.urdf import chain_joints, read_urdf
 from atp_sim.tasks import EXAMPLE_ARMS
 from atp_sim.world import World
 
@@ -137,7 +137,7 @@ def test_spheres_cover_every_link_against_pybullet(name, rng):
 
 def test_cylinder_cover_is_exact_against_the_analytic_distance(rng):
     """No PyBullet margin here: the spheres of a cylinder (r 0.06, length 0.2) against its exact distance."""
-    from atp.arm_spheres import _cylinder_prism
+    from atp.robot.spheres import _cylinder_prism
 
     r, length = 0.06, 0.2
     centers, radii = cover_polytope(_cylinder_prism(r, length))
@@ -294,7 +294,7 @@ def test_obstacles_with_via_point_and_held_orientation(planner):
         via_points=(via,), hold_orientation=True))])[0]
     rot_free = planner.robot.fk_pose(without.positions[-1])[:3, :3]
     rot = planner.robot.fk_pose(res.positions[-1])[:3, :3]
-    from atp.ik import orientation_error
+    from atp.robot.ik import orientation_error
     assert np.linalg.norm(orientation_error(rot, rot_free)) < 1e-3
 
 
@@ -378,7 +378,7 @@ def test_avoid_obstacles_reports_typed_errors_per_item(planner):
     assert out[1].error is None and out[1].min_clearance_m >= 0.01
 
 
-# --- other final postures and the sampling-based last resort (atp/avoidance.py, atp/sampling.py) -----------
+# --- other final postures and the sampling-based last resort (atp/plan/avoidance.py, atp/plan/sampling.py) -----------
 def _elbow_ball_at_the_goal(planner, free, radius=0.05):
     """A ball on the upper arm at the final posture (the hand's goal 20+ cm away): the decoded motion ends
     inside it, the goal itself is clear."""
@@ -386,7 +386,7 @@ def _elbow_ball_at_the_goal(planner, free, radius=0.05):
 
 
 def test_goal_postures_reach_the_goal_clear_and_apart(planner):
-    from atp.avoidance import GOAL_POSTURE_SEPARATION_RAD, BatchObstacles, goal_postures
+    from atp.plan.avoidance import GOAL_POSTURE_SEPARATION_RAD, BatchObstacles, goal_postures
     robot = planner.robot
     free = _free_plan(planner)
     ob = _elbow_ball_at_the_goal(planner, free)
@@ -416,9 +416,9 @@ def test_a_blocked_final_posture_is_planned_clear(planner, monkeypatch, settings
     another final posture comes out clear one iteration sooner, while the decoded one, closing in (from
     -108 to -39 mm), gets that iteration (the hold) and is the plan. Without the hold the bent one is. The
     same with the other final postures made from the decoded motion itself."""
-    import atp.avoidance
+    import atp.plan.avoidance
     for name, value in settings.items():
-        monkeypatch.setattr(atp.avoidance, name, value)
+        monkeypatch.setattr(atp.plan.avoidance, name, value)
     free = _free_plan(planner)
     ob = _elbow_ball_at_the_goal(planner, free)
     assert pybullet_min_distance(planner.robot, free.positions[-1:], [ob]) < 0      # the decoded end collides
@@ -432,7 +432,7 @@ def test_a_blocked_final_posture_is_planned_clear(planner, monkeypatch, settings
 
 
 def test_rrt_connect_finds_a_certified_path_deterministically(planner):
-    from atp.sampling import SceneCheck, goal_configurations, rrt_connect, subdivide
+    from atp.plan.sampling import SceneCheck, goal_configurations, rrt_connect, subdivide
     robot = planner.robot
     free = _free_plan(planner)
     obs = [_on_path(planner, free.positions, 25, 12, 0.06), _elbow_ball_at_the_goal(planner, free)]
@@ -457,7 +457,7 @@ def test_rrt_connect_finds_a_certified_path_deterministically(planner):
 
 
 def test_rrt_connect_gives_up_when_the_start_is_walled_off(planner):
-    from atp.sampling import SceneCheck, rrt_connect
+    from atp.plan.sampling import SceneCheck, rrt_connect
     robot = planner.robot
     free = _free_plan(planner)
     wall = Obstacle("box", (0.0, -0.45, 0.5), half_extents=(1.5, 0.02, 0.45))
@@ -467,8 +467,8 @@ def test_rrt_connect_gives_up_when_the_start_is_walled_off(planner):
 
 
 def test_sampled_start_is_a_clear_motion_from_the_start_to_the_goal(planner):
-    from atp.avoidance import sampled_start
-    from atp.sampling import SceneCheck
+    from atp.plan.avoidance import sampled_start
+    from atp.plan.sampling import SceneCheck
     robot = planner.robot
     free = _free_plan(planner)
     obs = [_on_path(planner, free.positions, 25, 12, 0.06), _elbow_ball_at_the_goal(planner, free)]
@@ -480,7 +480,7 @@ def test_sampled_start_is_a_clear_motion_from_the_start_to_the_goal(planner):
     assert SceneCheck(robot, arm_spheres(robot), obs, 0.01, lo, hi).motion_free(xi)
 
 
-# --- the escalation of an item that would otherwise be refused (atp/avoidance.py, escalated_start) --------
+# --- the escalation of an item that would otherwise be refused (atp/plan/avoidance.py, escalated_start) --------
 # bench_obstacles' scene 57 (seed 0): a ball next to the goal's arm postures and a box over the path; every
 # track of the avoidance and the sampled last resort run out, only 199 of ~16000 IK solutions at the goal
 # are clear (bench/results/obstacles_feasibility.json).
@@ -496,10 +496,10 @@ SCENE_57 = (
 
 
 def test_only_the_escalation_plans_a_hard_scene(planner, monkeypatch):
-    import atp.avoidance
+    import atp.plan.avoidance
     req = PlanRequest(goal=SCENE_57_GOAL, c=1, constraints=Constraints(obstacles=SCENE_57))
     with monkeypatch.context() as m:
-        m.setattr(atp.avoidance, "ESCALATION_IK_SEEDS", 0)
+        m.setattr(atp.plan.avoidance, "ESCALATION_IK_SEEDS", 0)
         without = planner.plan_batch([req])[0]
     assert isinstance(without, InfeasibleConstraintsError), without
     res = planner.plan_batch([req])[0]
@@ -533,7 +533,7 @@ def _shell(center, inner, wall, first=0):
 
 
 def test_a_goal_no_posture_reaches_is_refused_saying_so(planner):
-    from atp.sampling import SceneCheck, goal_configurations
+    from atp.plan.sampling import SceneCheck, goal_configurations
     robot = planner.robot
     goal = np.array([0.0, -0.65, 0.25])
     walls = _shell(goal, 0.06, 0.01)
@@ -557,7 +557,7 @@ def test_a_goal_no_posture_reaches_is_refused_saying_so(planner):
 def test_place_by_clearance_keeps_the_vertices_and_the_certificate(planner):
     """A certified RRT path of scene 57 as T waypoints: placed by clearance it passes the planner's
     T-waypoint certificate (the swept margins of its steps), equally spaced it does not."""
-    from atp.sampling import SceneCheck, clear_goal_postures, place_by_clearance, resample, rrt_connect, shortcut
+    from atp.plan.sampling import SceneCheck, clear_goal_postures, place_by_clearance, resample, rrt_connect, shortcut
     robot = planner.robot
     t_count = planner.loaded.model.config.num_waypoints
     check = SceneCheck(robot, arm_spheres(robot), list(SCENE_57), 0.01, robot.lower + 1e-3, robot.upper - 1e-3)

@@ -15,8 +15,8 @@ import pytest
 
 from atp.cli.train import main as atp_train
 from atp.constants import GOAL_TOLERANCE_M
-from atp.demos import Demonstrations, save_demonstrations
-from atp.kinematics import resolve_robot
+from atp.learn.demos import Demonstrations, save_demonstrations
+from atp.robot.kinematics import resolve_robot
 from atp.store import load_model
 from atp_client import sim
 from atp_client.client import Client

@@ -6,10 +6,10 @@ import torch
 
 from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M
 from atp.errors import InvalidArgumentError, UnreachableGoalError
-from atp.planner import NumpyDecoder, Planner, PlanRequest
-from atp.projection import Constraints
+from atp.plan.planner import NumpyDecoder, Planner, PlanRequest
+from atp.plan.projection import Constraints
 from atp.store import load_model
-from atp.timing import VELOCITY_LIMIT_FRACTION, parametrize
+from atp.plan.timing import VELOCITY_LIMIT_FRACTION, parametrize
 
 DECODER_AGREEMENT_RAD = 1e-5     # float64 numpy against the float32 torch model
 
@@ -100,7 +100,7 @@ def test_hermite_position_range_is_the_curves(lwr4):
     the range holds every sample and is reached to the sampling's resolution."""
     from scipy.interpolate import CubicHermiteSpline
 
-    from atp.timing import hermite_position_range
+    from atp.plan.timing import hermite_position_range
     rng = np.random.default_rng(5)
     positions = rng.normal(0, 0.3, size=(40, 3))
     tangents = rng.normal(0, 0.5, size=(40, 3))
@@ -148,11 +148,11 @@ def test_the_executed_curve_keeps_within_the_joint_limits(lwr4):
 
 
 def test_the_compiled_timing_is_the_numpy_formulas(lwr4):
-    """parametrize runs atp.timing_kernels.hermite_timing: its tangents and shortest duration against the
+    """parametrize runs atp.kernels.timing.hermite_timing: its tangents and shortest duration against the
     numpy functions it compiles (central_tangents, limit_tangents, minimum_duration), on random motions
     and on motions pushed against the joint limits, with and without the limits."""
-    from atp.timing import central_tangents, limit_tangents, minimum_duration
-    from atp.timing_kernels import hermite_timing
+    from atp.plan.timing import central_tangents, limit_tangents, minimum_duration
+    from atp.kernels.timing import hermite_timing
 
     rng = np.random.default_rng(11)
     speed = VELOCITY_LIMIT_FRACTION * lwr4.velocity_limits

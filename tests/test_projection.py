@@ -10,8 +10,8 @@ from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M, PAPER_WORKSPACE_BOX_M
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.metric import smoothness_cost
 from atp.metric import metric
-from atp.obstacles import Obstacle
-from atp.projection import (AVOIDANCE_REFINE_FACTOR, REFINE_FACTOR, Constraints, ProjectionConfig, ViaPoint,
+from atp.plan.obstacles import Obstacle
+from atp.plan.projection import (AVOIDANCE_REFINE_FACTOR, REFINE_FACTOR, Constraints, ProjectionConfig, ViaPoint,
                             _solve_rows, apply_start, project, project_one)
 from atp.store import load_model
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from atp.errors import UnreachableGoalError
-from atp.planner import PlanRequest
+from atp.plan.planner import PlanRequest
 from atp_service.batcher import Batcher, Job, ServiceStopping
 from atp_service.registry import ModelRegistry
 

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from atp.errors import InvalidArgumentError
-from atp.pipeline import build_model
+from atp.learn.pipeline import build_model
 from atp.store import write_model
 from atp_client.wire import ModelDetailReply
 from atp_service import assets
@@ -79,7 +79,7 @@ def test_package_uris_resolve_relative_to_the_urdf(tmp_path):
 
 
 def test_a_built_in_robot_serves_its_urdf_only():
-    from atp.kinematics import get_robot
+    from atp.robot.kinematics import get_robot
 
     robot = get_robot("lwr4")
     folder = assets.robot_folder(_Loaded(ROOT / "model_store" / "lwr4-grasp" / "v1", robot))

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from atp.arm_spheres import arm_spheres
-from atp.kinematics import get_robot
-from atp.obstacles import MAX_OBSTACLES
+from atp.robot.spheres import arm_spheres
+from atp.robot.kinematics import get_robot
+from atp.plan.obstacles import MAX_OBSTACLES
 from test_service_support import ROOT, running_service, zenoh_config
 
 GOAL = [0.0, -0.7, 0.2]

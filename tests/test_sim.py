@@ -12,7 +12,7 @@ import pytest
 import zenoh
 
 from atp.constants import PAPER_GOAL_M
-from atp.kinematics import get_robot
+from atp.robot.kinematics import get_robot
 from atp_client import sim
 from atp_client.errors import InvalidArgument
 from atp_sim.config import DEFAULT_STATE_RATE_HZ, EXECUTION_GOAL_TOLERANCE_M, START_TOLERANCE_RAD
@@ -189,7 +189,7 @@ def test_stop_halts_a_running_motion(rt_session):
     prefix = PREFIX + "rt"
     robot = get_robot(ROBOT)
     sim.reset(rt_session, prefix, ROBOT)
-    from atp.planner import Planner, PlanRequest   # planned here: this sim's session has no service
+    from atp.plan.planner import Planner, PlanRequest   # planned here: this sim's session has no service
     from atp.store import load_model
 
     res = Planner(load_model(MODEL_STORE, "lwr4-grasp")).plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=0)])[0]

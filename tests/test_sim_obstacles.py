@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from atp.arm_spheres import arm_spheres
+from atp.robot.spheres import arm_spheres
 from atp.constants import PAPER_GOAL_M
-from atp.kinematics import get_robot
+from atp.robot.kinematics import get_robot
 from atp_client import sim
 from atp_client.errors import InvalidArgument
 from atp_sim.launch import client_config, endpoint, free_port, service_process, sim_process

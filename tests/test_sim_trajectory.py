@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from atp.constants import NUM_WAYPOINTS, PAPER_GOAL_M
-from atp.demos import load_demonstrations
+from atp.learn.demos import load_demonstrations
 from atp.errors import InvalidArgumentError
 from atp_sim.config import START_TOLERANCE_RAD
 from atp_sim.render import render_motion
@@ -123,7 +123,7 @@ def test_teach_cli_records_key_poses_into_a_demonstrations_file(lwr4, tmp_path):
 
 
 def test_replaying_joint_states_records_what_the_arm_did(lwr4, demo_doc, tmp_path):
-    from atp.demos import Demonstrations, save_demonstrations
+    from atp.learn.demos import Demonstrations, save_demonstrations
     from atp_sim.teach import key_poses_from_doc, record
     from atp_sim.world import world
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from atp.errors import ModelStoreError, UnknownModelError
-from atp.pipeline import build_model
+from atp.learn.pipeline import build_model
 from atp.store import WEIGHTS, list_names, list_versions, load_model, load_version, write_model
 
 BUNDLED = "model_store"

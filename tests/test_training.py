@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from atp.augmentation import AugmentationConfig
-from atp.demos import load_demonstrations
-from atp.model import JointVAE, ModelConfig, Normalizer
-from atp.pipeline import build_model, evaluate, fit
-from atp.training import TrainConfig, kl_continuous_per_channel, kl_discrete
+from atp.learn.augmentation import AugmentationConfig
+from atp.learn.demos import load_demonstrations
+from atp.learn.model import JointVAE, ModelConfig, Normalizer
+from atp.learn.pipeline import build_model, evaluate, fit
+from atp.learn.training import TrainConfig, kl_continuous_per_channel, kl_discrete
 
 from conftest import PAPER_DEMOS
 
@@ -121,7 +121,7 @@ def test_atp_train_cli_refuses_bad_demos(tmp_path):
 
 def test_motion_types_schedule_and_goal_term_train(lwr4):
     """The two optional terms run and stay deterministic; motion_types sets ln N on I(xi; c)."""
-    from atp.training import motion_types_overrides
+    from atp.learn.training import motion_types_overrides
 
     over = motion_types_overrides(2)
     assert over["capacity_discrete_mi_max_nats"] == pytest.approx(math.log(2))
@@ -153,7 +153,7 @@ def test_restarts_keep_the_lowest_final_loss(lwr4):
 
 
 def test_largest_step_finds_a_jump_and_where_it_is():
-    from atp.evaluation import largest_step
+    from atp.learn.evaluation import largest_step
 
     t = np.linspace(0.0, 1.0, 10)
     decodes = np.broadcast_to(0.3 * t[:, None], (2, 3, 4, 10, 7)).copy()      # smooth: 0.033 rad a step
@@ -166,7 +166,7 @@ def test_largest_step_finds_a_jump_and_where_it_is():
 def test_decode_along_channels_is_each_channel_at_each_value(lwr4):
     """The report's shape check decodes what it says: item (k, channel, value, goal) is the decode of that
     goal with code k and z zero but for that channel."""
-    from atp.evaluation import decode, decode_along_channels
+    from atp.learn.evaluation import decode, decode_along_channels
 
     demos = load_demonstrations(PAPER_DEMOS, lwr4)
     fitted = fit(lwr4, demos, AugmentationConfig(num_samples=SHORT_SAMPLES, seed=0), TrainConfig(seed=0, **SHORT))
@@ -185,7 +185,7 @@ def test_decode_along_channels_is_each_channel_at_each_value(lwr4):
 
 
 def test_a_jumping_decoder_is_described_and_a_smooth_one_is_not():
-    from atp.evaluation import DECODE_JUMP_RAD, describe_jump
+    from atp.learn.evaluation import DECODE_JUMP_RAD, describe_jump
 
     # what a --goal-fk model of the paper's demonstrations reported (seed 0): joint 1 at the last step, z1 = +3
     shape = {"max_rad": 2.9488, "c": 3, "channel": 1, "z": 3.0, "goal_m": [0.0028, -0.6492, -0.0138],

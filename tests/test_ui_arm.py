@@ -60,7 +60,7 @@ def server():
 
 
 def _urdfs():
-    from atp.kinematics import get_robot
+    from atp.robot.kinematics import get_robot
     from atp_sim.tasks import EXAMPLE_ARMS
 
     out = [(get_robot(n).urdf_path, get_robot(n).joint_names) for n in ("lwr4", "iiwa")]

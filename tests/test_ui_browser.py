@@ -175,8 +175,8 @@ def test_execute_on_the_simulator(page, ports):
 def test_a_scene_is_planned_around_and_drawn(page, ports):
     """A scene put on atp/scene/<name> and named in the page's `scene` field: the plan keeps its clearance
     and the status says so; the screenshot shows the obstacle drawn."""
-    from atp.arm_spheres import arm_spheres
-    from atp.kinematics import get_robot
+    from atp.robot.spheres import arm_spheres
+    from atp.robot.kinematics import get_robot
     from atp_client import Client
 
     shown = page.status()

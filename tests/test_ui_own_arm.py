@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from atp.cli.train import main as atp_train
-from atp.demos import Demonstrations, save_demonstrations
-from atp.kinematics import resolve_robot
+from atp.learn.demos import Demonstrations, save_demonstrations
+from atp.robot.kinematics import resolve_robot
 from atp_sim.launch import endpoint, free_port, service_process, sim_process
 from atp_sim.tasks import EXAMPLE_ARMS, grasp_demonstrations
 from ui_support import running_page, wait

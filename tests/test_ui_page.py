@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from atp.pipeline import build_model
+from atp.learn.pipeline import build_model
 from atp.store import write_model
 from atp_client.zconfig import free_loopback_port
 from test_service_support import copy_model_version, running_service
@@ -163,7 +163,7 @@ def test_a_named_scene_is_planned_around_and_its_obstacles_drawn(page, lwr4):
     an unknown scene as the service's error."""
     import json
 
-    from atp.arm_spheres import arm_spheres
+    from atp.robot.spheres import arm_spheres
 
     page.model_dd.value = "lwr4-grasp/v1"
     wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)

@@ -68,7 +68,7 @@ def test_latest_wins_delivers_exceptions_as_results():
 
 @pytest.mark.parametrize("robot_name", ["lwr4", "iiwa"])
 def test_hand_paths_match_atp_kinematics(robot_name, rng):
-    from atp.kinematics import get_robot
+    from atp.robot.kinematics import get_robot
 
     robot = get_robot(robot_name)
     urdf = yourdfpy.URDF.load(str(robot.urdf_path), build_scene_graph=False, load_meshes=False)
@@ -95,7 +95,7 @@ def test_segments_of_a_polyline():
 
 def test_constants_repeated_from_atp_agree():
     from atp import constants
-    from atp.evaluation import INFORMATIVE_KL_NATS
+    from atp.learn.evaluation import INFORMATIVE_KL_NATS
 
     box = getattr(constants, "PAPER_WORKSPACE_BOX_M", None) or constants.WORKSPACE_BOX_M
     assert np.allclose(C.PAPER_WORKSPACE_BOX_M, box)

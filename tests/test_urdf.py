@@ -10,8 +10,8 @@ import pytest
 
 from atp.constants import FK_AGREEMENT_TOL_M
 from atp.errors import InvalidArgumentError
-from atp.kinematics import get_robot, resolve_robot, robot_from_urdf
-from atp.urdf import UrdfError, copy_robot_files, default_tip, read_urdf, resolve_mesh
+from atp.robot.kinematics import get_robot, resolve_robot, robot_from_urdf
+from atp.robot.urdf import UrdfError, copy_robot_files, default_tip, read_urdf, resolve_mesh
 
 MESH_OBJ = "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nf 1 2 3\n"
 

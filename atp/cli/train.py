@@ -19,15 +19,15 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from atp.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, default_goal_std
+from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, default_goal_std
 from atp.constants import (DEFAULT_NUM_SAMPLES, DEMO_START_TOLERANCE_RAD, GOAL_REGION_MARGIN_M, MAX_WAYPOINTS,
                            NUM_WAYPOINTS, PAPER_EPOCHS)
-from atp.demos import common_start, load_many
+from atp.learn.demos import common_start, load_many
 from atp.errors import AtpError, InvalidArgumentError
-from atp.evaluation import describe_jump
-from atp.kinematics import ROBOT_NAMES, resolve_robot, with_home
-from atp.pipeline import evaluate, fit, report_to_tempdir, store_result
-from atp.training import TrainConfig, motion_types_overrides
+from atp.learn.evaluation import describe_jump
+from atp.robot.kinematics import ROBOT_NAMES, resolve_robot, with_home
+from atp.learn.pipeline import evaluate, fit, report_to_tempdir, store_result
+from atp.learn.training import TrainConfig, motion_types_overrides
 
 GOAL_FK_STD_M = 0.003
 
@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--goal-perturbation", choices=GOAL_PERTURBATIONS, default="ramp",
                     help="how augmentation moves a demonstration to other goals: ramp (the paper's M^-1 [0..dq_T]) or "
                          "hand_path (not in the paper: the hand's path shifted along the demonstration's own "
-                         "progress, its orientation kept, postures by IK; see atp/augmentation.py)")
+                         "progress, its orientation kept, postures by IK; see atp/learn/augmentation.py)")
     ap.add_argument("--no-pictures", action="store_true", help="skip the report's PNGs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap

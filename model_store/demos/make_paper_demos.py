@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from atp.constants import NUM_WAYPOINTS, PAPER_GOAL_M
-from atp.demos import Demonstrations, save_demonstrations
-from atp.kinematics import Robot, get_robot
+from atp.learn.demos import Demonstrations, save_demonstrations
+from atp.robot.kinematics import Robot, get_robot
 from atp_sim.teach import KeyPose, drive, frame_from_axes, teach_by_key_poses
 from atp_sim.world import world
 

@@ -15,7 +15,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from atp.demos import load_many
+from atp.learn.demos import load_many
 from atp.errors import AtpError, InvalidArgumentError
 from atp.store import LoadedModel, sha256_file
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from atp.errors import AtpError
-from atp.planner import PlanRequest, PlanResult
+from atp.plan.planner import PlanRequest, PlanResult
 
 from atp_service.registry import Entry
 

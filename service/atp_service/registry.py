@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from atp.errors import ModelStoreError, UnknownModelError
-from atp.planner import Planner
+from atp.plan.planner import Planner
 from atp.store import MANIFEST, WEIGHTS, LoadedModel, list_names, list_versions, load_version
 
 log = logging.getLogger("atp_service.registry")

@@ -18,7 +18,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from atp.errors import InvalidArgumentError
-from atp.obstacles import Obstacle, obstacle_from_dict
+from atp.plan.obstacles import Obstacle, obstacle_from_dict
 from atp_client import codec
 from atp_client.wire import ObstacleSpec, SceneMessage
 

@@ -125,7 +125,7 @@ class PlanningService:
         if self.config.scene_files:
             # every plan is checked against the service scene: fit the arms' sphere models now, not on
             # the first plan (0.3-0.8 s per robot)
-            from atp.arm_spheres import arm_spheres
+            from atp.robot.spheres import arm_spheres
             for e in self.registry.entries():
                 try:
                     arm_spheres(e.loaded.robot)

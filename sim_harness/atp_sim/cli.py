@@ -25,7 +25,7 @@ import numpy as np
 
 from atp.constants import NUM_WAYPOINTS
 from atp.errors import AtpError, InvalidArgumentError
-from atp.kinematics import ROBOT_NAMES
+from atp.robot.kinematics import ROBOT_NAMES
 from atp_sim.config import DEFAULT_STATE_RATE_HZ, SETTLE_S, START_TOLERANCE_RAD, SimConfig
 from atp_client.zconfig import add_zenoh_arguments, settings_from_args
 
@@ -101,7 +101,7 @@ def _up(args) -> int:
 
 
 def _teach(args) -> int:
-    from atp.demos import Demonstrations, save_demonstrations
+    from atp.learn.demos import Demonstrations, save_demonstrations
     from atp_sim.teach import key_poses_from_doc, record, record_key_poses
     from atp_sim.world import world
 

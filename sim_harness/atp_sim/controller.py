@@ -20,7 +20,7 @@ import numpy as np
 import pybullet
 
 from atp.errors import AtpError, InvalidArgumentError
-from atp.kinematics import ROBOT_NAMES, Robot, resolve_robot, with_home
+from atp.robot.kinematics import ROBOT_NAMES, Robot, resolve_robot, with_home
 from atp_sim.config import (EXECUTION_GOAL_TOLERANCE_M, NAME_PATTERN, REALTIME_LAG_RESET_S, REPORT_SAMPLE_HZ,
                             SimConfig)
 from atp_sim.trajectory import Reference, Trajectory, check_limits, check_start, parse_trajectory
@@ -108,7 +108,7 @@ class Controller:
         self._q = self.robot.home.copy()
         self._qd = np.zeros(self.robot.dof)
         self._state: dict = {}
-        # What the scene holds (atp.obstacles.Obstacle), for pictures: the paper's objects until set_scene.
+        # What the scene holds (atp.plan.obstacles.Obstacle), for pictures: the paper's objects until set_scene.
         self.scene_obstacles: tuple = PAPER_OBJECTS if shows_objects(cfg, self.robot) else ()
         self._scene_names = [o.name for o in self.scene_obstacles]
         self._excluded: list[str] = []
@@ -181,7 +181,7 @@ class Controller:
         return self._command("stop", None)
 
     def set_scene(self, obstacles, exclude=()) -> dict:
-        """Replace the scene's collision bodies (atp.obstacles.Obstacle list; the paper's objects stay when
+        """Replace the scene's collision bodies (atp.plan.obstacles.Obstacle list; the paper's objects stay when
         the world has them), with `exclude` naming bodies that do not collide with the arm -> {"bodies": [...]}."""
         box = self._command("scene", (list(obstacles), list(exclude)))
         if "error" in box:

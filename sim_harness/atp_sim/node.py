@@ -56,10 +56,10 @@ def scene_document(data: bytes):
 
 def scene_obstacles(doc) -> list:
     """The obstacles of a scene document ({"obstacles": [...]} or a bare list), validated against the
-    wire's SceneMessage -> atp.obstacles.Obstacle list. Raises InvalidArgumentError naming the field."""
+    wire's SceneMessage -> atp.plan.obstacles.Obstacle list. Raises InvalidArgumentError naming the field."""
     from pydantic import ValidationError
 
-    from atp.obstacles import obstacle_from_dict
+    from atp.plan.obstacles import obstacle_from_dict
     from atp_client import codec
     from atp_client.wire import SceneMessage
 

@@ -15,9 +15,9 @@ from matplotlib.figure import Figure
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 from atp.errors import InvalidArgumentError
-from atp.kinematics import Robot
+from atp.robot.kinematics import Robot
 from atp_sim.trajectory import parse_trajectory
-from atp.urdf import rpy_matrix
+from atp.robot.urdf import rpy_matrix
 from atp_sim.world import PAPER_OBJECTS
 
 NUM_POSES = 6
@@ -34,7 +34,7 @@ def arm_points(robot: Robot, q: np.ndarray) -> np.ndarray:
 
 
 def obstacle_lines(o) -> list[np.ndarray]:
-    """Wireframe polylines (each (n, 3) m) of an obstacle (atp.obstacles.Obstacle): a box's 12 edges, a
+    """Wireframe polylines (each (n, 3) m) of an obstacle (atp.plan.obstacles.Obstacle): a box's 12 edges, a
     cylinder's end rings and four sides, a sphere's three great circles."""
     rot = rpy_matrix(np.asarray(o.rpy, dtype=np.float64)) if o.rpy is not None else np.eye(3)
     c = np.asarray(o.center, dtype=np.float64)
@@ -78,7 +78,7 @@ def render_motion(robot: Robot, positions: np.ndarray, goal=None, executed: np.n
                   title: str | None = None, num_poses: int = NUM_POSES, obstacles=PAPER_OBJECTS) -> bytes:
     """PNG bytes: the planned motion (positions (T, D)) in 3-D and from the side (y-z), with the
     executed motion's end-effector path (executed (N, D)) over it when given, and the scene's obstacles
-    (atp.obstacles.Obstacle; default the paper's table, bottle and bag)."""
+    (atp.plan.obstacles.Obstacle; default the paper's table, bottle and bag)."""
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 2 or positions.shape[1] != robot.dof or positions.shape[0] < 2:
         raise InvalidArgumentError(f"positions: expected (T, {robot.dof}), got {positions.shape}", field="positions")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atp.kinematics import Robot
+from atp.robot.kinematics import Robot
 from atp_sim.teach import KeyPose, frame_from_axes, teach_by_key_poses
 
 SIDE_ELEVATION_DEG = (30.0, 60.0)       # approach direction, downward from horizontal

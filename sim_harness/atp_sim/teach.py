@@ -15,8 +15,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from atp.errors import InvalidArgumentError
-from atp.ik import solve_ik
-from atp.kinematics import Robot
+from atp.robot.ik import solve_ik
+from atp.robot.kinematics import Robot
 
 DENSE_STEPS_PER_SECOND = 200      # IK solves per second of motion (keeps consecutive solves close)
 DEMO_GOAL_TOL_M = 1e-6

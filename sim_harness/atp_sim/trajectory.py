@@ -15,7 +15,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from atp.errors import InvalidArgumentError
-from atp.kinematics import Robot
+from atp.robot.kinematics import Robot
 from atp_sim.config import (JOINT_LIMIT_SLACK_RAD, LIMIT_CHECK_SAMPLES_PER_S, MAX_TRAJECTORY_DURATION_S,
                             MAX_WAYPOINTS, VELOCITY_LIMIT_SLACK)
 

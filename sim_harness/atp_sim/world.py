@@ -11,8 +11,8 @@ import pybullet as p
 import pybullet_data
 
 from atp.errors import InvalidArgumentError
-from atp.kinematics import Robot
-from atp.obstacles import Obstacle
+from atp.robot.kinematics import Robot
+from atp.plan.obstacles import Obstacle
 from atp_sim.config import DEFAULT_FORCE_NM, FORCE_SCALE, POSITION_GAIN, VELOCITY_GAIN
 
 SIM_TIMESTEP_S = 1.0 / 240.0
@@ -98,7 +98,7 @@ class World:
 
     def set_scene(self, obstacles, exclude=()) -> list[str]:
         """Replace the scene's collision bodies: the paper's objects (if this world has them) and
-        `obstacles` (atp.obstacles.Obstacle; unnamed ones become `obstacle_<i>`). Bodies named in
+        `obstacles` (atp.plan.obstacles.Obstacle; unnamed ones become `obstacle_<i>`). Bodies named in
         `exclude` (a grasp target) do not collide with the arm. -> the bodies' names."""
         for body in self.scene_bodies.values():
             p.removeBody(body, physicsClientId=self.client)

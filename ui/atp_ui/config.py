@@ -11,7 +11,7 @@ Z_SLIDER_RANGE = 3.0                    # each z channel slider spans [-3, 3] (t
 Z_SLIDER_STEP = 0.05
 SWEEP_VALUES = (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)    # one stream query of these values of one channel
 # A channel whose KL (nats) at the end of training exceeds this carries information; the same threshold
-# as atp.evaluation.INFORMATIVE_KL_NATS (the page cannot import atp; tests check the two agree).
+# as atp.learn.evaluation.INFORMATIVE_KL_NATS (the page cannot import atp; tests check the two agree).
 INFORMATIVE_KL_NATS = 0.5
 # Old manifests carry no goal region: the paper's workspace box, base frame, metres (the same numbers as
 # atp.constants' workspace box; tests check the two agree).

@@ -26,10 +26,10 @@ import numpy as np
 from atp.constants import (GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD, VIA_JOINT_TOLERANCE_RAD,
                            VIA_POINT_TOLERANCE_M)
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
-from atp.ik import orientation_error
-from atp.kinematics import Robot
+from atp.robot.ik import orientation_error
+from atp.robot.kinematics import Robot
 from atp.metric import metric
-from atp.obstacles import DEFAULT_CLEARANCE_M
+from atp.plan.obstacles import DEFAULT_CLEARANCE_M
 
 PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (m or rad)
 ORIENTATION_TOLERANCE_RAD = 1e-3
@@ -38,7 +38,7 @@ DEFAULT_MAX_ITERATIONS = 30
 # so the one or two extra iterations (~50 us each) take the error from ~1e-5 m to ~1e-14 m, as
 # precise as a general constrained optimizer gets.
 REFINE_FACTOR = 1e-8
-# With obstacles the trajectory goes on to atp.avoidance, which takes the goal on itself (goal rows and a
+# With obstacles the trajectory goes on to atp.plan.avoidance, which takes the goal on itself (goal rows and a
 # goal step on every iteration; its plan is accepted below the tolerance): the projection before it stops
 # once within the tolerance. 1e-3 of it (1e-7 m) had saved one Gauss-Newton iteration (~0.1 ms) in many
 # plans against 1e-8 (per scene 0.98x, the same plans); the tolerance itself another (bench.avoidance_variants,
@@ -87,8 +87,8 @@ class ViaPoint:
 @dataclass(frozen=True)
 class Constraints:
     """What one trajectory must satisfy besides its goal. start: (D,) rad or None (keep the decoded start);
-    obstacles (atp.obstacles.Obstacle, base frame): every part of the arm stays clearance_m (m) away from
-    each over the whole motion (atp/avoidance.py)."""
+    obstacles (atp.plan.obstacles.Obstacle, base frame): every part of the arm stays clearance_m (m) away from
+    each over the whole motion (atp/plan/avoidance.py)."""
 
     start: tuple[float, ...] | None = None
     via_points: tuple[ViaPoint, ...] = ()
@@ -127,7 +127,7 @@ class ProjectionResult:
     error: Exception | None = None
     min_clearance_m: float | None = None    # with obstacles: the certified smallest distance to any (m)
     avoidance_iterations: int = 0
-    # with obstacles: what the collision-free trajectory started from (atp.avoidance.TRACK_KINDS): "decoded"
+    # with obstacles: what the collision-free trajectory started from (atp.plan.avoidance.TRACK_KINDS): "decoded"
     # (this trajectory, bent around), "other_final_posture", "restart" (smooth noise around it), "sampled"
     avoidance_start: str | None = None
 
@@ -201,7 +201,7 @@ class Rows:
 def constraint_rows(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints, target_rot: np.ndarray | None,
                     vias: list, goal_tolerance_m: float, joint_limit_margin_rad: float, eye: np.ndarray) -> Rows:
     """Goal, held orientation (target_rot (3, 3) or None), via points (t, kind, target, tol) and the active
-    joint limits of xi (T, D) as rows (shared by the general path and atp/avoidance.py)."""
+    joint limits of xi (T, D) as rows (shared by the general path and atp/plan/avoidance.py)."""
     t_count, dof = xi.shape
     pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
     poses, jacs = robot.fk_and_jacobian(xi[pts])
@@ -370,8 +370,8 @@ def project(robot: Robot, xi: np.ndarray, goal: np.ndarray, constraints: list[Co
     avoid_start: list[str | None] = [None] * b
     with_obstacles = [i for i in range(b) if constraints[i].obstacles and converged[i]]
     if with_obstacles:
-        # Imported here: atp.avoidance builds on this module's rows.
-        from atp.avoidance import avoid_obstacles
+        # Imported here: atp.plan.avoidance builds on this module's rows.
+        from atp.plan.avoidance import avoid_obstacles
 
         out = avoid_obstacles(robot, xi[with_obstacles], goal[with_obstacles], [constraints[i] for i in with_obstacles],
                               [vias[i] for i in with_obstacles], cfg)

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from atp.evaluation import traversal  # noqa: E402
+from atp.learn.evaluation import traversal  # noqa: E402
 
 TRAVERSAL_VALUES = np.linspace(-2.0, 2.0, 5)
 
@@ -49,7 +49,7 @@ def _limits(points: np.ndarray, pad_m: float = 0.05) -> list[tuple[float, float]
 
 
 def plot_traversal(path: Path, model, robot, channel: int, goal, demos=None, region=None) -> None:
-    """goal (3,) m; demos (N, T, D) rad drawn faint; region (atp.region.GoalRegion) sets the axes with the
+    """goal (3,) m; demos (N, T, D) rad drawn faint; region (atp.learn.region.GoalRegion) sets the axes with the
     paths."""
     k = model.config.latent_discrete
     goal = np.asarray(goal, dtype=np.float64)

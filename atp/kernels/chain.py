@@ -1,9 +1,9 @@
 """Compiled kernels (numba) over the kinematic chain: joint transforms and frames of many configurations,
 the end-effector positions and Jacobians, one damped least-squares goal step, and the IK of
-atp.ik.reach_batch (one goal, many seeds).
+atp.robot.ik.reach_batch (one goal, many seeds).
 
-The formulas are atp.kinematics.CompiledChain's (S_i R_i(q) = base_i + sin q sin_part_i + (1 - cos q)
-cos_part_i, accumulated along the chain) and atp.ik's; tests check them against those numpy versions.
+The formulas are atp.robot.kinematics.CompiledChain's (S_i R_i(q) = base_i + sin q sin_part_i + (1 - cos q)
+cos_part_i, accumulated along the chain) and atp.robot.ik's; tests check them against those numpy versions.
 Loops over small arrays: at one to a few hundred configurations of a 7-joint arm numpy's per-call
 overhead was most of the time. Compiled on first use, cached on disk (numba's `cache=True`); they
 release the GIL (`nogil=True`).
@@ -98,7 +98,7 @@ def _ee(acc, tail, pos, rot):
 
 @njit(cache=True, nogil=True)
 def _errors(pos, rot, goal, target_rot, held, err):
-    """err (3 or 6,): goal - pos, then (held) the rotation vector taking rot to target_rot (atp.ik.
+    """err (3 or 6,): goal - pos, then (held) the rotation vector taking rot to target_rot (atp.robot.ik.
     orientation_error), in place; -> the largest |err|."""
     for r in range(3):
         err[r] = goal[r] - pos[r]
@@ -156,7 +156,7 @@ def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, 
     """Damped least-squares IK of every seed (K, D) for the goal position (3,) (and, held, the rotation
     target_rot (3, 3): all six rows), clipped to [lower, upper] after each step, a seed stopping once every
     error is below tolerance_m / 100 -> (q (K, D), ok (K,): within tolerance_m, and rad, of the goal).
-    The step: dq = J^T (J J^T + damping^2 I)^-1 err (atp.ik.reach_batch)."""
+    The step: dq = J^T (J J^T + damping^2 I)^-1 err (atp.robot.ik.reach_batch)."""
     k_count, d = seeds.shape
     rows = 6 if held else 3
     q_out = np.empty((k_count, d))

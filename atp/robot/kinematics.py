@@ -1,6 +1,6 @@
 """Robot kinematics from URDF: batched end-effector FK, its Jacobian, joint and velocity limits.
 
-Any arm from its URDF (atp.urdf parses it): the chain root -> tip link is compiled once into per-joint
+Any arm from its URDF (atp.robot.urdf parses it): the chain root -> tip link is compiled once into per-joint
 static transforms and axes and evaluated in float64 numpy (planning needs FK and a Jacobian many times
 per query; pytorch-kinematics' per-call overhead is ~100x the arithmetic for one 7-joint arm).
 pytorch-kinematics is the reference implementation; tests check both against PyBullet.
@@ -19,7 +19,7 @@ import numpy as np
 
 from atp.errors import InvalidArgumentError
 
-ROBOTS_DIR = Path(__file__).parent / "robots"
+ROBOTS_DIR = Path(__file__).parent / "builtin"
 
 
 @dataclass(frozen=True)
@@ -183,7 +183,7 @@ def _pk_chain(urdf_path: str, ee_link: str, base_link: str = ""):
 
 
 def compile_chain(joints) -> CompiledChain:
-    """Fold a path of URDF joints (atp.urdf.Joint, root to tip, fixed ones included) into per-joint
+    """Fold a path of URDF joints (atp.robot.urdf.Joint, root to tip, fixed ones included) into per-joint
     static transforms and axes, in float64: the fixed frames between two movable joints go into the
     next one's static transform, those after the last into the tail."""
     statics, axes = [], []
@@ -284,7 +284,7 @@ def robot_from_urdf(urdf_path, ee_link: str | None = None, name: str | None = No
     """The arm of a URDF: the chain from its root (or `base_link`) to `ee_link` (default: the URDF's one
     obvious tip). joint_limits: name -> (lower, upper) rad and velocity_limits: name -> rad/s override
     the URDF's. home (D,) rad defaults to the zero posture moved inside the limits. Raises UrdfError."""
-    from atp.urdf import chain_joints, chain_limits, default_tip, read_urdf
+    from atp.robot.urdf import chain_joints, chain_limits, default_tip, read_urdf
 
     desc = read_urdf(urdf_path)
     tip = ee_link or default_tip(desc)

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from atp import avoidance
+from atp.plan import avoidance
 from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
-from atp.projection import Constraints, ProjectionConfig, apply_start, project
-from atp.region import GoalRegion
+from atp.plan.projection import Constraints, ProjectionConfig, apply_start, project
+from atp.learn.region import GoalRegion
 from atp.store import LoadedModel
-from atp.timing import parametrize
+from atp.plan.timing import parametrize
 
 
 @dataclass(frozen=True)
@@ -54,8 +54,8 @@ class PlanResult:
 def check_unprojected(robot, positions: np.ndarray, constraints: Constraints) -> float:
     """A decoded trajectory (T, D) that is not projected is returned only if it keeps its clearance from
     every obstacle -> its certified smallest distance (m); raises InfeasibleConstraintsError otherwise."""
-    from atp.arm_spheres import arm_spheres
-    from atp.avoidance import certified_clearance
+    from atp.robot.spheres import arm_spheres
+    from atp.plan.avoidance import certified_clearance
 
     obs = list(constraints.obstacles)
     dist, worst = certified_clearance(robot, arm_spheres(robot), positions[None], [obs],

@@ -1,8 +1,8 @@
-"""Compiled kernel (numba) of the time parametrization (atp/timing.py): the waypoint tangents of the cubic
+"""Compiled kernel (numba) of the time parametrization (atp/plan/timing.py): the waypoint tangents of the cubic
 Hermite curve an executor follows, reduced where the curve would leave the joint limits, and the shortest
 segment duration that keeps the curve's velocities within the limits.
 
-The formulas are atp.timing's numpy functions (central_tangents, limit_tangents, hermite_position_range,
+The formulas are atp.plan.timing's numpy functions (central_tangents, limit_tangents, hermite_position_range,
 hermite_peak_rates, minimum_duration), the same arithmetic in the same order; tests compare them. One
 loop over the T x D segment values: numpy's per-call overhead was most of a parametrization (~25 small
 calls, 33 us a plan; with the joint-limit check, 41 us), compiled it is a few microseconds. Compiled on
@@ -23,7 +23,7 @@ DEVIATION_BOUND = 4.0 / 27.0
 
 @njit(cache=True, nogil=True)
 def _velocity(p0, p1, m0, m1):
-    """The velocity q'(s) = a s^2 + b s + c of one Hermite segment, c = m0 -> (a, b) (atp.timing._coefficients)."""
+    """The velocity q'(s) = a s^2 + b s + c of one Hermite segment, c = m0 -> (a, b) (atp.plan.timing._coefficients)."""
     return 6 * (p0 - p1) + 3 * (m0 + m1), -6 * (p0 - p1) - 4 * m0 - 2 * m1
 
 
@@ -40,7 +40,7 @@ def _extreme(p0, p1, a, b, c, s, low, high):
 @njit(cache=True, nogil=True)
 def segment_range(p0, p1, m0, m1):
     """The lowest and highest position of one Hermite segment from p0 to p1 with end tangents m0, m1:
-    atp.timing.hermite_position_range for one segment (its ends, or where q'(s) = 0 inside)."""
+    atp.plan.timing.hermite_position_range for one segment (its ends, or where q'(s) = 0 inside)."""
     a, b = _velocity(p0, p1, m0, m1)
     c = m0
     low, high = min(p0, p1), max(p0, p1)
@@ -62,7 +62,7 @@ def hermite_timing(positions, speed, lower, upper, limited, halvings):
     (s) keeping its velocity within speed (D,) rad/s (VELOCITY_LIMIT_FRACTION of the limits): the central
     differences (zero at both ends); with limited, each joint's end tangents of the segments whose curve
     leaves [lower, upper] (both waypoints within them) halved, pass after pass, at most `halvings` times,
-    then zeroed (atp.timing.limit_tangents); then the segments' peak rates (atp.timing.hermite_peak_rates)
+    then zeroed (atp.plan.timing.limit_tangents); then the segments' peak rates (atp.plan.timing.hermite_peak_rates)
     over speed, their largest."""
     t_count, dof = positions.shape
     m = np.zeros((t_count, dof))

@@ -36,8 +36,8 @@ import numpy as np
 from atp.constants import (DEFAULT_GOAL_STD_RAD, DEFAULT_NUM_SAMPLES, DEFAULT_STOMP_VARIANCE_RAD2,
                            GENERIC_GOAL_STD_RAD)
 from atp.errors import InvalidArgumentError
-from atp.ik import solve_ik_batch
-from atp.kinematics import Robot
+from atp.robot.ik import solve_ik_batch
+from atp.robot.kinematics import Robot
 from atp.metric import metric
 
 MAX_REDRAW_ROUNDS = 50

@@ -1,5 +1,5 @@
 """Evaluating a trained model: latent codes of the demonstrations, informative channels, decoder
-goal error over a set of goals (the model's goal region: atp/region.py), traversals. Pure functions of
+goal error over a set of goals (the model's goal region: atp/learn/region.py), traversals. Pure functions of
 the model and arrays.
 
 Shapes: demos (N, T, D) rad; goals (G, 3) m; codes (N,) int; z (N, Z).
@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from atp.kinematics import Robot
-from atp.model import JointVAE
+from atp.robot.kinematics import Robot
+from atp.learn.model import JointVAE
 
 INFORMATIVE_KL_NATS = 0.5      # a continuous channel with more KL than this carries information
 # The continuous code's values a user reaches (the tuning page's sliders span +-3): the shape check of a

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atp import timing_kernels
+from atp.kernels import timing as timing_kernels
 from atp.errors import InvalidArgumentError
 
 VELOCITY_LIMIT_FRACTION = 0.9       # plan at most this share of each joint's velocity limit
@@ -132,7 +132,7 @@ def parametrize(positions: np.ndarray, velocity_limits: np.ndarray, duration_s: 
                 lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> Timing:
     """Times and velocities for positions (T, D); with the joint limits lower, upper (D,) rad, the curve
     between two waypoints within them stays within them (limit_tangents). Computed by
-    atp.timing_kernels.hermite_timing, the compiled central_tangents, limit_tangents and minimum_duration."""
+    atp.kernels.timing.hermite_timing, the compiled central_tangents, limit_tangents and minimum_duration."""
     if duration_s is not None and not (MIN_DURATION_S <= duration_s <= MAX_DURATION_S):
         raise InvalidArgumentError(f"duration_s must be in [{MIN_DURATION_S}, {MAX_DURATION_S}] s, got {duration_s}",
                                    field="duration_s")

@@ -1,7 +1,7 @@
 """Collision-free projection: the CHOMP obstacle cost and linearised clearance constraints, combined with
-the constraint projection of atp/projection.py.
+the constraint projection of atp/plan/projection.py.
 
-The arm is its sphere model (atp/arm_spheres.py), checked along the swept motion: every waypoint and
+The arm is its sphere model (atp/robot/spheres.py), checked along the swept motion: every waypoint and
 SUBSAMPLES - 1 configurations between each two (joint-space linear interpolation, what the simulator's
 spline follows to ~1e-4 rad for these plans), N = (T - 1) SUBSAMPLES + 1 configurations in all,
 q_n = sum_t W[n, t] xi_t. For sphere s at configuration n and obstacle o, the excess clearance is
@@ -26,12 +26,12 @@ goal, orientation, via points and limits are within tolerance and every e >= 0.
 
 Several trajectories (tracks) per item are iterated together in one batch: the item's own, then, when
 that is stuck, the same motion bent onto other final postures of the arm at the goal, smooth-noise
-restarts, and as a last resort a sampling-based path (atp/sampling.py); an item that would still be
+restarts, and as a last resort a sampling-based path (atp/plan/sampling.py); an item that would still be
 refused gets one escalation (many more goal postures, a larger search; see `escalated_start`); see `avoid`.
 
 The inner loop (the evaluation's near pairs and signed distances, the cost gradient, the collision and
 joint-limit rows, the covariant update, the goal polish, the goal-posture IK) runs in compiled kernels
-(atp/collision_kernels.py, atp/chain_kernels.py, numba); this module keeps the bookkeeping of tracks and
+(atp/kernels/collision.py, atp/kernels/chain.py, numba); this module keeps the bookkeeping of tracks and
 stages. `warm_up` compiles them ahead of a first request.
 
 Shapes: xi (B, T, D) rad; N configurations; S spheres; O obstacles (padded per batch).
@@ -44,14 +44,17 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from atp import chain_kernels, collision_kernels as kernels, parallel_kernels, timing_kernels
-from atp.arm_spheres import ArmGeometryError, ArmSpheres, arm_spheres
+from atp.kernels import chain as chain_kernels
+from atp.kernels import collision as kernels
+from atp.kernels import parallel as parallel_kernels
+from atp.kernels import timing as timing_kernels
+from atp.robot.spheres import ArmGeometryError, ArmSpheres, arm_spheres
 from atp.errors import InfeasibleConstraintsError, UnreachableGoalError
-from atp.ik import reach_batch
-from atp.kinematics import Robot
+from atp.robot.ik import reach_batch
+from atp.robot.kinematics import Robot
 from atp.metric import metric
-from atp.obstacles import PackedObstacles, pack, signed_distance
-from atp.projection import PSEUDO_INVERSE_DAMPING, Rows, constraint_rows
+from atp.plan.obstacles import PackedObstacles, pack, signed_distance
+from atp.plan.projection import PSEUDO_INVERSE_DAMPING, Rows, constraint_rows
 
 # Configurations checked per waypoint interval: 1 checks the waypoints with each sphere swept over half
 # the chord to its neighbours (measured on 60 one-obstacle scenes: 57 plans against 58 with 2, in 0.7x
@@ -131,7 +134,7 @@ GOAL_POSTURE_SCALES_RAD = (0.3, 0.6, 1.0, 1.6)   # their noise, in turn
 GOAL_POSTURE_IK_ITERATIONS = 15
 GOAL_POSTURE_IK_TOLERANCE_M = 1e-5               # an IK start that ends farther from the goal is dropped
 GOAL_POSTURE_SEPARATION_RAD = 0.3                # postures chosen differ by at least this in some joint
-# The last resort of an item whose every track ran out: RRT-Connect (atp/sampling.py) from the start to
+# The last resort of an item whose every track ran out: RRT-Connect (atp/plan/sampling.py) from the start to
 # collision-free goal postures (IK from SAMPLED_IK_SEEDS seeds around the final posture and as many
 # uniform in the joint range), at most SAMPLED_EXTENSIONS tree extensions, SAMPLED_SHORTCUTS shortcuts;
 # 0 extensions turns it off.
@@ -187,7 +190,7 @@ class Escalation:
 
 
 # What a track starts from: the item's own trajectory, that trajectory bent onto another final posture
-# by the goal ramp, smooth noise around the first track, a sampling-based path (atp/sampling.py).
+# by the goal ramp, smooth noise around the first track, a sampling-based path (atp/plan/sampling.py).
 TRACK_KINDS = ("decoded", "other_final_posture", "restart", "sampled")
 
 
@@ -199,7 +202,7 @@ def warm_up(robot: Robot | None = None) -> None:
     here: ~0.25 s from the cache, ~6-10 s to compile after a fresh install), so that no request pays for
     it: each kernel on tiny inputs, and, given a robot with collision geometry, tiny avoidances of one and
     of two trajectories at its home posture against a far obstacle, which compile the iteration kernel
-    (serial, and over the threads: atp/parallel_kernels.py) for the argument types a real request passes
+    (serial, and over the threads: atp/kernels/parallel.py) for the argument types a real request passes
     (numba compiles one version per type signature)."""
     if "kernels" not in _WARM:
         chain_kernels.warm_up()
@@ -209,8 +212,8 @@ def warm_up(robot: Robot | None = None) -> None:
         _WARM.add("kernels")
     if robot is None or "iterate" in _WARM:
         return
-    from atp.obstacles import Obstacle
-    from atp.projection import Constraints, ProjectionConfig
+    from atp.plan.obstacles import Obstacle
+    from atp.plan.projection import Constraints, ProjectionConfig
 
     try:
         arm_spheres(robot)
@@ -395,7 +398,7 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
     """A trajectory (T, D) from xi's start (xi (T, D)) to a collision-free goal posture along a certified
     RRT-Connect path (shortened, resampled to T waypoints equally spaced in joint space), or None when
     none is found within SAMPLED_EXTENSIONS. Deterministic."""
-    from atp.sampling import SceneCheck, goal_configurations, place_by_clearance, resample, rrt_connect, shortcut
+    from atp.plan.sampling import SceneCheck, goal_configurations, place_by_clearance, resample, rrt_connect, shortcut
 
     t_count, dof = xi.shape
     rng = np.random.default_rng(seed)
@@ -418,9 +421,9 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
                     goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray, upper: np.ndarray,
                     seed: int = RESTART_SEED) -> tuple[np.ndarray | None, Escalation]:
     """sampled_start with the escalation's budget: goal postures from up to ESCALATION_IK_SEEDS uniform IK
-    seeds (atp.sampling.clear_goal_postures), RRT-Connect with ESCALATION_EXTENSIONS. -> (a trajectory
+    seeds (atp.plan.sampling.clear_goal_postures), RRT-Connect with ESCALATION_EXTENSIONS. -> (a trajectory
     (T, D) or None, what was found). Deterministic."""
-    from atp.sampling import (SceneCheck, clear_goal_postures, place_by_clearance, rrt_connect,
+    from atp.plan.sampling import (SceneCheck, clear_goal_postures, place_by_clearance, rrt_connect,
                                shortcut)
 
     t_count, dof = xi.shape

@@ -11,17 +11,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from atp.augmentation import AugmentationConfig, augment
-from atp.demos import Demonstrations
+from atp.learn.augmentation import AugmentationConfig, augment
+from atp.learn.demos import Demonstrations
 from atp.errors import InvalidArgumentError
 from atp.constants import GOAL_REGION_MARGIN_M
-from atp.evaluation import (SHAPE_CHECK_Z, decode_along_channels, decode_per_code, demo_latents, informative_channels,
+from atp.learn.evaluation import (SHAPE_CHECK_Z, decode_along_channels, decode_per_code, demo_latents, informative_channels,
                             largest_step, paired_grouping, raw_goal_errors)
-from atp.kinematics import Robot
-from atp.model import JointVAE, ModelConfig, Normalizer
-from atp.region import GoalRegion, region_from_goals
+from atp.robot.kinematics import Robot
+from atp.learn.model import JointVAE, ModelConfig, Normalizer
+from atp.learn.region import GoalRegion, region_from_goals
 from atp.store import write_model
-from atp.training import TrainConfig, TrainHistory, train
+from atp.learn.training import TrainConfig, TrainHistory, train
 
 
 @dataclass
@@ -142,7 +142,7 @@ def store_result(store: Path, name: str, result: FitResult, robot: Robot, demos:
 
 
 def report_to_tempdir(result: FitResult, robot: Robot, demos: Demonstrations, report: dict) -> Path:
-    from atp.report import write_pictures
+    from atp.learn.report import write_pictures
 
     out = Path(tempfile.mkdtemp(prefix="atp-report-"))
     write_pictures(out, result, robot, demos, report)

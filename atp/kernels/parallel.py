@@ -1,6 +1,6 @@
 """The compiled kernels spread over the machine's cores: the collision-free projection's iteration
-(atp.collision_kernels.iterate) over its tracks, the clearance check (collision_kernels.min_excess) over
-its trajectories, and the IK of many seeds (atp.chain_kernels.reach) over its seeds, each split into
+(atp.kernels.collision.iterate) over its tracks, the clearance check (collision_kernels.min_excess) over
+its trajectories, and the IK of many seeds (atp.kernels.chain.reach) over its seeds, each split into
 contiguous chunks, one per thread.
 
 Every track, trajectory and seed is computed on its own (nothing is summed across them), so the results
@@ -27,9 +27,11 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from atp import chain_kernels, collision_kernels, kernel_cache
+from atp.kernels import chain as chain_kernels
+from atp.kernels import collision as collision_kernels
+from atp.kernels import cache as kernel_cache
 
-# the serial kernels are compiled into these: their cache goes with those files (atp/kernel_cache.py)
+# the serial kernels are compiled into these: their cache goes with those files (atp/kernels/cache.py)
 kernel_cache.drop_stale(__file__, [chain_kernels.__file__, collision_kernels.__file__])
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
@@ -178,8 +180,8 @@ def reach(seeds, *args):
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) the clearance check's and the IK's parallel kernels for the
-    argument types atp.avoidance.excess and atp.ik.reach_batch pass; the iteration's is compiled by
-    atp.avoidance.warm_up's tiny avoidance (two tracks)."""
+    argument types atp.plan.avoidance.excess and atp.robot.ik.reach_batch pass; the iteration's is compiled by
+    atp.plan.avoidance.warm_up's tiny avoidance (two tracks)."""
     if not available():
         return
     d = 2

@@ -1,4 +1,4 @@
-"""Differentiable end-effector position in torch, from the same compiled chain as atp.kinematics
+"""Differentiable end-effector position in torch, from the same compiled chain as atp.robot.kinematics
 (tested against it), for training losses on the decoder's goal: a handful of batched (B, 4, 4)
 products, cheap next to a training step, where a pytorch-kinematics call costs ~1 ms of overhead.
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-from atp.kinematics import CompiledChain
+from atp.robot.kinematics import CompiledChain
 
 
 class TorchChainFK(torch.nn.Module):

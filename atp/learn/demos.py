@@ -22,7 +22,7 @@ import numpy as np
 
 from atp.constants import DEMO_LIMIT_SLACK_RAD, DEMO_START_TOLERANCE_RAD, MIN_DEMO_WAYPOINTS
 from atp.errors import DemonstrationFileError, InvalidArgumentError
-from atp.kinematics import Robot
+from atp.robot.kinematics import Robot
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from atp import parallel_kernels
-from atp.kinematics import Robot
+from atp.kernels import parallel as parallel_kernels
+from atp.robot.kinematics import Robot
 
 IK_POSITION_TOL_M = 1e-7
 IK_ORIENTATION_TOL_RAD = 1e-6

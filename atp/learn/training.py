@@ -29,7 +29,7 @@ from torch.nn import functional as F
 
 from atp.constants import CAPACITY_DISCRETE_MAX_NATS, PAPER_BATCH, PAPER_EPOCHS
 from atp.errors import InvalidArgumentError
-from atp.model import EPS, JointVAE
+from atp.learn.model import EPS, JointVAE
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def kl_discrete(log_probs: torch.Tensor) -> torch.Tensor:
 def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None,
           robot=None) -> TrainHistory:
     """Train `model` in place. progress(epoch, epochs, stats dict) is called once per epoch. `robot`
-    (atp.kinematics.Robot) is needed by the goal term only (config.goal_fk_std_m)."""
+    (atp.robot.kinematics.Robot) is needed by the goal term only (config.goal_fk_std_m)."""
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     prev_threads = torch.get_num_threads()
@@ -161,7 +161,7 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
     mi_max = config.capacity_discrete_mi_max_nats
     fk = None
     if config.goal_fk_std_m is not None:
-        from atp.torch_kinematics import TorchChainFK
+        from atp.robot.torch_kinematics import TorchChainFK
 
         if robot is None:
             raise InvalidArgumentError("the goal term (goal_fk_std_m) needs the robot", field="robot")

@@ -1,7 +1,7 @@
 """The arm as spheres fitted to its URDF's collision geometry, for collision checks against obstacles.
 
 Every collision element (box, cylinder, sphere, mesh) of every link that moves with the arm's chain
-(`atp.kinematics.link_placements`) is turned into a convex polytope in the frame of the chain joint it
+(`atp.robot.kinematics.link_placements`) is turned into a convex polytope in the frame of the chain joint it
 moves with: a box's 8 corners, a cylinder's circumscribed 16-sided prism (it contains the cylinder), a
 mesh's vertices (PyBullet collides with their convex hull); a link behind a prismatic joint off the
 chain (the Panda's fingers) takes the hull over its whole travel. A URDF sphere is kept as it is.
@@ -27,7 +27,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from atp.errors import InvalidArgumentError
-from atp.kinematics import Robot, link_placements
+from atp.robot.kinematics import Robot, link_placements
 
 CYLINDER_PRISM_SIDES = 16           # sides of the prism that contains a cylinder
 # A sphere covers a slab of the polytope along its principal axis at most this many times as long as
@@ -72,7 +72,7 @@ class ArmSpheres:
         object.__setattr__(self, "_frames", frames)
         object.__setattr__(self, "_padded", padded)
         object.__setattr__(self, "_slot", slot)
-        # The broad phase's groups (atp.collision_kernels.near_pairs): the spheres of one frame, in order
+        # The broad phase's groups (atp.kernels.collision.near_pairs): the spheres of one frame, in order
         # (members (S,), group g = members[start[g]:start[g + 1]]), and a sphere about each group's
         # centroid containing all of them (frame (G,), local centre (G, 3), radius (G,)).
         members = np.argsort(self.joint, kind="stable").astype(np.int64)
@@ -206,7 +206,7 @@ def cover_polytope(points: np.ndarray, slab_ratio: float = SLAB_TO_HALF_WIDTH) -
 
 def fit_arm_spheres(robot: Robot, slab_ratio: float = SLAB_TO_HALF_WIDTH) -> ArmSpheres:
     """The sphere model of a robot's links (every link below the chain's base, from its URDF)."""
-    from atp.urdf import chain_joints, read_urdf
+    from atp.robot.urdf import chain_joints, read_urdf
 
     desc = read_urdf(robot.urdf_path)
     chain = chain_joints(desc, robot.ee_link, robot.base_link)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atp.errors import InvalidArgumentError
-from atp.urdf import rpy_rows
+from atp.robot.urdf import rpy_rows
 
 SHAPES = ("sphere", "box", "cylinder")
 MAX_OBSTACLES = 256                # per plan, request and scenes together

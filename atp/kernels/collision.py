@@ -4,7 +4,7 @@ gradient, the pairs' distance Jacobians, the collision rows, the joint-limit row
 update of each trajectory; the clearance check without pairs (min_excess), the goal postures' pick and
 the joint-limit judgement.
 
-They compute the formulas that atp/avoidance.py documents (atp/obstacles.signed_distance and
+They compute the formulas that atp/plan/avoidance.py documents (atp/obstacles.signed_distance and
 atp/projection._limit_rows stay the numpy references; tests compare the kernels with them). Loops over
 small arrays: at planning sizes (one to a few dozen trajectories of 50 configurations, 26 spheres, up to
 10 obstacles) numpy's per-call overhead was most of a plan's time (~1.2 ms per evaluation, ~25 calls
@@ -13,7 +13,7 @@ an iteration); compiled, an evaluation costs what its pairs cost (~30 ns a signe
 Compiled on first use and cached on disk next to this file (numba's `cache=True`; `warm_up()` does it
 ahead of a first request). They release the GIL (`nogil=True`: they touch no Python object), so the
 service's two lanes run them side by side. Pure functions of float64 / int64 arrays; shapes in each
-docstring. M configurations, D joints, S spheres, R obstacle rows (atp.obstacles.PackedObstacles.table,
+docstring. M configurations, D joints, S spheres, R obstacle rows (atp.plan.obstacles.PackedObstacles.table,
 17 columns), B trajectories of N configurations, K pairs.
 """
 
@@ -22,10 +22,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from atp import chain_kernels, kernel_cache
-from atp.chain_kernels import _chain_into, _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
+from atp.kernels import chain as chain_kernels
+from atp.kernels import cache as kernel_cache
+from atp.kernels.chain import _chain_into, _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
 
-# the chain kernels are compiled into these: their cache goes with chain_kernels.py (atp/kernel_cache.py)
+# the chain kernels are compiled into these: their cache goes with chain_kernels.py (atp/kernels/cache.py)
 kernel_cache.drop_stale(__file__, [chain_kernels.__file__])
 
 
@@ -52,7 +53,7 @@ def sphere_centers(acc, frame, local):
 @njit(cache=True, nogil=True)
 def _signed_distance(table, r, px, py, pz):
     """One point's signed distance (m) to the obstacle of table (R, 17) row r and its unit gradient:
-    atp.obstacles.signed_distance for one pair, the same formula and the same tie rules."""
+    atp.plan.obstacles.signed_distance for one pair, the same formula and the same tie rules."""
     dx, dy, dz = px - table[r, 0], py - table[r, 1], pz - table[r, 2]
     lx = table[r, 3] * dx + table[r, 6] * dy + table[r, 9] * dz
     ly = table[r, 4] * dx + table[r, 7] * dy + table[r, 10] * dz
@@ -439,7 +440,7 @@ def warm_up() -> None:
 
 @njit(cache=True, nogil=True)
 def _limit_rows(xi, lower, upper, active):
-    """atp.projection._limit_rows of one trajectory xi (T, D) (waypoints 1..T-1), empty unless active ->
+    """atp.plan.projection._limit_rows of one trajectory xi (T, D) (waypoints 1..T-1), empty unless active ->
     (t (R,), d (R,), residual (R,))."""
     t_count, dof = xi.shape
     count = 0
@@ -504,7 +505,7 @@ def _clip(step, limit):
 def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r, row_count, xi, limit_rows, lower,
                      upper, crow, cb, cn, ce, jtv, n_offset, target, damping2, collision_damping, ebasis, egram, ekw,
                      max_step):
-    """One iteration's change of B trajectories (B, T, D) (atp/avoidance.py's module docstring):
+    """One iteration's change of B trajectories (B, T, D) (atp/plan/avoidance.py's module docstring):
 
         dxi_cost = -chomp_step K^-1 W^T grad   (scaled to at most chomp_max_step rad per joint)
         dxi = dxi_cost + K^-1 E^T (lam * w),  lam = (G + damping)^-1 (r - w . E dxi_cost)
@@ -512,7 +513,7 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
     scaled to at most max_step rad. grad (B, N, D) the cost's gradient per configuration; kwt (T, N) =
     K^-1 W^T. The rows of track b: row_count[b] constraint rows row_t[b, :k] (waypoints), row_w[b, :k]
     (B, R, D), row_r[b, :k] (B, R) (damping2); with limit_rows[b], the joint-limit rows of xi[b] (B, T, D)
-    (atp.projection._limit_rows: each run of waypoints past [lower, upper] of one joint pinned at the
+    (atp.plan.projection._limit_rows: each run of waypoints past [lower, upper] of one joint pinned at the
     bound at its worst waypoint); then its collision rows: the pairs crow (C,) of track cb
     (C,) (grouped by track), configuration cn (C,), row index n_offset + cn into E, resid target - ce,
     weights jtv (C, D) (damping2 + collision_damping). E = ebasis (T + N + 1, T), egram = E K^-1 E^T,

@@ -3,7 +3,7 @@
 numba (`cache=True`) keys a kernel's cached machine code on the source file that defines it (its
 modification time and size). A kernel that calls a kernel of another module has that callee compiled
 into it, so when only the callee's file changes, the caller's cache still matches its own file and numba
-loads the old code. Seen here: after an edit of atp/collision_kernels.py, atp/parallel_kernels.py's
+loads the old code. Seen here: after an edit of atp/kernels/collision.py, atp/kernels/parallel.py's
 threaded iteration still ran the old collision kernels and disagreed with the serial ones (the test of
 their bit-for-bit agreement failed until the cache was cleared). Each kernel module therefore calls
 `drop_stale` at import, before numba looks at its cache, naming the kernel modules whose code it compiles in.
