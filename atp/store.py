@@ -21,8 +21,9 @@ import os
 import re
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -30,6 +31,10 @@ from atp.errors import AtpError, ModelStoreError, UnknownModelError
 from atp.robot.kinematics import Robot, get_robot, robot_from_urdf, with_home
 from atp.learn.model import JointVAE, ModelConfig, Normalizer
 from atp.robot.urdf import copy_robot_files, read_urdf
+
+if TYPE_CHECKING:
+    from atp.learn.demos import Demonstrations
+    from atp.learn.pipeline import FitResult
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -275,3 +280,30 @@ def model_robot(store: Path, name: str, version: int | None = None) -> Robot:
 def load_model(store: Path, name: str, version: int | None = None) -> LoadedModel:
     """The given version of `name` (default: the newest)."""
     return load_version(_version_folder(store, name, version))
+
+
+def _sha(paths) -> list[str]:
+    return [sha256_file(Path(p)) for p in paths]
+
+
+def store_result(store: Path, name: str, result: FitResult, robot: Robot, demos: Demonstrations,
+                 demo_paths, report: dict, report_dir: Path | None = None,
+                 allow_missing_meshes: bool = False) -> tuple[int, Path]:
+    """Write the model, its manifest (with metrics) and the report into a new version of `name`."""
+    extra = {
+        "training": result.training.to_dict(),
+        "augmentation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(result.augmentation).items()},
+        "demonstrations": {"files": [str(p) for p in demo_paths], "sha256": _sha(demo_paths),
+                           "labels": list(demos.labels), "count": demos.count,
+                           "source_waypoints": list(demos.source_lengths)},
+        "goal_region": result.region.to_dict(),
+        "metrics": {k: report[k] for k in ("demo_codes", "kl_per_channel", "informative_channels",
+                                           "raw_goal_error_m", "training_seconds")},
+        "demo_codes": report["demo_codes"],
+        "demo_z": report["demo_z"],
+    }
+    files = {"report.json": json.dumps(report, indent=2).encode(),
+             "history.json": json.dumps(result.history.to_dict()).encode()}
+    dirs = {"report": report_dir} if report_dir is not None else None
+    return write_model(store, name, result.model, robot, extra, extra_files=files, extra_dirs=dirs,
+                       allow_missing_meshes=allow_missing_meshes)

@@ -12,7 +12,7 @@ variant, the p50 by obstacle count, and how many plans came from which start or 
 (bench_obstacles does that): success is the planner's own certification.
 
     python -m bench.avoidance_variants "" "GOAL_POSTURE_TRACKS=6,GOAL_POSTURES=6" "SAMPLED_EXTENSIONS=0" \
-        [--scenes 100] [--seed 0] [--rounds 4] [--out bench/results/avoidance_variants.json]
+        [--scenes 100] [--seed 0] [--rounds 4] [--out bench/results/experiments/avoidance_variants.json]
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ from pathlib import Path
 import numpy as np
 
 import atp.plan.avoidance as av
+import atp.plan.clearance
 import atp.plan.projection
+import atp.plan.starts
 from atp.robot.spheres import arm_spheres
 from atp.errors import AtpError
 from atp.plan.planner import Planner, PlanRequest
@@ -58,19 +60,25 @@ def scenes(planner: Planner, count: int, seed: int) -> list[dict]:
 
 
 MODULES = {"parallel_kernels": av.parallel_kernels, "projection": atp.plan.projection}
+# The obstacle stage's modules: a bare NAME is set in each of them that has it (they import each other's
+# constants by name).
+STAGE_MODULES = (av, atp.plan.starts, atp.plan.clearance)
 
 
 def parse(variant: str) -> dict:
-    """"NAME=value,..." -> {(module, NAME): value}; a name is atp.plan.avoidance's, or "parallel_kernels.NAME",
-    "projection.NAME"."""
+    """"NAME=value,..." -> {(module, NAME): value}; a name is the obstacle stage's (atp.plan.avoidance,
+    starts, clearance), or "parallel_kernels.NAME", "projection.NAME"."""
     out = {}
     for item in filter(None, variant.split(",")):
         name, value = item.split("=", 1)
         mod_name, _, const = name.rpartition(".")
-        mod = MODULES.get(mod_name, av) if mod_name else av
-        if (mod_name and mod_name not in MODULES) or not hasattr(mod, const):
-            raise SystemExit(f"no constant {name} (atp.plan.avoidance's, or parallel_kernels.NAME, projection.NAME)")
-        out[(mod, const)] = type(getattr(mod, const))(ast.literal_eval(value))
+        mods = [MODULES[mod_name]] if mod_name in MODULES else [] if mod_name else STAGE_MODULES
+        mods = [m for m in mods if hasattr(m, const)]
+        if not mods:
+            raise SystemExit(f"no constant {name} (atp.plan.avoidance's, starts', clearance's, or "
+                             f"parallel_kernels.NAME, projection.NAME)")
+        for mod in mods:
+            out[(mod, const)] = type(getattr(mod, const))(ast.literal_eval(value))
     return out
 
 

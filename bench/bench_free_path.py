@@ -5,7 +5,7 @@ run the same timing in alternating subprocesses (the machine's load moves timing
 figure is the 10th percentile of many calls, and the runs alternate): Planner.plan_batch of one
 request (8 goals), of 64 at once, and one plan through the service's request translation and reply.
 
-    python -m bench.bench_free_path [--base main] [--rounds 3] [--out bench/results/free_path.json]
+    python -m bench.bench_free_path [--base main] [--rounds 3] [--out bench/results/experiments/free_path.json]
 
 With `--obstacles RESULT.json` (a bench_obstacles result: its rows carry the scenes' goals and
 obstacles) the same alternation times plans *with* obstacles instead: each scene planned once per run by
@@ -13,7 +13,7 @@ Planner.plan_batch, per scene the best of the runs; the summary compares the sce
 median per-scene ratio), p50/p99, and the times of the scenes only one of them plans or refuses.
 
     python -m bench.bench_free_path --base 63a1d7c --obstacles bench/results/obstacles.json \
-        --out bench/results/obstacles_against_base.json
+        --out bench/results/experiments/obstacles_against_base.json
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ from pathlib import Path
 from atp.errors import AtpError
 from atp.plan.obstacles import Obstacle
 from atp.plan.planner import Planner, PlanRequest
-from atp.plan.projection import Constraints
+from atp.plan.constraints import Constraints
 from atp.store import load_model
 src = json.loads(Path(SCENES).read_text())
 pl = Planner(load_model(Path(STORE), "lwr4-grasp"))

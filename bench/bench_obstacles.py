@@ -39,11 +39,11 @@ import numpy as np
 from scipy.optimize import minimize
 
 from atp.robot.spheres import arm_spheres
-from atp.plan.avoidance import BatchObstacles, certified_clearance, evaluate, interpolation
+from atp.plan.clearance import BatchObstacles, certified_clearance, evaluate, interpolation
 from atp.errors import AtpError
 from atp.plan.obstacles import Obstacle
 from atp.plan.planner import Planner, PlanRequest
-from atp.plan.projection import Constraints
+from atp.plan.constraints import Constraints
 from atp.learn.region import GoalRegion
 from atp.store import load_model
 from bench.common import emit, slsqp_goal_problem
@@ -76,7 +76,7 @@ def make_scene(rng, planner: Planner, arm, positions: np.ndarray, goal: np.ndarr
                max_draws: int = 400) -> list[Obstacle] | None:
     """count obstacles on or near the arm's path of positions (T, D) (the first on it, the others on it
     or near it at even odds), each clear of the start posture and of the goal. None if the draws run out."""
-    from atp.plan.avoidance import goal_inside
+    from atp.plan.clearance import goal_inside
     from atp.plan.obstacles import pack
 
     robot = planner.robot
@@ -291,7 +291,7 @@ def main(argv=None) -> int:
             free, out, named = row["_plan"]
             goal = np.array(row["goal"])
             decoded = planner.decoder(goal[None], np.array([row["c"]]), np.zeros((1, planner.z_dim)))[0]
-            from atp.plan.projection import apply_start
+            from atp.plan.constraints import apply_start
             decoded = apply_start(decoded[None], planner.home[None])[0]
             sr = slsqp_plan(planner, arm, decoded, free.positions, goal, named)
             slsqp_rows.append({"scene": row["scene"], "obstacles": row["obstacles"], **sr,

@@ -51,7 +51,8 @@ from atp.learn.demos import load_demonstrations
 from atp.robot.ik import solve_ik
 from atp.robot.kinematics import Robot
 from atp.plan.planner import PlanRequest, Planner
-from atp.plan.projection import Constraints, project
+from atp.plan.constraints import Constraints
+from atp.plan.projection import project
 from atp.learn.region import GoalRegion, region_from_goals
 from atp.store import list_versions, load_model
 from bench.common import emit

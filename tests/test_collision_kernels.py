@@ -14,10 +14,11 @@ import pytest
 from atp.kernels import chain as chain_kernels
 from atp.kernels import collision as kernels
 from atp.robot.spheres import arm_spheres
-from atp.plan.avoidance import ARC_FACTOR, BatchObstacles, _row_basis, evaluate
+from atp.plan.avoidance import _row_basis
+from atp.plan.clearance import ARC_FACTOR, BatchObstacles, evaluate
 from atp.robot.ik import reach_batch
 from atp.plan.obstacles import Obstacle, pack, signed_distance
-from atp.plan.projection import _limit_rows
+from atp.plan.constraints import limit_rows
 
 EXACT = 1e-12          # m or rad: the same arithmetic in another order
 FD_STEP = 1e-6         # rad or m: central differences
@@ -299,7 +300,7 @@ def test_collision_rows_take_the_deepest_pair_of_each_run(lwr4, rng):
 def test_covariant_update_is_the_damped_projection(lwr4, rng):
     """The kernel's step against the same formula in dense numpy: dxi = s + K^-1 E^T (lam w),
     lam = (E K^-1 E^T o (w w^T) + damping)^-1 (r - w . E s), s the clipped cost step; the joint-limit rows
-    as atp.plan.projection._limit_rows makes them."""
+    as atp.plan.constraints.limit_rows makes them."""
     t_count, dof = 10, lwr4.dof
     arm = arm_spheres(lwr4)
     xi = _trajectories(lwr4, rng, 2, t_count=t_count)
@@ -322,7 +323,7 @@ def test_covariant_update_is_the_damped_projection(lwr4, rng):
     limits[0, 6:8, 1] = hi[1] + np.array([0.01, 0.03])
     limits[0, -1, 3] = lo[3] - 0.01
     with_limits = np.array([True, False])
-    lt, ld, lr = _limit_rows(limits[0], lwr4.lower, lwr4.upper, 0.01)
+    lt, ld, lr = limit_rows(limits[0], lwr4.lower, lwr4.upper, 0.01)
     assert len(lt) == 3
     out = kernels.covariant_update(grad, kwt, chomp, chomp_max, row_t, row_w, row_r, n_k, limits, with_limits, lo, hi,
                                    crow, c.b[crow], c.n[crow], c.e[crow], jtv, t_count, 0.003, damp2, cdamp, ebasis,
@@ -433,7 +434,7 @@ from atp.kernels import parallel as parallel_kernels
 from atp.kernels import timing as timing_kernels
 from atp.plan.obstacles import Obstacle
 from atp.plan.planner import Planner, PlanRequest
-from atp.plan.projection import Constraints, ViaPoint
+from atp.plan.constraints import Constraints, ViaPoint
 from atp.store import load_model
 
 def signatures():

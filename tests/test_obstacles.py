@@ -12,13 +12,15 @@ import pybullet as p
 import pytest
 
 from atp.robot.spheres import arm_spheres, cover_polytope
-from atp.plan.avoidance import avoid_obstacles, certified_clearance, interpolation
+from atp.plan.avoidance import avoid_obstacles
+from atp.plan.clearance import certified_clearance, interpolation
 from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.robot.kinematics import get_robot, link_placements, link_poses, resolve_robot
 from atp.plan.obstacles import Obstacle, obstacle_from_dict, pack, signed_distance
 from atp.plan.planner import Planner, PlanRequest
-from atp.plan.projection import Constraints, ProjectionConfig, ViaPoint, project
+from atp.plan.constraints import Constraints, ProjectionConfig, ViaPoint
+from atp.plan.projection import project
 from atp.store import load_model
 from atp.robot.urdf import chain_joints, read_urdf
 from atp_sim.tasks import EXAMPLE_ARMS
@@ -357,15 +359,19 @@ def test_certified_clearance_is_below_pybullet_along_the_motion(planner, rng):
         assert ours[0] <= bullet + PYBULLET_MARGIN_M
 
 
-def test_project_keeps_the_goal_of_every_item(planner, lwr4):
-    # project() directly (the bench's entry point): obstacles make it take the avoidance stage.
+def test_the_stages_keep_the_goal_of_every_item(planner, lwr4):
+    # The stages called one by one (as the planner and the benches call them): project, then avoid.
     free = _free_plan(planner)
     ob = _on_path(planner, free.positions, 25, 12, 0.05)
     xi = planner.decoder(np.array([PAPER_GOAL_M]), np.array([1]), np.zeros((1, 5)))
-    out = project(planner.robot, xi, np.array([PAPER_GOAL_M]), [Constraints(start=tuple(planner.home),
-                                                                               obstacles=(ob,))], ProjectionConfig())
-    assert out[0].success and out[0].error is None and out[0].min_clearance_m >= 0.01
+    cons = [Constraints(start=tuple(planner.home), obstacles=(ob,))]
+    projected = project(planner.robot, xi, np.array([PAPER_GOAL_M]), cons, ProjectionConfig())
+    assert projected[0].success
+    out = avoid_obstacles(planner.robot, projected[0].positions[None], np.array([PAPER_GOAL_M]), cons,
+                          [projected[0].vias], ProjectionConfig())
+    assert out[0].error is None and out[0].min_clearance_m >= 0.01
     assert out[0].goal_error_m < GOAL_TOLERANCE_M
+    np.testing.assert_allclose(out[0].positions[0], planner.home, atol=1e-12)
 
 
 def test_avoid_obstacles_reports_typed_errors_per_item(planner):
@@ -378,7 +384,7 @@ def test_avoid_obstacles_reports_typed_errors_per_item(planner):
     assert out[1].error is None and out[1].min_clearance_m >= 0.01
 
 
-# --- other final postures and the sampling-based last resort (atp/plan/avoidance.py, atp/plan/sampling.py) -----------
+# --- other final postures and the sampling-based last resort (atp/plan/starts.py, atp/plan/sampling.py) -----------
 def _elbow_ball_at_the_goal(planner, free, radius=0.05):
     """A ball on the upper arm at the final posture (the hand's goal 20+ cm away): the decoded motion ends
     inside it, the goal itself is clear."""
@@ -386,7 +392,8 @@ def _elbow_ball_at_the_goal(planner, free, radius=0.05):
 
 
 def test_goal_postures_reach_the_goal_clear_and_apart(planner):
-    from atp.plan.avoidance import GOAL_POSTURE_SEPARATION_RAD, BatchObstacles, goal_postures
+    from atp.plan.clearance import BatchObstacles
+    from atp.plan.starts import GOAL_POSTURE_SEPARATION_RAD, goal_postures
     robot = planner.robot
     free = _free_plan(planner)
     ob = _elbow_ball_at_the_goal(planner, free)
@@ -467,7 +474,7 @@ def test_rrt_connect_gives_up_when_the_start_is_walled_off(planner):
 
 
 def test_sampled_start_is_a_clear_motion_from_the_start_to_the_goal(planner):
-    from atp.plan.avoidance import sampled_start
+    from atp.plan.starts import sampled_start
     from atp.plan.sampling import SceneCheck
     robot = planner.robot
     free = _free_plan(planner)
@@ -480,7 +487,7 @@ def test_sampled_start_is_a_clear_motion_from_the_start_to_the_goal(planner):
     assert SceneCheck(robot, arm_spheres(robot), obs, 0.01, lo, hi).motion_free(xi)
 
 
-# --- the escalation of an item that would otherwise be refused (atp/plan/avoidance.py, escalated_start) --------
+# --- the escalation of an item that would otherwise be refused (atp/plan/starts.py, escalated_start) --------
 # bench_obstacles' scene 57 (seed 0): a ball next to the goal's arm postures and a box over the path; every
 # track of the avoidance and the sampled last resort run out, only 199 of ~16000 IK solutions at the goal
 # are clear (bench/results/obstacles_feasibility.json).

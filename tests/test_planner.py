@@ -6,8 +6,9 @@ import torch
 
 from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M
 from atp.errors import InvalidArgumentError, UnreachableGoalError
-from atp.plan.planner import NumpyDecoder, Planner, PlanRequest
-from atp.plan.projection import Constraints
+from atp.plan.decode import NumpyDecoder
+from atp.plan.planner import PlanRequest, Planner
+from atp.plan.constraints import Constraints
 from atp.store import load_model
 from atp.plan.timing import VELOCITY_LIMIT_FRACTION, parametrize
 

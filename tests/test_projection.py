@@ -10,9 +10,10 @@ from atp.constants import GOAL_TOLERANCE_M, PAPER_GOAL_M, PAPER_WORKSPACE_BOX_M
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
 from atp.metric import smoothness_cost
 from atp.metric import metric
+from atp.plan.avoidance import avoid_obstacles
 from atp.plan.obstacles import Obstacle
-from atp.plan.projection import (AVOIDANCE_REFINE_FACTOR, REFINE_FACTOR, Constraints, ProjectionConfig, ViaPoint,
-                            _solve_rows, apply_start, project, project_one)
+from atp.plan.constraints import Constraints, ProjectionConfig, ViaPoint, apply_start
+from atp.plan.projection import AVOIDANCE_REFINE_FACTOR, REFINE_FACTOR, _solve_rows, project, project_one
 from atp.store import load_model
 
 GOALS_PER_CODE = 100
@@ -201,8 +202,8 @@ def test_bad_inputs_are_typed(lwr4):
 def test_projection_before_the_avoidance_stops_earlier(lwr4):
     """With obstacles the goal projection hands over once within AVOIDANCE_REFINE_FACTOR of the tolerance
     (the avoidance takes the goal on); without, it refines to REFINE_FACTOR. Same trajectory, same goal, one
-    item of each in one batch: the obstacle item stops two iterations earlier, both within their targets,
-    and a far obstacle leaves the decoded motion as it was projected."""
+    item of each in one batch: the obstacle item stops two iterations earlier, both within their targets;
+    the avoidance then leaves it as it was projected when its obstacle is far."""
     demos = np.load("model_store/demos/paper_grasps_lwr4.npz")["positions"]
     goal = lwr4.fk(demos[2, -1]) + np.array([0.03, 0.02, -0.01])   # 6e-12 m after 3 iterations, 2e-16 after 4
     far = Constraints(obstacles=(Obstacle("sphere", (1.5, 1.5, 1.5), radius=0.1),))
@@ -210,6 +211,9 @@ def test_projection_before_the_avoidance_stops_earlier(lwr4):
     assert free.goal_error_m < GOAL_TOLERANCE_M * REFINE_FACTOR
     assert with_obstacle.goal_error_m < GOAL_TOLERANCE_M * AVOIDANCE_REFINE_FACTOR
     assert with_obstacle.iterations == free.iterations - 2
-    assert with_obstacle.avoidance_start == "decoded" and with_obstacle.min_clearance_m > 1.0
     assert with_obstacle.goal_error_m == pytest.approx(np.linalg.norm(lwr4.fk(with_obstacle.positions[-1]) - goal),
                                                        abs=1e-15)
+    avoided = avoid_obstacles(lwr4, with_obstacle.positions[None], goal[None], [far], [with_obstacle.vias],
+                              ProjectionConfig())[0]
+    assert avoided.error is None and avoided.start == "decoded" and avoided.min_clearance_m > 1.0
+    np.testing.assert_array_equal(avoided.positions, with_obstacle.positions)

@@ -26,7 +26,8 @@ from atp.learn.demos import common_start, load_many
 from atp.errors import AtpError, InvalidArgumentError
 from atp.learn.evaluation import describe_jump
 from atp.robot.kinematics import ROBOT_NAMES, resolve_robot, with_home
-from atp.learn.pipeline import evaluate, fit, report_to_tempdir, store_result
+from atp.learn.pipeline import evaluate, fit, report_to_tempdir
+from atp.store import store_result
 from atp.learn.training import TrainConfig, motion_types_overrides
 
 GOAL_FK_STD_M = 0.003

@@ -4,8 +4,8 @@ gradient, the pairs' distance Jacobians, the collision rows, the joint-limit row
 update of each trajectory; the clearance check without pairs (min_excess), the goal postures' pick and
 the joint-limit judgement.
 
-They compute the formulas that atp/plan/avoidance.py documents (atp/obstacles.signed_distance and
-atp/projection._limit_rows stay the numpy references; tests compare the kernels with them). Loops over
+They compute the formulas that atp/plan/avoidance.py documents (atp/plan/obstacles.signed_distance and
+atp/plan/constraints.limit_rows stay the numpy references; tests compare the kernels with them). Loops over
 small arrays: at planning sizes (one to a few dozen trajectories of 50 configurations, 26 spheres, up to
 10 obstacles) numpy's per-call overhead was most of a plan's time (~1.2 ms per evaluation, ~25 calls
 an iteration); compiled, an evaluation costs what its pairs cost (~30 ns a signed distance).
@@ -440,7 +440,7 @@ def warm_up() -> None:
 
 @njit(cache=True, nogil=True)
 def _limit_rows(xi, lower, upper, active):
-    """atp.plan.projection._limit_rows of one trajectory xi (T, D) (waypoints 1..T-1), empty unless active ->
+    """atp.plan.constraints.limit_rows of one trajectory xi (T, D) (waypoints 1..T-1), empty unless active ->
     (t (R,), d (R,), residual (R,))."""
     t_count, dof = xi.shape
     count = 0
@@ -513,7 +513,7 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
     scaled to at most max_step rad. grad (B, N, D) the cost's gradient per configuration; kwt (T, N) =
     K^-1 W^T. The rows of track b: row_count[b] constraint rows row_t[b, :k] (waypoints), row_w[b, :k]
     (B, R, D), row_r[b, :k] (B, R) (damping2); with limit_rows[b], the joint-limit rows of xi[b] (B, T, D)
-    (atp.plan.projection._limit_rows: each run of waypoints past [lower, upper] of one joint pinned at the
+    (atp.plan.constraints.limit_rows: each run of waypoints past [lower, upper] of one joint pinned at the
     bound at its worst waypoint); then its collision rows: the pairs crow (C,) of track cb
     (C,) (grouped by track), configuration cn (C,), row index n_offset + cn into E, resid target - ce,
     weights jtv (C, D) (damping2 + collision_damping). E = ebasis (T + N + 1, T), egram = E K^-1 E^T,

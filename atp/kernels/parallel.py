@@ -180,7 +180,7 @@ def reach(seeds, *args):
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) the clearance check's and the IK's parallel kernels for the
-    argument types atp.plan.avoidance.excess and atp.robot.ik.reach_batch pass; the iteration's is compiled by
+    argument types atp.plan.clearance.excess and atp.robot.ik.reach_batch pass; the iteration's is compiled by
     atp.plan.avoidance.warm_up's tiny avoidance (two tracks)."""
     if not available():
         return

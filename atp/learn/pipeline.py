@@ -1,11 +1,10 @@
-"""The training pipeline: demonstrations -> augmentation -> joint VAE -> evaluation -> model store."""
+"""The training pipeline: demonstrations -> augmentation -> joint VAE -> evaluation (-> the model store:
+atp.store.store_result)."""
 
 from __future__ import annotations
 
-import hashlib
-import json
 import tempfile
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,6 @@ from atp.learn.evaluation import (SHAPE_CHECK_Z, decode_along_channels, decode_p
 from atp.robot.kinematics import Robot
 from atp.learn.model import JointVAE, ModelConfig, Normalizer
 from atp.learn.region import GoalRegion, region_from_goals
-from atp.store import write_model
 from atp.learn.training import TrainConfig, TrainHistory, train
 
 
@@ -112,33 +110,6 @@ def _shape_check(model: JointVAE, grid: np.ndarray) -> dict:
     return {"max_rad": round(step, 4), "c": c, "channel": channel, "z": SHAPE_CHECK_Z[v],
             "goal_m": np.round(grid[g], 4).tolist(), "waypoint": t, "joint": d,
             "over": f"{len(grid)} grid goals, every code, each channel at {list(SHAPE_CHECK_Z)}"}
-
-
-def _sha(paths) -> list[str]:
-    return [hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths]
-
-
-def store_result(store: Path, name: str, result: FitResult, robot: Robot, demos: Demonstrations,
-                 demo_paths, report: dict, report_dir: Path | None = None,
-                 allow_missing_meshes: bool = False) -> tuple[int, Path]:
-    """Write the model, its manifest (with metrics) and the report into a new version of `name`."""
-    extra = {
-        "training": result.training.to_dict(),
-        "augmentation": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(result.augmentation).items()},
-        "demonstrations": {"files": [str(p) for p in demo_paths], "sha256": _sha(demo_paths),
-                           "labels": list(demos.labels), "count": demos.count,
-                           "source_waypoints": list(demos.source_lengths)},
-        "goal_region": result.region.to_dict(),
-        "metrics": {k: report[k] for k in ("demo_codes", "kl_per_channel", "informative_channels",
-                                           "raw_goal_error_m", "training_seconds")},
-        "demo_codes": report["demo_codes"],
-        "demo_z": report["demo_z"],
-    }
-    files = {"report.json": json.dumps(report, indent=2).encode(),
-             "history.json": json.dumps(result.history.to_dict()).encode()}
-    dirs = {"report": report_dir} if report_dir is not None else None
-    return write_model(store, name, result.model, robot, extra, extra_files=files, extra_dirs=dirs,
-                       allow_missing_meshes=allow_missing_meshes)
 
 
 def report_to_tempdir(result: FitResult, robot: Robot, demos: Demonstrations, report: dict) -> Path:

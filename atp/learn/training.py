@@ -104,6 +104,13 @@ class TrainHistory:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def add_epoch(self, mean: list[float]) -> None:
+        """One epoch's means: [loss, recon, kl_c, kl_z per channel...]."""
+        self.loss.append(mean[0])
+        self.recon.append(mean[1])
+        self.kl_discrete.append(mean[2])
+        self.kl_continuous.append(mean[3:])
+
 
 def kl_continuous_per_channel(mu: torch.Tensor, logvar: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     """KL(N(mu, std^2) || N(0, 1)) per channel, averaged over the batch; std = exp(logvar / 2), the
@@ -139,6 +146,49 @@ def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: Train
         torch.set_num_threads(prev_threads)
 
 
+class _GoalTerm:
+    """The optional goal term (TrainConfig.goal_fk_std_m): the end-effector position of the decoded last
+    waypoint against the goal, by differentiable FK of the robot's chain, on the reconstructions and (with
+    goal_fk_prior) on decodes of latents drawn from the prior, with a smoothness term on those."""
+
+    def __init__(self, config, robot, model, goals: np.ndarray):
+        from atp.robot.torch_kinematics import TorchChainFK
+
+        if robot is None:
+            raise InvalidArgumentError("the goal term (goal_fk_std_m) needs the robot", field="robot")
+        self.fk = TorchChainFK(robot.chain)
+        self.fk_scale = 0.5 / config.goal_fk_std_m**2
+        self.smooth_scale = 0.5 / config.goal_fk_prior_smooth_std**2
+        self.g_phys_all = torch.as_tensor(goals, dtype=torch.float32)
+        self.t_wp, self.dof = model.config.num_waypoints, model.config.dof
+
+    @classmethod
+    def of(cls, config, robot, model, goals: np.ndarray) -> "_GoalTerm | None":
+        return None if config.goal_fk_std_m is None else cls(config, robot, model, goals)
+
+    def draw(self, perm: torch.Tensor, n: int, z_dim: int, k_dim: int, gen: torch.Generator) -> None:
+        """The epoch's goals in its order (n, 3) and its prior latents, drawn after the epoch's other noise."""
+        self.gp_ep = self.g_phys_all[perm]
+        self.prior_z = torch.randn((n, z_dim), generator=gen)
+        self.prior_c = F.one_hot(torch.randint(0, k_dim, (n,), generator=gen), k_dim).float()
+
+    def terms(self, model, x_hat: torch.Tensor, g: torch.Tensor, sl: slice, with_prior: bool) -> list[torch.Tensor]:
+        """The terms of one batch, to add to the loss in turn: x_hat (B, T D) normalised reconstructions, g (B, 3)
+        normalised goals."""
+        dof, out = self.dof, []
+        parts = [x_hat[:, -dof:]]
+        if with_prior:
+            prior = model.decode_normalized(self.prior_z[sl], self.prior_c[sl], g)
+            pv = prior.view(-1, self.t_wp, dof)
+            acc = pv[:, 2:] - 2 * pv[:, 1:-1] + pv[:, :-2]
+            out.append(self.smooth_scale * acc.pow(2).sum(dim=(1, 2)).mean())
+            parts.append(prior[:, -dof:])
+        q_last = model.normalizer.joints_inv(torch.cat(parts) if len(parts) > 1 else parts[0])
+        target = self.gp_ep[sl].repeat(len(parts), 1)
+        weight = self.fk_scale * len(parts)
+        return out + [weight * (self.fk(q_last) - target).pow(2).sum(dim=1).mean()]
+
+
 def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
     norm = model.normalizer
     with torch.no_grad():
@@ -159,17 +209,7 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
     log_k = math.log(k_dim)
     bs = config.batch_size
     mi_max = config.capacity_discrete_mi_max_nats
-    fk = None
-    if config.goal_fk_std_m is not None:
-        from atp.robot.torch_kinematics import TorchChainFK
-
-        if robot is None:
-            raise InvalidArgumentError("the goal term (goal_fk_std_m) needs the robot", field="robot")
-        fk = TorchChainFK(robot.chain)
-        fk_scale = 0.5 / config.goal_fk_std_m**2
-        smooth_scale = 0.5 / config.goal_fk_prior_smooth_std**2
-        g_phys_all = torch.as_tensor(goals, dtype=torch.float32)
-        t_wp, dof = model.config.num_waypoints, model.config.dof
+    fk = _GoalTerm.of(config, robot, model, goals)
     step = 0
     t0 = time.perf_counter()
     model.train()
@@ -182,9 +222,7 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
         u = torch.rand((n, k_dim), generator=gen)
         gumbel_ep = -torch.log(-torch.log(u + EPS) + EPS)
         if fk is not None:
-            gp_ep = g_phys_all[perm]
-            prior_z = torch.randn((n, z_dim), generator=gen)
-            prior_c = F.one_hot(torch.randint(0, k_dim, (n,), generator=gen), k_dim).float()
+            fk.draw(perm, n, z_dim, k_dim, gen)
         logs = []
         for b in range(steps_per_epoch):
             sl = slice(b * bs, (b + 1) * bs)
@@ -208,17 +246,8 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
             loss = (recon + config.gamma * (kl_z.sum() - cap_z).abs() + config.gamma * (kl_c - cap_c).abs()
                     + config.goal_regression_weight * goal_nll)
             if fk is not None:
-                parts = [x_hat[:, -dof:]]
-                if config.goal_fk_prior:
-                    prior = model.decode_normalized(prior_z[sl], prior_c[sl], g)
-                    pv = prior.view(-1, t_wp, dof)
-                    acc = pv[:, 2:] - 2 * pv[:, 1:-1] + pv[:, :-2]
-                    loss = loss + smooth_scale * acc.pow(2).sum(dim=(1, 2)).mean()
-                    parts.append(prior[:, -dof:])
-                q_last = norm.joints_inv(torch.cat(parts) if len(parts) > 1 else parts[0])
-                target = gp_ep[sl].repeat(len(parts), 1)
-                weight = fk_scale * len(parts)
-                loss = loss + weight * (fk(q_last) - target).pow(2).sum(dim=1).mean()
+                for term in fk.terms(model, x_hat, g, sl, config.goal_fk_prior):
+                    loss = loss + term
             if mi_max is not None:
                 marginal = probs.mean(dim=0)
                 mutual_info = -(marginal * torch.log(marginal + EPS)).sum() + neg_entropy
@@ -230,10 +259,7 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
             step += 1
             logs.append(torch.cat([torch.stack([loss, recon, kl_c]), kl_z]).detach())
         mean = torch.stack(logs).mean(dim=0).tolist()
-        history.loss.append(mean[0])
-        history.recon.append(mean[1])
-        history.kl_discrete.append(mean[2])
-        history.kl_continuous.append(mean[3:])
+        history.add_epoch(mean)
         if progress is not None:
             progress(epoch + 1, config.epochs, {"loss": mean[0], "recon": mean[1], "kl_c": mean[2],
                                                 "kl_z": history.kl_continuous[-1]})

@@ -1,8 +1,13 @@
-"""Planning: (goal, c, z, constraints) -> decode with the VAE -> project -> time-parametrize.
+"""Planning: a batch of requests walks the stages once, in order, the planner calling each:
+
+    validate -> decode (atp/plan/decode.py) -> start at home -> project (atp/plan/projection.py)
+             -> avoid obstacles (atp/plan/avoidance.py, with its bent motions and sampled starts)
+             -> time-parametrize (atp/plan/timing.py)
 
 Batched: the service hands over all the requests that arrived together; they decode in one forward
-pass and project in one call. Pure apart from the clock used for timings.
-Shapes: goals (B, 3) m; codes (B,) int; z (B, Z).
+pass and project in one call. An item that fails at a stage carries its typed error from there on; the
+others are unaffected. Pure apart from the clock used for timings.
+Shapes: goals (B, 3) m; codes (B,) int; z (B, Z); xi (B, T, D) rad.
 """
 
 from __future__ import annotations
@@ -13,12 +18,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from atp.plan import avoidance
 from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentError, UnreachableGoalError
-from atp.plan.projection import Constraints, ProjectionConfig, apply_start, project
 from atp.learn.region import GoalRegion
-from atp.store import LoadedModel
+from atp.plan import avoidance
+from atp.plan.clearance import certified_clearance
+from atp.plan.constraints import Constraints, ProjectionConfig, apply_start
+from atp.plan.decode import NumpyDecoder
+from atp.plan.projection import project
 from atp.plan.timing import parametrize
+from atp.robot.spheres import arm_spheres
+from atp.store import LoadedModel
 
 
 @dataclass(frozen=True)
@@ -51,12 +60,33 @@ class PlanResult:
     avoidance: str | None = None             # with obstacles: what the clear motion started from (TRACK_KINDS)
 
 
+@dataclass
+class _Stage:
+    """One item on its way through the stages: its trajectory (T, D) rad so far, goal errors (m) after
+    the projection and of the decoder, the projection's iterations, via point errors, the avoidance's
+    certified clearance (m) and what the clear motion started from, or the error that stopped it."""
+
+    positions: np.ndarray
+    goal_error_m: float
+    raw_goal_error_m: float
+    iterations: int = 0
+    converged: bool = False
+    via_errors: list[float] = field(default_factory=list)
+    min_clearance_m: float | None = None
+    avoidance: str | None = None
+    error: AtpError | None = None
+
+    def avoided(self, outcome: avoidance.ObstacleOutcome) -> None:
+        """Take the obstacle stage's outcome (its trajectory, and its goal and via errors when it is clear)."""
+        self.positions, self.min_clearance_m, self.error = outcome.positions, outcome.min_clearance_m, outcome.error
+        self.avoidance = outcome.start
+        if outcome.error is None:
+            self.goal_error_m, self.via_errors = outcome.goal_error_m, outcome.via_errors
+
+
 def check_unprojected(robot, positions: np.ndarray, constraints: Constraints) -> float:
     """A decoded trajectory (T, D) that is not projected is returned only if it keeps its clearance from
     every obstacle -> its certified smallest distance (m); raises InfeasibleConstraintsError otherwise."""
-    from atp.robot.spheres import arm_spheres
-    from atp.plan.avoidance import certified_clearance
-
     obs = list(constraints.obstacles)
     dist, worst = certified_clearance(robot, arm_spheres(robot), positions[None], [obs],
                                       np.array([constraints.clearance_m]))
@@ -78,30 +108,6 @@ def check_goal_in_region(goal: np.ndarray, region: GoalRegion, model: str) -> No
         raise UnreachableGoalError(
             f"goal {np.round(goal, 4).tolist()} is {dist:.3f} m {what} of model {model}, which plans "
             f"{region.describe()}", best_distance_m=None, field="goal")
-
-
-class NumpyDecoder:
-    """The decoder's forward pass in float64 numpy, from the model's own weights: at the batch sizes
-    of a service (1-64) torch's per-call overhead is most of a decode. Tested against the model."""
-
-    def __init__(self, model):
-        layers = [m for m in model.decoder if isinstance(m, torch.nn.Linear)]
-        self.weights = [(m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
-                        for m in layers]
-        n = model.normalizer
-        self.goal_mean, self.goal_std = n.goal_mean.double().numpy(), n.goal_std.double().numpy()
-        self.center, self.half = n.joint_center.double().numpy(), n.joint_half_range.double().numpy()
-        self.k = model.config.latent_discrete
-        self.shape = (model.config.num_waypoints, model.config.dof)
-
-    def __call__(self, goals: np.ndarray, codes: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """goals (B, 3) m, codes (B,) int, z (B, Z) -> xi (B, T, D) rad."""
-        h = np.concatenate([z, np.eye(self.k)[codes], (goals - self.goal_mean) / self.goal_std], axis=1)
-        for i, (w, b) in enumerate(self.weights):
-            h = h @ w + b
-            if i < len(self.weights) - 1:
-                np.maximum(h, 0.0, out=h)
-        return h.reshape(-1, *self.shape) * self.half + self.center
 
 
 class Planner:
@@ -150,72 +156,93 @@ class Planner:
                 out[i] = e
         if not ok:
             return out  # type: ignore[return-value]
+        batch = [requests[i] for i in ok]
         t0 = time.perf_counter()
-        goals = np.array([requests[i].goal for i in ok], dtype=np.float64)
-        codes = np.array([int(requests[i].c) for i in ok])
-        z = np.array([requests[i].z if requests[i].z is not None else [0.0] * self.z_dim for i in ok],
-                     dtype=np.float64)
-        xi = self.decoder(goals, codes, z)
-        # Every demonstration starts at the model's home posture (their common start, in the manifest);
-        # the decoder reproduces it only to ~0.05 rad. A projected plan without a start of its own starts
-        # exactly there, the difference spread smoothly like any start constraint.
-        to_home = [j for j, i in enumerate(ok) if requests[i].project and requests[i].constraints.start is None]
+        goals, codes, z = self._latents(batch)
+        xi = self._start_at_home(self.decoder(goals, codes, z), batch)
+        t1 = time.perf_counter()
+        stages = self._unprojected(xi, goals, batch)
+        stages.update(self._project_and_avoid(xi, goals, batch))
+        t2 = time.perf_counter()
+        timing_ms = {"decode": (t1 - t0) * 1000 / len(ok), "project": (t2 - t1) * 1000 / len(ok)}
+        for j, i in enumerate(ok):
+            out[i] = self._timed(batch[j], stages[j], z[j], timing_ms)
+        return out  # type: ignore[return-value]
+
+    # --- the stages, in order ---------------------------------------------------------------------------
+    def _latents(self, batch: list[PlanRequest]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The decoder's inputs: goals (B, 3) m, codes (B,), z (B, Z) (zeros where a request gives none)."""
+        goals = np.array([r.goal for r in batch], dtype=np.float64)
+        codes = np.array([int(r.c) for r in batch])
+        z = np.array([r.z if r.z is not None else [0.0] * self.z_dim for r in batch], dtype=np.float64)
+        return goals, codes, z
+
+    def _start_at_home(self, xi: np.ndarray, batch: list[PlanRequest]) -> np.ndarray:
+        """Every demonstration starts at the model's home posture (their common start, in the manifest);
+        the decoder reproduces it only to ~0.05 rad. A projected plan without a start of its own starts
+        exactly there, the difference spread smoothly like any start constraint. xi (B, T, D)."""
+        to_home = [j for j, r in enumerate(batch) if r.project and r.constraints.start is None]
         if to_home:
             xi[to_home] = apply_start(xi[to_home], np.broadcast_to(self.home, (len(to_home), self.robot.dof)))
-        t1 = time.perf_counter()
-        proj_idx = [j for j, i in enumerate(ok) if requests[i].project]
-        unprojected = [j for j, i in enumerate(ok) if not requests[i].project]
-        raw_err = np.full(len(ok), np.nan)
-        unprojected_clearance: dict[int, float] = {}
-        if unprojected:
-            raw_err[unprojected] = np.linalg.norm(self.robot.fk(xi[unprojected, -1]) - goals[unprojected], axis=1)
-            for j in unprojected:
-                if requests[ok[j]].constraints.obstacles:
-                    try:
-                        unprojected_clearance[j] = check_unprojected(self.robot, xi[j], requests[ok[j]].constraints)
-                    except AtpError as e:
-                        unprojected_clearance[j] = e     # type: ignore[assignment]
-        projected = {}
-        if proj_idx:
-            # Requests with their own goal tolerance are grouped by tolerance.
-            by_tol: dict[float | None, list[int]] = {}
-            for j in proj_idx:
-                by_tol.setdefault(requests[ok[j]].goal_tolerance_m, []).append(j)
-            for tol, js in by_tol.items():
-                cfg = ProjectionConfig() if tol is None else ProjectionConfig(goal_tolerance_m=tol)
-                res = project(self.robot, xi[js], goals[js], [requests[ok[j]].constraints for j in js], cfg)
-                projected.update(zip(js, res))
-                raw_err[js] = [r.raw_goal_error_m for r in res]
-        t2 = time.perf_counter()
-        for j, i in enumerate(ok):
-            req = requests[i]
-            if j in projected:
-                pr = projected[j]
-                if pr.error is not None:
-                    out[i] = pr.error
-                    continue
-                positions, goal_err, iters, conv, via = pr.positions, pr.goal_error_m, pr.iterations, pr.converged, pr.via_errors
-            else:
-                if isinstance(unprojected_clearance.get(j), AtpError):
-                    out[i] = unprojected_clearance[j]
-                    continue
-                positions, goal_err, iters, conv, via = xi[j], float(raw_err[j]), 0, False, []
-            try:
-                # with the joint limits on, the executed curve keeps within them between waypoints too
-                limits = (self.robot.lower, self.robot.upper) if req.constraints.joint_limits else (None, None)
-                timing = parametrize(positions, self.robot.velocity_limits, req.duration_s, *limits)
-            except AtpError as e:
-                out[i] = e
-                continue
-            out[i] = PlanResult(
-                positions=positions, velocities=timing.velocities, time_from_start=timing.time_from_start,
-                goal_error_m=float(goal_err), raw_goal_error_m=float(raw_err[j]), via_errors=via,
-                c=int(req.c), z=z[j].tolist(), iterations=iters, converged=conv, duration_s=timing.duration_s,
-                stretched=timing.stretched,
-                timing_ms={"decode": (t1 - t0) * 1000 / len(ok), "project": (t2 - t1) * 1000 / len(ok)},
-                min_clearance_m=projected[j].min_clearance_m if j in projected else unprojected_clearance.get(j),
-                avoidance=projected[j].avoidance_start if j in projected else None)
-        return out  # type: ignore[return-value]
+        return xi
+
+    def _unprojected(self, xi: np.ndarray, goals: np.ndarray, batch: list[PlanRequest]) -> dict[int, "_Stage"]:
+        """Items with project=false: the decoded motion as it is, checked against its obstacles."""
+        js = [j for j, r in enumerate(batch) if not r.project]
+        out: dict[int, _Stage] = {}
+        if not js:
+            return out
+        raw = np.linalg.norm(self.robot.fk(xi[js, -1]) - goals[js], axis=1)
+        for j, err in zip(js, raw):
+            stage = _Stage(xi[j], float(err), float(err))
+            if batch[j].constraints.obstacles:
+                try:
+                    stage.min_clearance_m = check_unprojected(self.robot, xi[j], batch[j].constraints)
+                except AtpError as e:
+                    stage.error = e
+            out[j] = stage
+        return out
+
+    def _project_and_avoid(self, xi: np.ndarray, goals: np.ndarray, batch: list[PlanRequest]) -> dict[int, "_Stage"]:
+        """Items with project=true, grouped by their goal tolerance: projected onto their constraints, then
+        the ones with obstacles that the projection met made collision-free."""
+        by_tol: dict[float | None, list[int]] = {}
+        for j, r in enumerate(batch):
+            if r.project:
+                by_tol.setdefault(r.goal_tolerance_m, []).append(j)
+        out: dict[int, _Stage] = {}
+        for tol, js in by_tol.items():
+            cfg = ProjectionConfig() if tol is None else ProjectionConfig(goal_tolerance_m=tol)
+            projected = project(self.robot, xi[js], goals[js], [batch[j].constraints for j in js], cfg)
+            for j, pr in zip(js, projected):
+                out[j] = _Stage(pr.positions, pr.goal_error_m, pr.raw_goal_error_m, pr.iterations, pr.converged,
+                                pr.via_errors, error=pr.error)
+            avoiding = [(j, pr) for j, pr in zip(js, projected) if batch[j].constraints.obstacles and pr.converged]
+            if avoiding:
+                ks = [j for j, _ in avoiding]
+                outcomes = avoidance.avoid_obstacles(self.robot, np.stack([pr.positions for _, pr in avoiding]),
+                                                     goals[ks], [batch[j].constraints for j in ks],
+                                                     [pr.vias for _, pr in avoiding], cfg)
+                for j, o in zip(ks, outcomes):
+                    out[j].avoided(o)
+        return out
+
+    def _timed(self, req: PlanRequest, stage: "_Stage", z: np.ndarray, timing_ms: dict) -> PlanResult | AtpError:
+        """The time parametrization of an item that came through the other stages, as its result."""
+        if stage.error is not None:
+            return stage.error
+        try:
+            # with the joint limits on, the executed curve keeps within them between waypoints too
+            limits = (self.robot.lower, self.robot.upper) if req.constraints.joint_limits else (None, None)
+            timing = parametrize(stage.positions, self.robot.velocity_limits, req.duration_s, *limits)
+        except AtpError as e:
+            return e
+        return PlanResult(
+            positions=stage.positions, velocities=timing.velocities, time_from_start=timing.time_from_start,
+            goal_error_m=float(stage.goal_error_m), raw_goal_error_m=float(stage.raw_goal_error_m),
+            via_errors=stage.via_errors, c=int(req.c), z=z.tolist(), iterations=stage.iterations,
+            converged=stage.converged, duration_s=timing.duration_s, stretched=timing.stretched,
+            timing_ms=timing_ms, min_clearance_m=stage.min_clearance_m, avoidance=stage.avoidance)
 
     def encode(self, positions: np.ndarray) -> dict:
         """positions (T, D) rad -> c, c_probs, z, predicted goal."""

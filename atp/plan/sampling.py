@@ -7,11 +7,11 @@ start, far from the taught style but clear: the avoidance then iterates it like 
 limits, via points and the swept certification as always). The same functions, with a much larger
 budget, are the benchmark's feasibility check (bench/scene_feasibility.py).
 
-Every edge is certified as the planner certifies a plan (avoidance.excess: spheres, clearance, the
+Every edge is certified as the planner certifies a plan (atp.plan.clearance.excess: spheres, clearance, the
 swept margin between configurations) after subdividing it so that no joint moves more than
 EDGE_STEP_RAD. Deterministic for a given seed and budget (counted in extensions, not seconds).
 
-The escalation (atp/plan/avoidance.py, escalated_start) uses the same search with a larger budget, goal
+The escalation (atp/plan/starts.py, escalated_start) uses the same search with a larger budget, goal
 postures from many uniform IK seeds (clear_goal_postures), and puts the path's T waypoints where the arm
 has room (place_by_clearance): the planner certifies T waypoints with the swept margin of their steps,
 which an RRT path hugging an obstacle only keeps when the steps there are short.
@@ -25,9 +25,10 @@ import time
 
 import numpy as np
 
-from atp.robot.spheres import ArmSpheres
+from atp.plan.clearance import ARC_FACTOR, BatchObstacles, evaluate, excess
 from atp.robot.ik import REACH_ITERATIONS, reach_batch
 from atp.robot.kinematics import Robot
+from atp.robot.spheres import ArmSpheres
 
 EDGE_STEP_RAD = 0.04          # largest joint change between two checked configurations of an edge
 EXTEND_STEP_RAD = 0.4         # RRT's largest step (joint-space Euclidean)
@@ -41,8 +42,6 @@ class SceneCheck:
 
     def __init__(self, robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, lower: np.ndarray,
                  upper: np.ndarray):
-        from atp.plan.avoidance import BatchObstacles
-
         self.robot, self.arm = robot, arm
         self.batch = BatchObstacles.of([list(obstacles)])
         self.clearance = float(clearance)
@@ -51,8 +50,6 @@ class SceneCheck:
 
     def configs_free(self, q: np.ndarray) -> np.ndarray:
         """q (K, D) -> (K,) bool: every sphere keeps the clearance at that configuration."""
-        from atp.plan.avoidance import excess
-
         k = len(q)
         if k == 0:
             return np.zeros(0, dtype=bool)
@@ -63,8 +60,6 @@ class SceneCheck:
 
     def trajectory_free(self, xi: np.ndarray) -> bool:
         """The joint-linear motion through the configurations xi (N, D), certified with swept margins."""
-        from atp.plan.avoidance import excess
-
         min_e, _, _ = excess(self.robot, self.arm, self.batch, np.zeros(1, dtype=int), np.array([self.clearance]),
                              xi[None], stop_below=0.0)
         self.checks += len(xi)
@@ -184,8 +179,6 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     allowed joint range, chunk at a time, until `enough` are found or max_seeds are spent.
     -> (the clear postures (G, D), how many IK solutions were checked, and for each obstacle of the
     scene how many of those solutions it was the closest (most penetrated) obstacle of (O,))."""
-    from atp.plan.avoidance import excess
-
     dof = robot.dof
     found: list[np.ndarray] = []
     solutions = 0
@@ -238,8 +231,6 @@ def place_by_clearance(check: SceneCheck, path: np.ndarray, count: int) -> np.nd
     The density 1 / that step (at FINE_STEP_RAD samples; v from the samples' centres) is integrated along
     the polyline; each edge gets intervals by its share (at least one, largest remainders first) and
     places them at equal increments of the density within it. -> (count, D)."""
-    from atp.plan.avoidance import ARC_FACTOR, evaluate
-
     edges = len(path) - 1
     if edges < 1 or edges > count - 1:
         return resample_through(path, count)

@@ -14,7 +14,7 @@ import numpy as np
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError
 from atp.plan.obstacles import DEFAULT_CLEARANCE_M, Obstacle, check_count
 from atp.plan.planner import PlanRequest, PlanResult
-from atp.plan.projection import Constraints, ViaPoint
+from atp.plan.constraints import Constraints, ViaPoint
 from atp.plan.timing import MAX_DURATION_S, MIN_DURATION_S
 from atp_client.wire import MAX_PLANS_PER_QUERY, PlanQuery, ViaPointSpec
 
