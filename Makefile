@@ -57,6 +57,7 @@ bench: venv browser $(BENCH_STAMP)
 	$(BIN)/python -m bench.bench_ui --out bench/results/ui.json
 	$(BIN)/python -m bench.bench_obstacles --out bench/results/obstacles.json
 	$(BIN)/python -m bench.generalization --out bench/results/generalization.json --figure docs/generalization.png
+	$(BIN)/python -m bench.report
 
 clean-venv:
 	rm -rf $(VENV)

@@ -38,7 +38,7 @@ scene change; clicks here are 400 ms apart, so each starts from an idle page and
 Target: drawn p50 <= 2 x round-trip p50 + one frame.
 
     python -m bench.bench_ui [--changes 50] [--window 1400x900] [--out bench/results/ui.json]
-    python -m bench.bench_ui --against REV [--rounds 3] --changes 15 --out bench/results/ui_against_base.json
+    python -m bench.bench_ui --against REV [--rounds 3] --changes 15 --out bench/results/experiments/ui_against_base.json
 """
 
 from __future__ import annotations

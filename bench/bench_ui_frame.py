@@ -10,7 +10,7 @@ same with one part hidden (grid, arm, goal handle, hand path band, demonstration
 empty scene (every part hidden: the clear, multisampling and read-back of the canvas alone); the ghosts
 drawn as 1.5-pixel lines, as the page drew them before, instead of bands.
 
-    python -m bench.bench_ui_frame [--reps 6] [--window 1400x900] [--out bench/results/ui_frame.json]
+    python -m bench.bench_ui_frame [--reps 6] [--window 1400x900] [--out bench/results/experiments/ui_frame.json]
 """
 
 from __future__ import annotations

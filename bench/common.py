@@ -4,6 +4,12 @@ pieces (the baseline that bench_projection and bench_obstacles race)."""
 from __future__ import annotations
 
 import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +17,36 @@ import numpy as np
 from atp.metric import chomp_metric
 
 
+def run_meta() -> dict:
+    """Where and when a result was made: the date (UTC), the machine, the command line and, inside a git
+    checkout, the code's revision. bench.report prints these beside each figure."""
+    exe = os.path.relpath(sys.executable) if sys.executable else "python"
+    if exe.startswith(".."):
+        exe = "python"
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is not None and spec.name:
+        command = f"{exe} -m {spec.name} {shlex.join(sys.argv[1:])}".rstrip()
+    else:
+        command = shlex.join([exe, *sys.argv])
+    meta = {"date": datetime.now(timezone.utc).date().isoformat(),
+            "machine": f"{os.cpu_count()} CPUs, {platform.platform()}",
+            "platform": platform.platform(), "cpu_count": os.cpu_count(),
+            "argv": list(sys.argv), "command": command}
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+        if rev.returncode == 0 and rev.stdout.strip():
+            meta["git_revision"] = rev.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return meta
+
+
 def emit(result: dict, out: Path | None) -> None:
-    """Print the result as JSON and, with `out`, write it there (folders created)."""
+    """Print the result as JSON and, with `out`, write it there (folders created). A "meta" block
+    (run_meta) is added to `result` itself, after the measurement, so that a benchmark writing the same
+    dict its own way afterwards (bench.generalization) carries it too; a result that has one keeps it."""
+    result.setdefault("meta", run_meta())
     text = json.dumps(result, indent=2)
     print(text)
     if out:
