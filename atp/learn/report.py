@@ -1,6 +1,7 @@
 """The training report's pictures: KL per latent channel over training, the demonstrations' latent
-table, traversals of z_0 and z_1 for each c at the demonstrations' goal (end-effector paths in 3-D,
-like the paper's figures), and the decoder's goal error over the model's goal region."""
+table, traversals of z_0 and z_1 for each c at the demonstrations' goal (end-effector paths, as in the
+paper's figures, in the plane in which the hand moves most: atp.robot.views), and the decoder's goal
+error over the model's goal region."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from atp.learn.evaluation import traversal  # noqa: E402
+from atp.robot.views import axis_label, robot_view  # noqa: E402
 
 TRAVERSAL_VALUES = np.linspace(-2.0, 2.0, 5)
 
@@ -40,38 +42,48 @@ def demonstrations_goal(robot, demos: np.ndarray) -> np.ndarray:
     return robot.fk(demos[:, -1]).mean(axis=0)
 
 
-def _limits(points: np.ndarray, pad_m: float = 0.05) -> list[tuple[float, float]]:
-    """Equal-length axis ranges (a cube, so that paths are not distorted) around points (P, 3) m."""
-    lo, hi = points.min(axis=0) - pad_m, points.max(axis=0) + pad_m
-    half = (hi - lo).max() / 2
-    mid = (lo + hi) / 2
-    return [(m - half, m + half) for m in mid]
-
-
 def plot_traversal(path: Path, model, robot, channel: int, goal, demos=None, region=None) -> None:
-    """goal (3,) m; demos (N, T, D) rad drawn faint; region (atp.learn.region.GoalRegion) sets the axes with the
-    paths."""
+    """goal (3,) m; demos (N, T, D) rad drawn faint; region (atp.learn.region.GoalRegion) drawn as its
+    box. Each panel: the hand paths in the base-frame plane in which the demonstrations' hands (else the
+    traversals') move most, equal aspect, the same limits in every panel, from the paths and the arm's
+    reach (atp.robot.views)."""
     k = model.config.latent_discrete
     goal = np.asarray(goal, dtype=np.float64)
     paths = {code: [robot.fk(xi) for xi in traversal(model, goal, code, channel, TRAVERSAL_VALUES)] for code in range(k)}
     demo_paths = [robot.fk(d) for d in demos] if demos is not None else []
-    pts = [goal[None]] + [p for ps in paths.values() for p in ps] + demo_paths
+    hand = np.concatenate([p for ps in paths.values() for p in ps] + demo_paths)
+    shown = [goal[None]]
+    box = None
     if region is not None:
-        pts.append(region.box_m.T)
-    lims = _limits(np.concatenate(pts))
-    fig = plt.figure(figsize=(3.0 * len(TRAVERSAL_VALUES), 3.0 * k))
+        box = np.asarray(region.box_m, dtype=np.float64)
+        shown.append(box.T)
+    # The plane from the demonstrations when given (the motions the model was taught, the same for
+    # every channel's picture; an undertrained decoder's jitter does not turn it), the limits from all.
+    view = robot_view(robot, np.concatenate(demo_paths) if demo_paths else hand, show=np.concatenate(shown + [hand]))
+    i, j = view.plane
+    (h_lo, h_hi), (v_lo, v_hi) = view.plane_limits()
+    fig = plt.figure(figsize=(2.6 * len(TRAVERSAL_VALUES), 2.6 * k + 0.4))
     for code in range(k):
-        for j, (v, p) in enumerate(zip(TRAVERSAL_VALUES, paths[code])):
-            ax = fig.add_subplot(k, len(TRAVERSAL_VALUES), code * len(TRAVERSAL_VALUES) + j + 1, projection="3d")
-            ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue")
-            ax.scatter(*goal, color="tab:orange", s=20)
+        for n, (v, p) in enumerate(zip(TRAVERSAL_VALUES, paths[code])):
+            ax = fig.add_subplot(k, len(TRAVERSAL_VALUES), code * len(TRAVERSAL_VALUES) + n + 1)
+            if box is not None:
+                ax.add_patch(plt.Rectangle((box[i, 0], box[j, 0]), box[i, 1] - box[i, 0], box[j, 1] - box[j, 0],
+                                           fill=False, ec="0.6", lw=0.6, ls=":"))
             for dp in demo_paths:
-                ax.plot(dp[:, 0], dp[:, 1], dp[:, 2], color="0.8", lw=0.6)
+                ax.plot(dp[:, i], dp[:, j], color="0.75", lw=0.6)
+            ax.plot(p[:, i], p[:, j], color="tab:blue", lw=1.0)
+            ax.scatter(goal[i], goal[j], color="tab:orange", s=20, zorder=3)
             ax.set_title(f"c={code} z_{channel}={v:+.1f}", fontsize=8)
-            ax.set_xlim(*lims[0])
-            ax.set_ylim(*lims[1])
-            ax.set_zlim(*lims[2])
+            ax.set_xlim(h_lo, h_hi)
+            ax.set_ylim(v_lo, v_hi)
+            ax.set_aspect("equal", adjustable="box")
             ax.tick_params(labelsize=5)
+            if code == k - 1:
+                ax.set_xlabel(axis_label(i), fontsize=7)
+            if n == 0:
+                ax.set_ylabel(axis_label(j), fontsize=7)
+    fig.suptitle(f"traversals of z_{channel}: hand paths, {view.title} (grey: demonstrations, dotted: goal region)",
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=70)
     plt.close(fig)

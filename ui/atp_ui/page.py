@@ -25,6 +25,7 @@ from atp_client.plan import Plan
 
 from atp_ui import config as C
 from atp_ui.arm import ArmDrawing
+from atp_ui.camera import chain_reach_m, default_camera
 from atp_ui.kinematics import box_edges, grid_segments, segments
 from atp_ui.latest import LatestWins
 from atp_ui.obstacles import draw_obstacles
@@ -39,7 +40,9 @@ MODEL_INFO_ID = "atp-model-info"
 EXECUTE_LABEL = "Execute on simulator"
 MODEL_RETRY_S = 1.0             # until the first model list arrives
 MODELS_REFRESH_S = 5.0          # then: new versions the service loaded appear in the model selector
-CAMERA_POSITION_M = (1.05, 0.25, 0.8)       # looking at the arm and the paper's workspace from the side
+# Until a model is shown: looking at the arm and the paper's workspace from the side. Then the camera
+# comes from the model's demonstrations (or its first plan) and its arm's reach (atp_ui.camera).
+CAMERA_POSITION_M = (1.05, 0.25, 0.8)
 CAMERA_LOOK_AT_M = (0.0, -0.35, 0.3)
 
 
@@ -154,6 +157,7 @@ class TuningPage:
         self._sim_result: tuple[str, str] | None = None      # (state, html) of the last execution
         self.obstacles: list[dict] = []         # the obstacles drawn: those of the shown plan's scenes
         self._drawn_scenes: tuple = ()           # scene_refs of the plan whose obstacles are drawn
+        self._camera_from_plan = False           # the model has no demonstrations: its first plan sets the camera
         self._plans = LatestWins(self._run_plan, self._show_plan, name="atp-ui-plan")
         self._sweeps = LatestWins(self._run_sweep, self._show_sweep, name="atp-ui-sweep")
         self._build_static()
@@ -309,6 +313,11 @@ class TuningPage:
         self._clear_sweep()
         goal = np.asarray(view.demos[0]["ee_positions_m"][-1]) if view.demos else box.mean(axis=1)
         self.set_goal(goal, request=False)
+        if view.demos:
+            self.set_camera(view, np.concatenate([np.asarray(d["ee_positions_m"], np.float64) for d in view.demos]))
+        else:
+            self.set_camera(view, box_edges(box).reshape(-1, 3))
+        self._camera_from_plan = not view.demos
         notes = [f"robot <b>{html.escape(view.robot.name)}</b>, {view.codes} codes, {view.channels} z channels"]
         notes.append(f"{len(view.demos)} demonstrations drawn" if view.demos else
                      f"demonstrations not drawn: {html.escape(view.detail.get('demonstrations_note') or '')}")
@@ -318,6 +327,14 @@ class TuningPage:
         self.model_info.content = (f'<div id="{MODEL_INFO_ID}" style="font-size:0.85em;line-height:1.4">'
                                    + "<br>".join(notes) + "</div>")
         self._update_execute_button()
+
+    def set_camera(self, view: ModelView, points) -> None:
+        """The default camera on hand points (N, 3) m of the model's arm (atp_ui.camera): where a new
+        connection starts and where "Reset View" returns (viser leaves the cameras of the browsers
+        already connected where their users put them)."""
+        position, look_at = default_camera(points, chain_reach_m(view.robot.fk))
+        self.server.initial_camera.position = tuple(float(v) for v in position)
+        self.server.initial_camera.look_at = tuple(float(v) for v in look_at)
 
     def _build_latent_controls(self, view: ModelView) -> None:
         for h in self._model_controls:
@@ -462,6 +479,9 @@ class TuningPage:
         path = view.robot.hand_path(plan.positions)
         with self._lock:
             self.plan, self.plan_seq = plan, seq
+        if self._camera_from_plan:
+            self._camera_from_plan = False
+            self.set_camera(view, path)
         # One message window, status last, sent now (viser otherwise holds outgoing messages up to 1/60 s).
         with self.server.atomic():
             if out.obstacles is not None:
