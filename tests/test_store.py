@@ -103,6 +103,44 @@ def test_bundled_default_model_loads_with_its_report():
     assert (loaded.path / "report" / "kl.png").is_file()
 
 
+def test_bundled_default_is_a_self_contained_version(tmp_path):
+    """v2: its own robot copy, its home from the demonstrations and its goal region from its training
+    goals; it loads and plans from a copy of its folder alone, away from the project's built-in robots."""
+    from atp.constants import PAPER_GOAL_M
+    from atp.learn.region import GoalRegion
+    from atp.plan.planner import Planner, PlanRequest
+
+    loaded = load_model(BUNDLED, "lwr4-grasp")
+    assert loaded.version == 2
+    m = loaded.manifest
+    assert (loaded.path / m["robot_files"]["urdf"]).is_file()
+    assert loaded.robot.urdf_path.resolve().is_relative_to(loaded.path.resolve())    # its own copy
+    demos = np.load(f"{BUNDLED}/demos/paper_grasps_lwr4.npz")["positions"]
+    np.testing.assert_allclose(m["home"], demos[:, 0].mean(axis=0), atol=0.02)
+    region = GoalRegion.from_manifest(m)
+    assert region.points_m is not None and region.contains(np.asarray(PAPER_GOAL_M))
+    assert m["demo_codes"][0] == m["demo_codes"][1] != m["demo_codes"][2] == m["demo_codes"][3]
+    shutil.copytree(loaded.path, tmp_path / "copy" / "lwr4-grasp" / "v2")
+    alone = load_model(tmp_path / "copy", "lwr4-grasp")
+    plan = Planner(alone).plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=m["demo_codes"][0])])[0]
+    assert plan.goal_error_m < 1e-4
+
+
+def test_the_first_format_keeps_loading():
+    """v1, written before models carried their robot and goal region: it names the built-in robot and
+    plans over the paper's workspace box (plus its margin), as it did."""
+    from atp.constants import PAPER_GOAL_M
+    from atp.learn.region import GoalRegion
+    from atp.plan.planner import Planner, PlanRequest
+
+    v1 = load_model(BUNDLED, "lwr4-grasp", 1)
+    assert v1.version == 1 and "goal_region" not in v1.manifest and not (v1.path / "robot").exists()
+    assert v1.robot.name == "lwr4"
+    assert GoalRegion.from_manifest(v1.manifest).points_m is None
+    plan = Planner(v1).plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=1)])[0]
+    assert plan.goal_error_m < 1e-4
+
+
 def test_copied_version_is_a_new_version(tmp_path):
     shutil.copytree(f"{BUNDLED}/lwr4-grasp", tmp_path / "lwr4-grasp")
     src = tmp_path / "lwr4-grasp" / f"v{list_versions(tmp_path, 'lwr4-grasp')[-1]}"

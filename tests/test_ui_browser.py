@@ -94,7 +94,7 @@ def test_page_loads_with_no_console_errors_and_nothing_from_outside(page):
 
 
 def test_the_controls_exist(page):
-    assert page.control("model").get_attribute("value") == "lwr4-grasp/v1"
+    assert page.control("model").get_attribute("value") == "lwr4-grasp/v2"
     c = page.control("c").get_attribute("value")
     assert c.startswith("0: ") and "bag_yaw_-45deg" in c          # the code's option names its demonstrations
     for label in ("z0 ★", "z1 ★", "z2 ★", "z3 ★", "z4"):          # KL per channel 1.5, 1.8, 0.96, 0.77, 0.009

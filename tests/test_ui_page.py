@@ -38,8 +38,8 @@ def page(tmp_path_factory, store):
 
 
 def test_models_and_versions_are_offered(page):
-    assert set(page.model_dd.options) == {"lwr4-grasp/v1", "iiwa-untrained/v1"}
-    assert page.model_dd.value == "lwr4-grasp/v1"
+    assert set(page.model_dd.options) == {"lwr4-grasp/v1", "lwr4-grasp/v2", "iiwa-untrained/v1"}
+    assert page.model_dd.value == "lwr4-grasp/v2"                   # the newest version of the default model
 
 
 def test_a_burst_of_changes_ends_on_the_last_and_never_goes_back(page):
@@ -146,14 +146,14 @@ def test_a_robot_with_meshes_comes_from_the_service(page, iiwa):
     q = np.asarray(page.view.detail["manifest"]["home"])
     np.testing.assert_allclose(robot.hand_path(q[None]), iiwa.fk(q[None]), atol=1e-6)
     assert "demonstrations not drawn" in page.model_info.content
-    page.model_dd.value = "lwr4-grasp/v1"
+    page.model_dd.value = "lwr4-grasp/v2"
     wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)
 
 
 def test_a_version_the_service_loads_later_appears_in_the_selector(page, store):
     shown = page.model_dd.value
-    copy_model_version(store, 2)                     # the service rescans its store every second
-    wait(lambda: "lwr4-grasp/v2" in page.model_dd.options, 20.0)
+    copy_model_version(store, 3)                     # the service rescans its store every second
+    wait(lambda: "lwr4-grasp/v3" in page.model_dd.options, 20.0)
     assert page.model_dd.value == shown              # what the user looks at stays
 
 
@@ -165,7 +165,7 @@ def test_a_named_scene_is_planned_around_and_its_obstacles_drawn(page, lwr4):
 
     from atp.robot.spheres import arm_spheres
 
-    page.model_dd.value = "lwr4-grasp/v1"
+    page.model_dd.value = "lwr4-grasp/v2"
     wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)
     free = page.plan
     q = np.asarray(free.positions)[30]

@@ -1,0 +1,1 @@
+"""The built-in robots' URDFs (lwr4, written by lwr4_urdf.py)."""
