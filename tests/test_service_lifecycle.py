@@ -12,7 +12,7 @@ import time
 import pytest
 import zenoh
 
-from atp_client import Client, ServiceError
+from atp_client import Client, ServiceError, codec
 from test_service_support import (copy_model_version, endpoint, free_port, running_service, start_service,
                                   zenoh_config)
 from test_service_support import plan_load as _load
@@ -95,6 +95,115 @@ def test_failover_when_an_instance_is_killed(tmp_path):
     finally:
         b.stop(signal.SIGKILL)
         a.stop()
+
+
+# Far below the client's default timeout (10 s): a query that waited out the timeout of a get zenoh had
+# routed to the replica as it died would take over 10 s.
+ANSWER_WITHIN_S = 3.0
+
+
+def test_every_query_sent_while_a_replica_is_killed_gets_its_plan(tmp_path):
+    """Two replicas, four threads planning, one replica SIGKILLed: every query sent from 0.5 s before the
+    kill to 1 s after it gets its own plan, with one retry at most (attempts=2) and the default timeout,
+    within ANSWER_WITHIN_S."""
+    a = start_service(tmp_path, instance_id="alpha")
+    b = start_service(tmp_path, instance_id="beta", connect=[a.endpoint])
+    sent = []     # (t sent, t answered, instance, or the failure's text)
+    try:
+        with Client(connect=[a.endpoint, b.endpoint], multicast_scouting=False, attempts=2) as client:
+            assert set(client.wait_for_service(count=2)) == {"alpha", "beta"}
+            stop = threading.Event()
+
+            def work(t: int):
+                i = 0
+                while not stop.is_set():
+                    z = [0.0, (t * 10000 + i) / 1e5, 0.0, 0.0, 0.0]
+                    t0 = time.monotonic()
+                    try:
+                        p = client.plan(GOAL, c=1, z=z)
+                        what = p.instance if list(p.z) == pytest.approx(z) else f"mixed-up reply on thread {t}"
+                    except Exception as e:  # noqa: BLE001 - asserted below
+                        what = f"{type(e).__name__}: {e}"
+                    sent.append((t0, time.monotonic(), what))
+                    i += 1
+            threads = [threading.Thread(target=work, args=(t,)) for t in range(4)]
+            for th in threads:
+                th.start()
+            try:
+                time.sleep(1.0)
+                t_kill = time.monotonic()
+                b.proc.send_signal(signal.SIGKILL)
+                b.proc.wait(timeout=10)
+                time.sleep(1.5)
+            finally:
+                stop.set()
+                for th in threads:
+                    th.join(timeout=30)
+            assert client.instances == ["alpha"]
+    finally:
+        b.stop(signal.SIGKILL)
+        a.stop()
+    window = [s for s in sent if t_kill - 0.5 <= s[0] <= t_kill + 1.0]
+    lost = [(round(t0 - t_kill, 3), what) for t0, _, what in window if what not in ("alpha", "beta")]
+    late = [(round(t0 - t_kill, 3), round(t1 - t0, 3)) for t0, t1, _ in window if t1 - t0 > ANSWER_WITHIN_S]
+    print(f"{len(sent)} queries, {len(window)} sent within [-0.5, +1] s of the kill; lost {len(lost)}, "
+          f"late {len(late)}; slowest {max(t1 - t0 for t0, t1, _ in window):.3f} s")
+    assert len(window) >= 100, len(window)          # the load was real
+    assert not lost, lost[:5]
+    assert not late, late[:5]
+    assert {what for _, _, what in window} == {"alpha", "beta"}
+    assert {what for t0, _, what in sent if t0 > t_kill + 0.5} == {"alpha"}
+
+
+def test_a_query_waiting_on_an_instance_that_leaves_goes_to_another(tmp_path):
+    """What zenoh does now and then to a get routed to a replica just as it dies (the get waits out its
+    whole timeout), made certain: a 'ghost' instance with a liveliness token and a queryable on its own
+    plan key that holds every query. When the ghost's token goes, the plans and the stream waiting on it
+    (nothing of them received) go to the live instance at once, not after the 10 s timeout."""
+    a = start_service(tmp_path, instance_id="alpha")
+    ghost_ep = endpoint(free_port())
+    held = []
+    with zenoh.open(zenoh_config(listen=[ghost_ep], connect=[a.endpoint])) as ghost:
+        queryable = ghost.declare_queryable("atp/instance/ghost/plan", held.append, complete=True)
+        token = ghost.liveliness().declare_token("atp/alive/ghost")
+        try:
+            with Client(connect=[a.endpoint, ghost_ep], multicast_scouting=False, attempts=2) as client:
+                assert set(client.wait_for_service(count=2)) == {"alpha", "ghost"}
+                outcomes = []
+
+                def one(k: int):
+                    try:
+                        if k == 1:
+                            outcomes.append(("stream", [p.instance for p in client.plans(GOAL, codes="all")],
+                                             time.monotonic()))
+                        else:
+                            outcomes.append(("plan", [client.plan(GOAL, c=1).instance], time.monotonic()))
+                    except Exception as e:  # noqa: BLE001 - asserted below
+                        outcomes.append(("error", f"{type(e).__name__}: {e}", time.monotonic()))
+                ts = []
+                for k in range(6):          # round robin: about half of them ask the ghost first
+                    ts.append(threading.Thread(target=one, args=(k,)))
+                    ts[-1].start()
+                    time.sleep(0.05)
+                deadline = time.monotonic() + 5.0
+                while len(outcomes) + len(held) < 6 and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                assert held and len(outcomes) + len(held) == 6, (len(held), outcomes)
+                bodies = [codec.decode_payload(q.payload.to_bytes(), str(q.encoding))[0] for q in held]
+                assert any("stream" in body for body in bodies)     # the ghost holds the stream too
+                t_gone = time.monotonic()
+                token.undeclare()
+                for th in ts:
+                    th.join(timeout=30)
+        finally:
+            queryable.undeclare()
+            for q in held:
+                q.drop()
+            a.stop()
+    assert len(outcomes) == 6 and not [o for o in outcomes if o[0] == "error"], outcomes
+    assert all(t - t_gone < ANSWER_WITHIN_S for _, _, t in outcomes), [round(t - t_gone, 3) for *_, t in outcomes]
+    assert all(set(what) == {"alpha"} for _, what, _ in outcomes)
+    assert [len(what) for kind, what, _ in outcomes if kind == "stream"] == [4]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

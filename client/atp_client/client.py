@@ -2,8 +2,12 @@
 
 Instances announce themselves with liveliness tokens `<prefix>/alive/<id>`; the client keeps the live set,
 sends each query to the next instance in turn on its own key `<prefix>/instance/<id>/...` (zenoh does
-not spread queries over replicas of one queryable), and when an instance gives no answer (it died, or
-the attempt timed out) it tries the next one. With no instance known yet it asks the shared key.
+not spread queries over replicas of one queryable), and when an instance gives no answer (it died, the
+attempt timed out, or it refused with a retryable error) it marks it suspect and sends the query to a
+live instance that query has not tried yet; the shared key only when none is left. An attempt that is
+still waiting, with nothing received, when its instance's liveliness token goes is abandoned at once
+for another live instance: zenoh can leave a get that was routed to a replica just as it died waiting
+for its whole timeout. A stream fails over only while nothing of it has arrived.
 Every get uses ConsolidationMode.NONE so that each plan of a stream arrives as its own reply.
 """
 
@@ -28,6 +32,19 @@ DEFAULT_TIMEOUT_S = 10.0
 DISCOVERY_WAIT_S = 1.0        # first query: how long to wait for a liveliness token before asking the shared key
 SUSPECT_S = 2.0               # an instance that gave no answer is skipped this long (liveliness usually drops it)
 ZENOH_TIMEOUT_PAYLOAD = b"Timeout"
+
+
+class _Attempt:
+    """One get of one query to one instance, while it runs: cancelled when the instance's liveliness token
+    goes before anything has arrived and the query has a live instance left to try."""
+
+    __slots__ = ("instance", "tried", "token", "got", "left")
+
+    def __init__(self, instance: str | None, tried: set[str]):
+        self.instance, self.tried = instance, tried
+        self.token = zenoh.CancellationToken()
+        self.got = 0            # replies handed on (ok, or a non-retryable error)
+        self.left = False       # cancelled because the instance left liveliness
 
 
 class Client:
@@ -55,6 +72,7 @@ class Client:
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self._suspect: dict[str, float] = {}
+        self._inflight: dict[str, set[_Attempt]] = {}
         self._rr = itertools.count()
         self._opened_s = time.monotonic()
         try:
@@ -78,12 +96,21 @@ class Client:
     # --- instances -------------------------------------------------------------------------------------
     def _on_alive(self, sample: zenoh.Sample) -> None:
         instance = str(sample.key_expr).rsplit("/", 1)[-1]
+        doomed: list[_Attempt] = []
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(instance)
                 self._suspect.pop(instance, None)
             else:
                 self._alive.discard(instance)
+                # Only while nothing has arrived, and only when another live instance can take the query:
+                # an instance stopping on SIGTERM withdraws its token first and still answers what it has.
+                for a in self._inflight.get(instance, ()):
+                    if a.got == 0 and self._alive - a.tried:
+                        a.left = True
+                        doomed.append(a)
+        for a in doomed:
+            a.token.cancel()
 
     @property
     def instances(self) -> list[str]:
@@ -102,29 +129,63 @@ class Client:
         raise ServiceUnavailable(f"{len(self.instances)} of {count} atp service instance(s) alive under "
                                  f"{alive_key(self.prefix)} after {timeout_s} s (zenoh settings: {self.settings})")
 
-    def _targets(self, name: str) -> list[tuple[str, str | None]]:
-        """(key, instance) to try, in turn: live instances round-robin, then the shared key."""
+    def _wait_for_discovery(self) -> None:
+        """First queries: give the liveliness tokens DISCOVERY_WAIT_S after opening to arrive."""
         if not self._alive and time.monotonic() - self._opened_s < DISCOVERY_WAIT_S:
             end = self._opened_s + DISCOVERY_WAIT_S
             while not self._alive and time.monotonic() < end:
                 time.sleep(0.01)
+
+    def _next_target(self, name: str, tried: set[str], shared_tried: bool, n: int) -> tuple[str, str | None] | None:
+        """(key, instance) of the next attempt of a query that has tried the instances `tried`, chosen as
+        the attempt starts (so it sees what other queries learnt meanwhile): a live instance not tried yet,
+        those not suspect first, round robin from n; then the shared key, once; None when none is left."""
         now = time.monotonic()
         with self._lock:
-            live = sorted(i for i in self._alive if self._suspect.get(i, 0.0) <= now)
-            if not live:
-                live = sorted(self._alive)
-        n = next(self._rr)
-        order = live[n % len(live):] + live[:n % len(live)] if live else []
-        targets = [(instance_key(self.prefix, i, name), i) for i in order]
-        targets = targets[:self.attempts]
-        if len(targets) < self.attempts:
-            targets.append((key(self.prefix, name), None))
-        return targets
+            untried = self._alive - tried
+            fresh = sorted(i for i in untried if self._suspect.get(i, 0.0) <= now)
+            candidates = fresh or sorted(untried)
+        if candidates:
+            instance = candidates[n % len(candidates)]
+            return instance_key(self.prefix, instance, name), instance
+        return None if shared_tried else (key(self.prefix, name), None)
 
     def _mark_suspect(self, instance: str | None) -> None:
         if instance is not None:
             with self._lock:
                 self._suspect[instance] = time.monotonic() + SUSPECT_S
+
+    def _track(self, attempt: _Attempt) -> None:
+        if attempt.instance is None:
+            return
+        with self._lock:
+            self._inflight.setdefault(attempt.instance, set()).add(attempt)
+            gone = attempt.instance not in self._alive and bool(self._alive - attempt.tried)
+            attempt.left = gone
+        if gone:                       # its token went between the choice and now
+            attempt.token.cancel()
+
+    def _count_reply(self, attempt: _Attempt) -> bool:
+        """Count a reply to hand on; False when the attempt was abandoned before its first one (the
+        query goes to another instance instead). Under the lock, as _on_alive decides on got == 0."""
+        if attempt.got:
+            attempt.got += 1
+            return True
+        with self._lock:
+            if attempt.left:
+                return False
+            attempt.got = 1
+            return True
+
+    def _untrack(self, attempt: _Attempt) -> None:
+        if attempt.instance is None:
+            return
+        with self._lock:
+            running = self._inflight.get(attempt.instance)
+            if running is not None:
+                running.discard(attempt)
+                if not running:
+                    del self._inflight[attempt.instance]
 
     # --- queries ---------------------------------------------------------------------------------------
     def _encode_request(self, body: dict) -> tuple[bytes, str]:
@@ -133,37 +194,59 @@ class Client:
     def _replies(self, name: str, body: dict | None, timeout_s: float | None,
                  raw: bool = False) -> Iterator[tuple[str | None, object]]:
         """Send one query with failover; yield (instance, reply object | ServiceError) as replies arrive
-        (raw=True: ok replies as their bytes). Fails over only while nothing has arrived yet."""
+        (raw=True: ok replies as their bytes). Up to `attempts` gets, each to a live instance this query
+        has not tried (then the shared key); fails over only while nothing has arrived yet."""
         timeout = self.timeout_s if timeout_s is None else timeout_s
         payload, encoding = self._encode_request(body) if body is not None else (None, None)
-        tried, timed_out = [], False
-        for target, instance in self._targets(name):
+        self._wait_for_discovery()
+        n = next(self._rr)
+        tried_instances: set[str] = set()
+        tried, timed_out, shared_tried = [], False, False
+        for _ in range(self.attempts):
+            chosen = self._next_target(name, tried_instances, shared_tried, n)
+            if chosen is None:
+                break
+            target, instance = chosen
             tried.append(target)
-            got = 0
+            if instance is None:
+                shared_tried = True
+            else:
+                tried_instances.add(instance)
+            attempt = _Attempt(instance, set(tried_instances))
+            self._track(attempt)
             t0 = time.monotonic()
-            replies = self.session.get(target, payload=payload, encoding=encoding, timeout=timeout,
-                                       consolidation=zenoh.ConsolidationMode.NONE)
-            for reply in replies:
-                if reply.ok is not None:
-                    got += 1
-                    data = reply.ok.payload.to_bytes()
-                    yield instance, data if raw else codec.decode_reply(data, str(reply.ok.encoding))
-                    continue
-                data = reply.err.payload.to_bytes()
-                if data == ZENOH_TIMEOUT_PAYLOAD:
-                    timed_out = True
-                    break
+            try:
                 try:
-                    err = service_error(codec.decode_reply(data, str(reply.err.encoding)), instance)
-                except ValueError:
-                    raise ProtocolError(f"an error reply that is not JSON: {data[:200]!r}") from None
-                if err.retryable and got == 0:
-                    break
-                got += 1
-                yield instance, err
-            if got:
+                    replies = self.session.get(target, payload=payload, encoding=encoding, timeout=timeout,
+                                               consolidation=zenoh.ConsolidationMode.NONE,
+                                               cancellation_token=attempt.token)
+                except zenoh.ZError:
+                    if not attempt.token.is_cancelled:
+                        raise
+                    replies = ()        # cancelled before it was sent: its instance has left
+                for reply in replies:
+                    if reply.ok is not None:
+                        if not self._count_reply(attempt):
+                            break
+                        data = reply.ok.payload.to_bytes()
+                        yield instance, data if raw else codec.decode_reply(data, str(reply.ok.encoding))
+                        continue
+                    data = reply.err.payload.to_bytes()
+                    if data == ZENOH_TIMEOUT_PAYLOAD:
+                        timed_out = True
+                        break
+                    try:
+                        err = service_error(codec.decode_reply(data, str(reply.err.encoding)), instance)
+                    except ValueError:
+                        raise ProtocolError(f"an error reply that is not JSON: {data[:200]!r}") from None
+                    if (err.retryable and attempt.got == 0) or not self._count_reply(attempt):
+                        break
+                    yield instance, err
+            finally:
+                self._untrack(attempt)
+            if attempt.got:
                 return
-            timed_out = timed_out or time.monotonic() - t0 >= timeout
+            timed_out = timed_out or (not attempt.left and time.monotonic() - t0 >= timeout)
             self._mark_suspect(instance)
         if timed_out:
             raise ServiceTimeout(f"no answer to {name!r} within {timeout} s from {tried}")
