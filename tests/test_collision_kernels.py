@@ -17,6 +17,7 @@ from atp.robot.spheres import arm_spheres
 from atp.plan.avoidance import _row_basis
 from atp.plan.clearance import ARC_FACTOR, BatchObstacles, evaluate
 from atp.robot.ik import reach_batch
+from atp.robot.orientation import HandOrientation
 from atp.plan.obstacles import Obstacle, pack, signed_distance
 from atp.plan.constraints import limit_rows
 
@@ -222,9 +223,14 @@ def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
     ch = lwr4.chain
     n, t_count, dof = xi.shape
     ebasis, egram, ekw, kwt = _row_basis(t_count, 1)
+    # tracks 1 and 2 with a whole and an axis orientation target (their rows made in the kernel: R = 6)
+    ori_mode = np.array([0, 1, 2, 0, 0], dtype=np.int64)
+    ori_target = np.stack([np.eye(3), lwr4.fk_pose(xi[1, -1] + 0.05)[:3, :3],
+                           np.array([[0, 0, 1.0], [0, 0.6, -0.8], [0, 0, 0]]), np.eye(3), np.eye(3)])
     args = (xi, np.eye(t_count), np.zeros(n, dtype=np.int64), np.full(n, 0.01), lwr4.fk(xi[:, -1] + 0.02),
-            np.ones(n, dtype=bool), np.ones(n, dtype=bool), np.ones(n, dtype=bool), np.zeros((n, 3), dtype=np.int64),
-            np.zeros((n, 3, dof)), np.zeros((n, 3)), np.zeros(n, dtype=np.int64), ch._base, ch._sin_part,
+            np.ones(n, dtype=bool), np.ones(n, dtype=bool), ori_mode == 0, np.zeros((n, 6), dtype=np.int64),
+            np.zeros((n, 6, dof)), np.zeros((n, 6)), np.zeros(n, dtype=np.int64), ori_mode, ori_target, ch._base,
+            ch._sin_part,
             ch._cos_part, ch.axes, ch.tail, arm.joint, arm.centers, arm.radii, members, g_start, g_frame, g_local,
             g_radius, batch.packed.table, batch.packed.bound, batch.per_item, 0.03, ARC_FACTOR / 2, 0.01, 0.05,
             lwr4.lower + 0.01, lwr4.upper - 0.01, 0.003, 1e-2, 1e-3, ebasis, egram, ekw, kwt,
@@ -235,10 +241,10 @@ def test_parallel_kernels_are_the_serial_ones_bit_for_bit(lwr4, rng):
                batch.per_item, np.full(n, 0.01), 0.0, ARC_FACTOR / 2, -np.inf)
     ex_serial = kernels.min_excess(*ex_args)
     seeds = rng.uniform(lwr4.lower, lwr4.upper, (40, dof))
-    ik_args = (lwr4.fk(lwr4.home[None])[0], np.eye(3), False, lwr4.lower, lwr4.upper, 30, 1e-5, 1e-2, ch._base,
+    ik_args = (lwr4.fk(lwr4.home[None])[0], np.eye(3), 0, lwr4.lower, lwr4.upper, 30, 1e-5, 1e-2, ch._base,
                ch._sin_part, ch._cos_part, ch.axes, ch.tail)
     ik_serial = chain_kernels.reach(seeds, *ik_args)
-    assert (serial[1] < 0).any() and ik_serial[1].any()
+    assert (serial[1] < 0).any() and ik_serial[1].any() and (serial[6][1:3] > 0).all()
     for chunks in (2, 3, 5):
         for got, want in zip(parallel_kernels._iterate(chunks, *args), serial):
             assert np.array_equal(got, want, equal_nan=True)
@@ -358,7 +364,8 @@ def test_goal_steps_and_reach(lwr4, rng):
     target = lwr4.fk_pose(lwr4.home + 0.3)
     seeds = lwr4.home + 0.3 + rng.normal(0, 0.3, (32, lwr4.dof))
     for held in (None, target[:3, :3]):
-        sol = reach_batch(lwr4, target[:3, 3], held, seeds, lwr4.lower, lwr4.upper, 40, 1e-5, 1e-2)
+        orientation = None if held is None else HandOrientation(1e-5, rotation=held)
+        sol = reach_batch(lwr4, target[:3, 3], orientation, seeds, lwr4.lower, lwr4.upper, 40, 1e-5, 1e-2)
         assert len(sol) >= 24
         assert np.linalg.norm(lwr4.fk(sol) - target[:3, 3], axis=1).max() < 1e-5
         assert lwr4.within_limits(sol).all()
@@ -392,9 +399,9 @@ def test_iterate_is_the_evaluation_then_the_update_then_the_goal_step(lwr4, rng)
     buffer, chomp, chomp_max, target, damping, cdamp, max_step = 0.03, 0.01, 0.05, 0.003, 1e-2, 1e-3, 0.4
     members, g_start, g_frame, g_local, g_radius = arm.groups
     ch = lwr4.chain
-    nxt, min_e, worst, bound_e, end_hit, goal_err = kernels.iterate(
+    nxt, min_e, worst, bound_e, end_hit, goal_err, _ = kernels.iterate(
         xi, np.eye(t_count), np.zeros(n_tracks, dtype=np.int64), clearance, goal, pushed, ~given, ~given, row_t, row_w,
-        row_r, row_count, ch._base, ch._sin_part, ch._cos_part, ch.axes, ch.tail, arm.joint, arm.centers, arm.radii,
+        row_r, row_count, np.zeros(n_tracks, dtype=np.int64), np.tile(np.eye(3), (n_tracks, 1, 1)), ch._base, ch._sin_part, ch._cos_part, ch.axes, ch.tail, arm.joint, arm.centers, arm.radii,
         members, g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, batch.per_item, buffer,
         ARC_FACTOR / 2, chomp, chomp_max, lo, hi, target, damping, cdamp, ebasis, egram, ekw, kwt, ramp, max_step)
 
@@ -423,6 +430,50 @@ def test_iterate_is_the_evaluation_then_the_update_then_the_goal_step(lwr4, rng)
     assert np.abs(nxt - want).max() < 1e-10
     assert np.abs(nxt - xi).max() > 1e-3                  # it moved
 
+
+
+@pytest.mark.parametrize("kind", ["whole", "axis"])
+def test_iterate_makes_the_orientation_rows(lwr4, rng, kind):
+    """A track with an orientation target: kernels.iterate's update is covariant_update with the goal rows
+    and the rows of HandOrientation.linearised at its last waypoint, and no goal step after it."""
+    t_count, dof = 12, lwr4.dof
+    arm = arm_spheres(lwr4)
+    xi = _trajectories(lwr4, rng, 1, t_count=t_count)
+    obs = _on_path(lwr4, arm, xi, rng, 2)
+    batch = BatchObstacles.of([obs])
+    goal = lwr4.fk(xi[:, -1] + 0.02)
+    rot = lwr4.fk_pose(xi[0, -1] + 0.05)[:3, :3]
+    target = (HandOrientation(1e-3, rotation=rot) if kind == "whole" else
+              HandOrientation(1e-2, axis=np.array([0, 0, 1.0]), direction=rot @ [0, 0, 1.0]))
+    mode, kt = target.kernel_target()
+    ebasis, egram, ekw, kwt = _row_basis(t_count, 1)
+    lo, hi = lwr4.lower + 0.01, lwr4.upper - 0.01
+    members, g_start, g_frame, g_local, g_radius = arm.groups
+    ch = lwr4.chain
+    zeros = (np.zeros((1, 6), dtype=np.int64), np.zeros((1, 6, dof)), np.zeros((1, 6)), np.zeros(1, dtype=np.int64))
+    common = (ch._base, ch._sin_part, ch._cos_part, ch.axes, ch.tail, arm.joint, arm.centers, arm.radii, members,
+              g_start, g_frame, g_local, g_radius, batch.packed.table, batch.packed.bound, batch.per_item, 0.03,
+              ARC_FACTOR / 2, 0.01, 0.05, lo, hi, 0.003, 1e-2, 1e-3, ebasis, egram, ekw, kwt, np.linspace(0, 1, t_count),
+              0.4)
+    nxt, *_, angle = kernels.iterate(xi, np.eye(t_count), np.zeros(1, dtype=np.int64), np.full(1, 0.01), goal,
+                                     np.ones(1, dtype=bool), np.ones(1, dtype=bool), np.zeros(1, dtype=bool), *zeros,
+                                     np.array([mode], dtype=np.int64), kt[None], *common)
+    pose, jac = lwr4.fk_and_jacobian(xi[:, -1])
+    w, r, want_angle = target.linearised(pose[0, :3, :3], jac[0, 3:])
+    assert angle[0] == pytest.approx(want_angle, abs=1e-12)
+    k = 3 + len(r)
+    rt, rw, rr = np.zeros((1, 6), dtype=np.int64), np.zeros((1, 6, dof)), np.zeros((1, 6))
+    rt[0, :k] = t_count - 1
+    rw[0, :k] = np.concatenate([jac[0, :3], w])
+    rr[0, :k] = np.concatenate([goal[0] - pose[0, :3, 3], r])
+    c = evaluate(lwr4, arm, batch, np.zeros(1, dtype=int), np.full(1, 0.01), xi, buffer_m=0.03)
+    weight = np.where(c.e < 0, -1.0, np.minimum((c.e - 0.03) / 0.03, 0.0))
+    grad = kernels.cost_gradient(c.b, c.n, c.s, c.pts, c.normal, weight, arm.joint, c.origins, c.axes, 1, t_count)
+    crow = kernels.collision_rows(c.b, c.n, c.o, c.e, 0.003, 1, batch.per_item, t_count, np.ones(1, dtype=bool))
+    step = kernels.covariant_update(grad, kwt, 0.01, 0.05, rt, rw, rr, np.array([k]), xi, np.ones(1, dtype=bool), lo,
+                                    hi, crow, c.b[crow], c.n[crow], c.e[crow], c.jtv_of(crow), t_count, 0.003, 1e-4,
+                                    1e-3, ebasis, egram, ekw, 0.4)
+    assert np.abs(nxt - (xi + step)).max() < 1e-10 and np.abs(step).max() > 1e-4
 
 WARM_CHECK = r"""
 import json

@@ -296,7 +296,7 @@ def test_obstacles_with_via_point_and_held_orientation(planner):
         via_points=(via,), hold_orientation=True))])[0]
     rot_free = planner.robot.fk_pose(without.positions[-1])[:3, :3]
     rot = planner.robot.fk_pose(res.positions[-1])[:3, :3]
-    from atp.robot.ik import orientation_error
+    from atp.robot.orientation import orientation_error
     assert np.linalg.norm(orientation_error(rot, rot_free)) < 1e-3
 
 

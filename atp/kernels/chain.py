@@ -1,6 +1,7 @@
 """Compiled kernels (numba) over the kinematic chain: joint transforms and frames of many configurations,
-the end-effector positions and Jacobians, one damped least-squares goal step, and the IK of
-atp.robot.ik.reach_batch (one goal, many seeds).
+the end-effector positions and Jacobians, one damped least-squares goal step, the IK of
+atp.robot.ik.reach_batch (one goal, many seeds) and the projection of a trajectory onto a pose at its end
+(position and the hand's orientation: atp.robot.orientation's two kinds).
 
 The formulas are atp.robot.kinematics.CompiledChain's (S_i R_i(q) = base_i + sin q sin_part_i + (1 - cos q)
 cos_part_i, accumulated along the chain) and atp.robot.ik's; tests check them against those numpy versions.
@@ -97,12 +98,15 @@ def _ee(acc, tail, pos, rot):
 
 
 @njit(cache=True, nogil=True)
-def _errors(pos, rot, goal, target_rot, held, err):
-    """err (3 or 6,): goal - pos, then (held) the rotation vector taking rot to target_rot (atp.robot.ik.
-    orientation_error), in place; -> the largest |err|."""
+def _errors(pos, rot, goal, target_rot, mode, err, basis):
+    """err (3, 6 or 5,): goal - pos, then by mode (atp.robot.orientation): 1, the rotation vector taking rot
+    to target_rot (orientation_error); 2, the rotation vector taking the hand axis rot @ target_rot[0] onto
+    the direction target_rot[1], in the basis (2, 3) of the plane perpendicular to that axis, which is
+    written into basis (axis_error); in place -> the largest |err| (an angle, for mode 2)."""
     for r in range(3):
         err[r] = goal[r] - pos[r]
-    if held:
+    worst = 0.0
+    if mode == 1:
         m = np.empty((3, 3))
         for r in range(3):
             for col in range(3):
@@ -115,24 +119,49 @@ def _errors(pos, rot, goal, target_rot, held, err):
         err[3] = (m[2, 1] - m[1, 2]) * scale
         err[4] = (m[0, 2] - m[2, 0]) * scale
         err[5] = (m[1, 0] - m[0, 1]) * scale
-    worst = 0.0
+    elif mode == 2:
+        a = np.empty(3)
+        for r in range(3):
+            a[r] = rot[r, 0] * target_rot[0, 0] + rot[r, 1] * target_rot[0, 1] + rot[r, 2] * target_rot[0, 2]
+        d = target_rot[1]
+        cx, cy, cz = a[1] * d[2] - a[2] * d[1], a[2] * d[0] - a[0] * d[2], a[0] * d[1] - a[1] * d[0]
+        s = np.sqrt(cx * cx + cy * cy + cz * cz)
+        c = min(1.0, max(-1.0, a[0] * d[0] + a[1] * d[1] + a[2] * d[2]))
+        angle = np.arctan2(s, c)
+        # the basis perpendicular to a (atp.robot.orientation.perpendicular_basis)
+        hx, hy, hz = (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 else (0.0, 1.0, 0.0)
+        ux, uy, uz = a[1] * hz - a[2] * hy, a[2] * hx - a[0] * hz, a[0] * hy - a[1] * hx
+        un = np.sqrt(ux * ux + uy * uy + uz * uz)
+        ux, uy, uz = ux / un, uy / un, uz / un
+        basis[0, 0], basis[0, 1], basis[0, 2] = ux, uy, uz
+        basis[1, 0], basis[1, 1], basis[1, 2] = a[1] * uz - a[2] * uy, a[2] * ux - a[0] * uz, a[0] * uy - a[1] * ux
+        if s > 0.0:
+            ex, ey, ez = cx * angle / s, cy * angle / s, cz * angle / s
+        else:
+            ex, ey, ez = ux * angle, uy * angle, uz * angle
+        for r in range(2):
+            err[3 + r] = basis[r, 0] * ex + basis[r, 1] * ey + basis[r, 2] * ez
+        worst = angle
     for r in range(err.shape[0]):
         worst = max(worst, abs(err[r]))
     return worst
 
 
 @njit(cache=True, nogil=True)
-def _jacobian_into(pos, origins, world, held, jac):
-    """The geometric Jacobian of the point pos (3,) into jac (3 or 6, D): rows 0-2 a_i x (pos - o_i), rows
-    3-5 (held) a_i; origins and world axes (D, 3)."""
+def _jacobian_into(pos, origins, world, mode, basis, jac):
+    """The rows of the geometric Jacobian at the point pos (3,) into jac (3, 6 or 5, D): rows 0-2 a_i x (pos -
+    o_i); mode 1, rows 3-5 a_i; mode 2, rows 3-4 basis[r] . a_i; origins and world axes (D, 3)."""
     for i in range(origins.shape[0]):
         lx, ly, lz = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
         ax, ay, az = world[i, 0], world[i, 1], world[i, 2]
         jac[0, i] = ay * lz - az * ly
         jac[1, i] = az * lx - ax * lz
         jac[2, i] = ax * ly - ay * lx
-        if held:
+        if mode == 1:
             jac[3, i], jac[4, i], jac[5, i] = ax, ay, az
+        elif mode == 2:
+            for r in range(2):
+                jac[3 + r, i] = basis[r, 0] * ax + basis[r, 1] * ay + basis[r, 2] * az
 
 
 @njit(cache=True, nogil=True)
@@ -151,14 +180,15 @@ def _damped_solve(jac, err, damping, gram, sol):
 
 
 @njit(cache=True, nogil=True)
-def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, damping, base, sin_part, cos_part,
+def reach(seeds, goal, target_rot, mode, lower, upper, iterations, tolerance_m, damping, base, sin_part, cos_part,
           axes, tail):
-    """Damped least-squares IK of every seed (K, D) for the goal position (3,) (and, held, the rotation
-    target_rot (3, 3): all six rows), clipped to [lower, upper] after each step, a seed stopping once every
-    error is below tolerance_m / 100 -> (q (K, D), ok (K,): within tolerance_m, and rad, of the goal).
+    """Damped least-squares IK of every seed (K, D) for the goal position (3,) and, by mode (0 none, 1 the
+    rotation target_rot (3, 3): six rows, 2 the axis target_rot[0] (hand frame) along target_rot[1] (base
+    frame): five rows; atp.robot.orientation), clipped to [lower, upper] after each step, a seed stopping once
+    every error is below tolerance_m / 100 -> (q (K, D), ok (K,): within tolerance_m, and rad, of the goal).
     The step: dq = J^T (J J^T + damping^2 I)^-1 err (atp.robot.ik.reach_batch)."""
     k_count, d = seeds.shape
-    rows = 6 if held else 3
+    rows = 6 if mode == 1 else 5 if mode == 2 else 3
     q_out = np.empty((k_count, d))
     ok = np.zeros(k_count, dtype=np.bool_)
     acc = np.empty((d, 4, 4))
@@ -167,6 +197,7 @@ def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, 
     pos = np.empty(3)
     rot = np.empty((3, 3))
     err = np.empty(rows)
+    basis = np.zeros((2, 3))
     jac = np.empty((rows, d))
     gram = np.empty((rows, rows))
     sol = np.empty(rows)
@@ -175,9 +206,9 @@ def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, 
         for _ in range(iterations):
             _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world)
             _ee(acc, tail, pos, rot)
-            if _errors(pos, rot, goal, target_rot, held, err) < tolerance_m * 1e-2:
+            if _errors(pos, rot, goal, target_rot, mode, err, basis) < tolerance_m * 1e-2:
                 break
-            _jacobian_into(pos, origins, world, held, jac)
+            _jacobian_into(pos, origins, world, mode, basis, jac)
             _damped_solve(jac, err, damping, gram, sol)
             for i in range(d):
                 v = q[i]
@@ -186,14 +217,87 @@ def reach(seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, 
                 q[i] = min(max(v, lower[i]), upper[i])
         _chain_into(q, base, sin_part, cos_part, axes, acc, origins, world)
         _ee(acc, tail, pos, rot)
-        _errors(pos, rot, goal, target_rot, held, err)
+        angle = _errors(pos, rot, goal, target_rot, mode, err, basis)
         pe = np.sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2])
         good = pe < tolerance_m
-        if held:
+        if mode == 1:
             good = good and np.sqrt(err[3] * err[3] + err[4] * err[4] + err[5] * err[5]) < tolerance_m
+        elif mode == 2:
+            good = good and angle < tolerance_m
         ok[k] = good
         q_out[k] = q
     return q_out, ok
+
+
+@njit(cache=True, nogil=True)
+def _pose_errors(pos, rot, goal, target_rot, mode, err, basis):
+    """_errors, then (position error (m), angle to the orientation target (rad, 0 for mode 0))."""
+    _errors(pos, rot, goal, target_rot, mode, err, basis)
+    pe = np.sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2])
+    if mode == 1:
+        return pe, np.sqrt(err[3] * err[3] + err[4] * err[4] + err[5] * err[5])
+    if mode == 2:
+        return pe, _axis_angle(rot, target_rot)
+    return pe, 0.0
+
+
+@njit(cache=True, nogil=True)
+def _axis_angle(rot, target_rot):
+    """The angle between the hand axis rot @ target_rot[0] and the direction target_rot[1] (rad)."""
+    a = rot @ target_rot[0]
+    d = target_rot[1]
+    cx, cy, cz = a[1] * d[2] - a[2] * d[1], a[2] * d[0] - a[0] * d[2], a[0] * d[1] - a[1] * d[0]
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), a[0] * d[0] + a[1] * d[1] + a[2] * d[2])
+
+
+@njit(cache=True, nogil=True)
+def pose_projection(xi, goal, target_rot, mode, ramp, target_m, target_rad, iterations, damping, max_step, base,
+                    sin_part, cos_part, axes, tail):
+    """The projection of one trajectory xi (T, D) (in place) onto the goal position (3,) and the hand's
+    final orientation (mode and target_rot as reach's), every row at the last waypoint: each iteration
+    xi_t += ramp_t dq, dq the damped least-squares step J^T (J J^T + damping^2 I)^-1 err of the last
+    waypoint (at most max_step rad per joint), until the position error is below target_m and the angle
+    below target_rad or iterations are spent (atp.plan.projection._project_goal_batch).
+    -> (iterations taken, raw position error (m), raw angle (rad), final position error, final angle)."""
+    t_count, d = xi.shape
+    rows = 6 if mode == 1 else 5 if mode == 2 else 3
+    acc = np.empty((d, 4, 4))
+    origins = np.empty((d, 3))
+    world = np.empty((d, 3))
+    pos = np.empty(3)
+    rot = np.empty((3, 3))
+    err = np.empty(rows)
+    basis = np.zeros((2, 3))
+    jac = np.empty((rows, d))
+    gram = np.empty((rows, rows))
+    sol = np.empty(rows)
+    dq = np.empty(d)
+    raw_pe, raw_angle, pe, angle = 0.0, 0.0, 0.0, 0.0
+    taken = 0
+    for it in range(iterations + 1):
+        _chain_into(xi[t_count - 1], base, sin_part, cos_part, axes, acc, origins, world)
+        _ee(acc, tail, pos, rot)
+        pe, angle = _pose_errors(pos, rot, goal, target_rot, mode, err, basis)
+        if it == 0:
+            raw_pe, raw_angle = pe, angle
+        if (pe < target_m and angle < target_rad) or it == iterations:
+            break
+        _jacobian_into(pos, origins, world, mode, basis, jac)
+        _damped_solve(jac, err, damping, gram, sol)
+        biggest = 0.0
+        for i in range(d):
+            v = 0.0
+            for r in range(rows):
+                v += jac[r, i] * sol[r]
+            dq[i] = v
+            biggest = max(biggest, abs(v))
+        scale = max_step / biggest if biggest > max_step else 1.0
+        for t in range(t_count):
+            f = ramp[t] * scale
+            for i in range(d):
+                xi[t, i] += f * dq[i]
+        taken += 1
+    return taken, raw_pe, raw_angle, pe, angle
 
 
 @njit(cache=True, nogil=True)
@@ -231,9 +335,10 @@ def ee_position_jacobian(acc, origins, world, tail):
     pos = np.empty((k_count, 3))
     jac = np.empty((k_count, 3, d))
     rot = np.empty((3, 3))
+    no_basis = np.zeros((2, 3))
     for k in range(k_count):
         _ee(acc[k], tail, pos[k], rot)
-        _jacobian_into(pos[k], origins[k], world[k], False, jac[k])
+        _jacobian_into(pos[k], origins[k], world[k], 0, no_basis, jac[k])
     return pos, jac
 
 
@@ -252,10 +357,11 @@ def goal_steps(q, goal, damping, base, sin_part, cos_part, axes, tail):
     err = np.empty(3)
     sol = np.empty(3)
     dq = np.empty((k_count, d))
+    no_basis = np.zeros((2, 3))
     for k in range(k_count):
         _chain_into(q[k], base, sin_part, cos_part, axes, acc, origins, world)
         _ee(acc, tail, pos, rot)
-        _jacobian_into(pos, origins, world, False, jac)
+        _jacobian_into(pos, origins, world, 0, no_basis, jac)
         for r in range(3):
             err[r] = goal[k, r] - pos[r]
         _damped_solve(jac, err, damping, gram, sol)
@@ -271,9 +377,11 @@ def warm_up() -> None:
     zero = np.zeros((d, 4, 4))
     axes = np.tile([0.0, 0.0, 1.0], (d, 1))
     joint_transforms(np.zeros((1, d)), eye, zero, zero, axes)
-    for held in (False, True):
-        reach(np.zeros((1, d)), np.zeros(3), np.eye(3), held, np.full(d, -1.0), np.ones(d), 2, 1e-6, 1e-2, eye, zero,
+    for mode in (0, 2):     # one compiled version for every mode (an int64)
+        reach(np.zeros((1, d)), np.zeros(3), np.eye(3), mode, np.full(d, -1.0), np.ones(d), 2, 1e-6, 1e-2, eye, zero,
               zero, axes, np.eye(4))
     acc, origins, world = joint_transforms(np.zeros((1, d)), eye, zero, zero, axes)
     ee_position_jacobian(acc, origins, world, np.eye(4))
     goal_steps(np.zeros((1, d)), np.zeros((1, 3)), 1e-2, eye, zero, zero, axes, np.eye(4))
+    pose_projection(np.zeros((3, d)), np.zeros(3), np.eye(3), 1, np.linspace(0.0, 1.0, 3), 1e-6, 1e-6, 2, 1e-4,
+                    0.2, eye, zero, zero, axes, np.eye(4))

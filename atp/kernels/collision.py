@@ -24,7 +24,8 @@ from numba import njit
 
 from atp.kernels import chain as chain_kernels
 from atp.kernels import cache as kernel_cache
-from atp.kernels.chain import _chain_into, _cholesky_solve, ee_position_jacobian, goal_steps, joint_transforms
+from atp.kernels.chain import (_chain_into, _cholesky_solve, _ee, _jacobian_into, _pose_errors, ee_position_jacobian,
+                               goal_steps, joint_transforms)
 
 # the chain kernels are compiled into these: their cache goes with chain_kernels.py (atp/kernels/cache.py)
 kernel_cache.drop_stale(__file__, [chain_kernels.__file__])
@@ -595,19 +596,44 @@ def covariant_update(grad, kwt, chomp_step, chomp_max_step, row_t, row_w, row_r,
 
 
 @njit(cache=True, nogil=True)
-def iterate(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count, base,
-            sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local, g_radius, table,
-            bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target, damping,
-            collision_damping, ebasis, egram, ekw, kwt, ramp, max_step):
+def _orientation_rows(acc, origins, world, tail, goal, ori_target, mode, r_w, r_r, angle, b):
+    """The hand orientation's rows of one track at its last configuration (acc (D, 4, 4), origins, world
+    (D, 3)) into r_w[3:], r_r[3:] (chain._errors / _jacobian_into's rows 3..), its angle into angle[b] ->
+    how many rows (3 whole, 2 axis)."""
+    d = acc.shape[0]
+    rows = 6 if mode == 1 else 5
+    pos = np.empty(3)
+    rot = np.empty((3, 3))
+    err = np.empty(rows)
+    basis = np.zeros((2, 3))
+    jac = np.empty((rows, d))
+    _ee(acc, tail, pos, rot)
+    _, angle[b] = _pose_errors(pos, rot, goal, ori_target, mode, err, basis)
+    _jacobian_into(pos, origins, world, mode, basis, jac)
+    for r in range(3, rows):
+        for i in range(d):
+            r_w[r, i] = jac[r, i]
+        r_r[r] = err[r]
+    return rows - 3
+
+
+@njit(cache=True, nogil=True)
+def iterate(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count, ori_mode,
+            ori_target, base, sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local,
+            g_radius, table, bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target,
+            damping, collision_damping, ebasis, egram, ekw, kwt, ramp, max_step):
     """One iteration of B tracks xi (B, T, D), checked at the configurations q_n = sum_t w[n, t] xi_t
     (w (N, T), the identity when N = T): their evaluation (near_pairs over the obstacle rows row0[b] ..,
     clearance (B,)), then their next values: the covariant
     update (covariant_update; the CHOMP cost on the tracks with pushed (B,); goal rows (the goal (B, 3),
-    from this evaluation's end-effector frame) for the tracks with row_count[b] == 0, else the given rows
-    row_t, row_w, row_r (B, R[, D]) (via points, held orientation); joint-limit rows with limit_rows (B,)),
-    then, for the tracks with polish (B,), one goal step spread by ramp (T,) (goal_steps).
+    from this evaluation's end-effector frame) and the hand orientation's rows (ori_mode (B,) 0 none, 1
+    whole, 2 axis, ori_target (B, 3, 3): chain.reach's target) for the tracks with row_count[b] == 0, else
+    the given rows row_t, row_w, row_r (B, R[, D]) (via points); R >= 6 when an orientation is given;
+    joint-limit rows with limit_rows (B,)), then, for the tracks with polish (B,), one goal step spread by
+    ramp (T,) (goal_steps).
     -> (next xi (B, T, D), min_e (B,), worst (B,), bound_e (B,) as near_pairs; end_hit (B,): a pair of
-    the last configuration with e < 0; goal_err (B,) m, at xi)."""
+    the last configuration with e < 0; goal_err (B,) m and the angle to the orientation target (B,) rad
+    (0 without one), at xi)."""
     b_count, t_count, dof = xi.shape
     n_cfg = w.shape[0]
     if n_cfg == t_count:
@@ -637,6 +663,7 @@ def iterate(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row
     last = np.arange(1, b_count + 1) * n_cfg - 1
     ee, jac = ee_position_jacobian(acc[last], origins[last], world[last], tail)
     goal_err = np.empty(b_count)
+    angle = np.zeros(b_count)
     r_t = row_t.copy()
     r_w = row_w.copy()
     r_r = row_r.copy()
@@ -653,6 +680,12 @@ def iterate(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row
         goal_err[b] = np.sqrt(d2)
         if row_count[b] == 0:
             count[b] = 3
+            if ori_mode[b] > 0:
+                extra = _orientation_rows(acc[last[b]], origins[last[b]], world[last[b]], tail, goal[b], ori_target[b],
+                                          ori_mode[b], r_w[b], r_r[b], angle, b)
+                for r in range(3, 3 + extra):
+                    r_t[b, r] = t_count - 1
+                count[b] = 3 + extra
     grad = cost_gradient(bi, ni, si, pts, normal, weight, frame, origins, world, b_count, n_cfg)
     crow = collision_rows(bi, ni, oi, e, target, b_count, per_item, n_cfg, np.ones(b_count, dtype=np.bool_))
     jtv = distance_jacobians(bi, ni, si, pts, normal, frame, origins, world, n_cfg, crow)
@@ -671,4 +704,4 @@ def iterate(xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row
             for t in range(t_count):
                 for i in range(dof):
                     out[b, t, i] += ramp[t] * dq[b, i]
-    return out, min_e, worst, bound_e, end_hit, goal_err
+    return out, min_e, worst, bound_e, end_hit, goal_err, angle

@@ -62,10 +62,10 @@ def _bounds(count, chunks):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _iterate(chunks, xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count, base,
-             sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local, g_radius, table,
-             bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target, damping,
-             collision_damping, ebasis, egram, ekw, kwt, ramp, max_step):
+def _iterate(chunks, xi, w, row0, clearance, goal, pushed, limit_rows, polish, row_t, row_w, row_r, row_count,
+             ori_mode, ori_target, base, sin_part, cos_part, axes, tail, frame, local, radii, members, g_start,
+             g_frame, g_local, g_radius, table, bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower,
+             upper, target, damping, collision_damping, ebasis, egram, ekw, kwt, ramp, max_step):
     """collision_kernels.iterate of the tracks xi (B, T, D) in `chunks` contiguous chunks at once."""
     b_count = xi.shape[0]
     nxt = np.empty_like(xi)
@@ -74,26 +74,28 @@ def _iterate(chunks, xi, w, row0, clearance, goal, pushed, limit_rows, polish, r
     bound_e = np.empty(b_count)
     end_hit = np.empty(b_count, dtype=np.bool_)
     goal_err = np.empty(b_count)
+    angle = np.empty(b_count)
     at = _bounds(b_count, chunks)
     for c in prange(chunks):
         lo, hi = at[c], at[c + 1]
         out = collision_kernels.iterate(
             xi[lo:hi], w, row0[lo:hi], clearance[lo:hi], goal[lo:hi], pushed[lo:hi], limit_rows[lo:hi], polish[lo:hi],
-            row_t[lo:hi], row_w[lo:hi], row_r[lo:hi], row_count[lo:hi], base, sin_part, cos_part, axes, tail, frame,
-            local, radii, members, g_start, g_frame, g_local, g_radius, table, bound, per_item, buffer_m, arc_half,
-            chomp_step, chomp_max_step, lower, upper, target, damping, collision_damping, ebasis, egram, ekw, kwt,
-            ramp, max_step)
+            row_t[lo:hi], row_w[lo:hi], row_r[lo:hi], row_count[lo:hi], ori_mode[lo:hi], ori_target[lo:hi], base,
+            sin_part, cos_part, axes, tail, frame, local, radii, members, g_start, g_frame, g_local, g_radius, table,
+            bound, per_item, buffer_m, arc_half, chomp_step, chomp_max_step, lower, upper, target, damping,
+            collision_damping, ebasis, egram, ekw, kwt, ramp, max_step)
         nxt[lo:hi] = out[0]
         min_e[lo:hi] = out[1]
         worst[lo:hi] = out[2]
         bound_e[lo:hi] = out[3]
         end_hit[lo:hi] = out[4]
         goal_err[lo:hi] = out[5]
-    return nxt, min_e, worst, bound_e, end_hit, goal_err
+        angle[lo:hi] = out[6]
+    return nxt, min_e, worst, bound_e, end_hit, goal_err, angle
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _reach(chunks, seeds, goal, target_rot, held, lower, upper, iterations, tolerance_m, damping, base, sin_part,
+def _reach(chunks, seeds, goal, target_rot, mode, lower, upper, iterations, tolerance_m, damping, base, sin_part,
            cos_part, axes, tail):
     """chain_kernels.reach of the seeds (K, D) in `chunks` contiguous chunks at once."""
     q = np.empty_like(seeds)
@@ -101,7 +103,7 @@ def _reach(chunks, seeds, goal, target_rot, held, lower, upper, iterations, tole
     at = _bounds(seeds.shape[0], chunks)
     for c in prange(chunks):
         lo, hi = at[c], at[c + 1]
-        q_c, ok_c = chain_kernels.reach(seeds[lo:hi], goal, target_rot, held, lower, upper, iterations, tolerance_m,
+        q_c, ok_c = chain_kernels.reach(seeds[lo:hi], goal, target_rot, mode, lower, upper, iterations, tolerance_m,
                                         damping, base, sin_part, cos_part, axes, tail)
         q[lo:hi] = q_c
         ok[lo:hi] = ok_c
@@ -194,6 +196,6 @@ def warm_up() -> None:
                     np.arange(2, dtype=np.int64), np.arange(3, dtype=np.int64), frame, np.zeros((2, 3)),
                     np.full(2, 0.05), np.zeros((1, 17)), np.array([0.1]), np.zeros(2, dtype=np.int64), 1, np.zeros(2),
                     1.0, 0.5, stop)
-    for held in (False, True):
-        _reach(2, np.zeros((2 * MIN_SEEDS_PER_CHUNK, d)), np.zeros(3), np.eye(3), held, np.full(d, -1.0), np.ones(d),
+    for mode in (0, 2):     # one compiled version for every mode (an int64)
+        _reach(2, np.zeros((2 * MIN_SEEDS_PER_CHUNK, d)), np.zeros(3), np.eye(3), mode, np.full(d, -1.0), np.ones(d),
                2, 1e-6, 1e-2, eye, zero, zero, axes, np.eye(4))

@@ -43,7 +43,8 @@ from atp.kernels import timing as timing_kernels
 from atp.metric import metric
 from atp.plan.clearance import (ARC_FACTOR, BUFFER_M, SUBSAMPLES, BatchObstacles, clearance_value, excess,
                                 interpolation)
-from atp.plan.constraints import PSEUDO_INVERSE_DAMPING, Constraints, ProjectionConfig, Rows, constraint_rows
+from atp.plan.constraints import (PSEUDO_INVERSE_DAMPING, Constraints, ProjectionConfig, Rows, constraint_rows,
+                                  hand_orientation)
 from atp.plan.obstacles import Obstacle
 from atp.plan.starts import (ESCALATION_EXTENSIONS, ESCALATION_IK_SEEDS, RESTART_SEED, SAMPLED_EXTENSIONS,
                              Escalation, bent_motions, escalated_start, restart_seeds, sampled_start, unit_ramp)
@@ -169,10 +170,12 @@ class _Tracks:
 @dataclass
 class _Asks:
     """What each track's item asks, gathered once per change of the set of tracks (B tracks): row0 (B,) the
-    item's first obstacle row, clearance (B,) m, goal (B, 3) m; plain (B,): goal and joint-limit rows only
-    (made in the kernel), else general rows (via points, a held orientation) made here (`general`, the
-    indices); pushed (B,): the cost acts (not on sampled tracks, which its rows alone take out); judged (B,):
-    joint limits on."""
+    item's first obstacle row, clearance (B,) m, goal (B, 3) m; plain (B,): goal, orientation and
+    joint-limit rows only (made in the kernel), else general rows (via points) made here (`general`, the
+    indices); polish (B,): plain without an orientation (the kernel's goal step moves the position only);
+    ori_mode (B,), ori_target (B, 3, 3): the hand orientation's target as the kernel takes it, and
+    ori_tolerance (B,) rad; pushed (B,): the cost acts (not on sampled tracks, which its rows alone take
+    out); judged (B,): joint limits on."""
 
     items: np.ndarray
     item_of: list[int]
@@ -187,7 +190,12 @@ class _Asks:
     general: np.ndarray
     any_judged: bool
     unjudged: np.ndarray
-    plain_rows: tuple          # the zero rows (R = 3) of a batch without general tracks
+    plain_rows: tuple          # the zero rows (R = 3, 6 with orientations) of a batch without general tracks
+    polish: np.ndarray
+    ori_mode: np.ndarray
+    ori_target: np.ndarray
+    ori_tolerance: np.ndarray
+    turning: bool              # some track has an orientation target
 
 
 @dataclass
@@ -226,9 +234,12 @@ class _Search:
         self.ramp = unit_ramp(t_count)
         self.w_cfg = interpolation(t_count, SUBSAMPLES)
         self.lo, self.hi = robot.lower + joint_limit_margin_rad, robot.upper - joint_limit_margin_rad
-        self.targets = [robot.fk_pose(xi[i, -1])[:3, :3] if constraints[i].hold_orientation else None
-                        for i in range(b)]
-        self.general = np.array([bool(vias[i]) or self.targets[i] is not None for i in range(b)])
+        self.targets = [hand_orientation(constraints[i], robot.fk_pose(xi[i, -1])[:3, :3]) for i in range(b)]
+        self.general = np.array([bool(vias[i]) for i in range(b)])
+        kernel_targets = [(0, np.eye(3)) if o is None else o.kernel_target() for o in self.targets]
+        self.ori_mode = np.array([m for m, _ in kernel_targets], dtype=np.int64)
+        self.ori_target = np.ascontiguousarray(np.stack([t for _, t in kernel_targets]), dtype=np.float64)
+        self.ori_tolerance = np.array([np.inf if o is None else o.tolerance_rad for o in self.targets])
         self.limited = np.array([bool(constraints[i].joint_limits) for i in range(b)])
         self.results: list[AvoidanceResult | None] = [None] * b
         self.best: list[tuple[float, np.ndarray, int, float] | None] = [None] * b
@@ -271,17 +282,21 @@ class _Search:
         nb, dof = len(tr.item), self.xi.shape[2]
         plain = ~self.general[tr.item]
         judged = self.limited[tr.item]
-        zero_rows = (np.zeros((nb, 3), dtype=np.int64), np.zeros((nb, 3, dof)), np.zeros((nb, 3)),
+        ori_mode = self.ori_mode[tr.item]
+        turning = bool(ori_mode.any())
+        r = 6 if turning else 3
+        zero_rows = (np.zeros((nb, r), dtype=np.int64), np.zeros((nb, r, dof)), np.zeros((nb, r)),
                      np.zeros(nb, dtype=np.int64))
         return _Asks(np.unique(tr.item), tr.item.tolist(), tr.kind.tolist(),
                      self.batch_items[tr.item] * self.batch.per_item, self.clearance[tr.item], self.goal[tr.item],
                      plain, tr.kind != 3, judged, judged & plain, np.flatnonzero(~plain), bool(judged.any()), ~judged,
-                     zero_rows)
+                     zero_rows, plain & (ori_mode == 0), ori_mode, self.ori_target[tr.item],
+                     self.ori_tolerance[tr.item], turning)
 
     def _general_rows(self, asks: _Asks) -> tuple[dict[int, Rows], tuple]:
-        """The rows of the general tracks (via points, held orientation: constraints.constraint_rows) padded
-        into (row_t (B, R), row_w (B, R, D), row_r (B, R), row_count (B,)); the other tracks get goal and
-        joint-limit rows in the kernel (R = 3 of zeros here)."""
+        """The rows of the general tracks (via points, and their orientation: constraints.constraint_rows)
+        padded into (row_t (B, R), row_w (B, R, D), row_r (B, R), row_count (B,)); the other tracks get goal,
+        orientation and joint-limit rows in the kernel (R = 3 of zeros here, 6 with orientations)."""
         tr, dof = self.tracks, self.xi.shape[2]
         rows_of: dict[int, Rows] = {}
         if not len(asks.general):
@@ -291,7 +306,7 @@ class _Search:
             rows_of[j] = constraint_rows(self.robot, tr.xi[j], self.goal[i], self.constraints[i], self.targets[i],
                                          self.vias[i], self.goal_tolerance_m, self.joint_limit_margin_rad, np.eye(dof))
         nb = len(tr.item)
-        r_max = max([3] + [len(r.t) for r in rows_of.values()])
+        r_max = max([6 if asks.turning else 3] + [len(r.t) for r in rows_of.values()])
         row_t = np.zeros((nb, r_max), dtype=np.int64)
         row_w = np.zeros((nb, r_max, dof))
         row_r = np.zeros((nb, r_max))
@@ -308,13 +323,15 @@ class _Search:
         chain = robot.chain
         members, g_start, g_frame, g_local, g_radius = arm.groups
         ebasis, egram, ekw, kwt = self.basis
-        nxt, min_e, worst, bound_e, end_hit, goal_err = parallel_kernels.iterate(
-            tr.xi, self.w_cfg, asks.row0, asks.clearance, asks.goal, asks.pushed, asks.limit_rows, asks.plain, *rows,
-            chain._base, chain._sin_part, chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii,
+        nxt, min_e, worst, bound_e, end_hit, goal_err, angle = parallel_kernels.iterate(
+            tr.xi, self.w_cfg, asks.row0, asks.clearance, asks.goal, asks.pushed, asks.limit_rows, asks.polish, *rows,
+            asks.ori_mode, asks.ori_target, chain._base, chain._sin_part, chain._cos_part, chain.axes, chain.tail, arm.joint, arm.centers, arm.radii,
             members, g_start, g_frame, g_local, g_radius, self.batch.packed.table, self.batch.packed.bound,
             self.batch.per_item, BUFFER_M, ARC_FACTOR / 2, CHOMP_STEP, CHOMP_MAX_STEP_RAD, self.lo, self.hi, TARGET_M,
             PSEUDO_INVERSE_DAMPING, COLLISION_DAMPING, ebasis, egram, ekw, kwt, self.ramp, MAX_STEP_RAD)
         ok = goal_err < self.goal_tolerance_m
+        if asks.turning:
+            ok &= angle < asks.ori_tolerance
         if asks.any_judged:
             # within the joint limits as constraints.constraint_rows judges it
             ok &= kernels.within_limits(tr.xi, robot.lower, robot.upper) | asks.unjudged

@@ -19,11 +19,13 @@ from atp.constants import (GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD, VIA_JOINT_T
                            VIA_POINT_TOLERANCE_M)
 from atp.errors import InvalidArgumentError
 from atp.plan.obstacles import DEFAULT_CLEARANCE_M
-from atp.robot.ik import orientation_error
 from atp.robot.kinematics import Robot
+from atp.robot.orientation import HandOrientation, quaternion_matrix, rpy_rotation, unit
 
 PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (m or rad)
-ORIENTATION_TOLERANCE_RAD = 1e-3
+ORIENTATION_TOLERANCE_RAD = 1e-3    # hold_orientation, and goal_orientation by default: the angle between
+AXIS_TOLERANCE_RAD = 1e-2           # goal_axis by default: the angle between the hand's axis and the direction
+MAX_ORIENTATION_TOLERANCE_RAD = 0.5
 DEFAULT_MAX_ITERATIONS = 30
 
 # A via point resolved against a trajectory of T waypoints: (waypoint t, "joints" | "position",
@@ -67,11 +69,65 @@ class ViaPoint:
         return VIA_JOINT_TOLERANCE_RAD if self.kind == "joints" else VIA_POINT_TOLERANCE_M
 
 
+def _tolerance(value: float, field: str) -> float:
+    if not (isinstance(value, (int, float)) and np.isfinite(value) and 0 < value <= MAX_ORIENTATION_TOLERANCE_RAD):
+        raise InvalidArgumentError(f"{field} must be in (0, {MAX_ORIENTATION_TOLERANCE_RAD}] rad, got {value!r}",
+                                   field=field)
+    return float(value)
+
+
+@dataclass(frozen=True)
+class GoalOrientation:
+    """The hand's (the model's ee_link frame's) orientation at the end, in the base frame: rotation as 3
+    rows of 3; met when the angle between the two is below tolerance_rad. from_quaternion / from_rpy make
+    one from a quaternion [x, y, z, w] (normalised) or roll-pitch-yaw about fixed axes (as URDF)."""
+
+    rotation: tuple[tuple[float, float, float], ...]
+    tolerance_rad: float = ORIENTATION_TOLERANCE_RAD
+
+    def __post_init__(self):
+        r = np.asarray(self.rotation, dtype=np.float64)
+        if r.shape != (3, 3) or not np.all(np.isfinite(r)) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6) \
+                or np.linalg.det(r) < 0:
+            raise InvalidArgumentError("goal_orientation must be a rotation", field="constraints.goal_orientation")
+        _tolerance(self.tolerance_rad, "constraints.goal_orientation.tolerance_rad")
+
+    @classmethod
+    def from_quaternion(cls, q, tolerance_rad: float = ORIENTATION_TOLERANCE_RAD) -> "GoalOrientation":
+        r = quaternion_matrix(q, field="constraints.goal_orientation.quaternion")
+        return cls(tuple(map(tuple, r.tolist())), tolerance_rad)
+
+    @classmethod
+    def from_rpy(cls, rpy, tolerance_rad: float = ORIENTATION_TOLERANCE_RAD) -> "GoalOrientation":
+        r = rpy_rotation(rpy, field="constraints.goal_orientation.rpy")
+        return cls(tuple(map(tuple, r.tolist())), tolerance_rad)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.asarray(self.rotation, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class GoalAxis:
+    """At the end the hand-frame axis (3,) points along the base-frame direction (3,), rotation about it free;
+    met when the angle between them is below tolerance_rad. Both are normalised."""
+
+    axis: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    tolerance_rad: float = AXIS_TOLERANCE_RAD
+
+    def __post_init__(self):
+        object.__setattr__(self, "axis", tuple(unit(self.axis, "constraints.goal_axis.axis").tolist()))
+        object.__setattr__(self, "direction", tuple(unit(self.direction, "constraints.goal_axis.direction").tolist()))
+        _tolerance(self.tolerance_rad, "constraints.goal_axis.tolerance_rad")
+
+
 @dataclass(frozen=True)
 class Constraints:
     """What one trajectory must satisfy besides its goal. start: (D,) rad or None (keep the decoded start);
-    obstacles (atp.plan.obstacles.Obstacle, base frame): every part of the arm stays clearance_m (m) away from
-    each over the whole motion (atp/plan/avoidance.py)."""
+    the hand's final orientation: hold_orientation (the decoder's own), goal_orientation (whole) or goal_axis
+    (an axis along a direction), at most one of them; obstacles (atp.plan.obstacles.Obstacle, base frame):
+    every part of the arm stays clearance_m (m) away from each over the whole motion (atp/plan/avoidance.py)."""
 
     start: tuple[float, ...] | None = None
     via_points: tuple[ViaPoint, ...] = ()
@@ -79,6 +135,38 @@ class Constraints:
     hold_orientation: bool = False
     obstacles: tuple = ()
     clearance_m: float = DEFAULT_CLEARANCE_M
+    goal_orientation: GoalOrientation | None = None
+    goal_axis: GoalAxis | None = None
+
+    def __post_init__(self):
+        if self.goal_orientation is not None and self.goal_axis is not None:
+            raise InvalidArgumentError("goal_orientation and goal_axis cannot both be given: the axis is part of the "
+                                       "orientation", field="constraints.goal_axis")
+        if self.hold_orientation and (self.goal_orientation is not None or self.goal_axis is not None):
+            raise InvalidArgumentError("hold_orientation keeps the decoder's own orientation: it cannot be given "
+                                       "with goal_orientation or goal_axis", field="constraints.hold_orientation")
+
+    @property
+    def orientation_field(self) -> str | None:
+        """The request field of the orientation constraint, if there is one."""
+        if self.goal_orientation is not None:
+            return "constraints.goal_orientation"
+        if self.goal_axis is not None:
+            return "constraints.goal_axis"
+        return "constraints.hold_orientation" if self.hold_orientation else None
+
+
+def hand_orientation(cons: Constraints, decoded_rotation: np.ndarray | None) -> HandOrientation | None:
+    """The orientation target of one item: its goal_orientation or goal_axis, or with hold_orientation the
+    decoded trajectory's own final rotation decoded_rotation (3, 3); None without one."""
+    if cons.goal_orientation is not None:
+        return HandOrientation(cons.goal_orientation.tolerance_rad, rotation=cons.goal_orientation.matrix)
+    if cons.goal_axis is not None:
+        return HandOrientation(cons.goal_axis.tolerance_rad, axis=np.asarray(cons.goal_axis.axis),
+                               direction=np.asarray(cons.goal_axis.direction))
+    if cons.hold_orientation:
+        return HandOrientation(ORIENTATION_TOLERANCE_RAD, rotation=np.asarray(decoded_rotation, dtype=np.float64))
+    return None
 
 
 @dataclass(frozen=True)
@@ -144,7 +232,8 @@ def violations(xi: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarr
 class Rows:
     """The linearised constraints of one trajectory at its current value: row a is
     `w[a] . dxi_{t[a]} = resid[a]`; t (R,) waypoints, w (R, D), resid (R,). ok: every constraint within
-    its tolerance; goal error (m), via point errors (m or rad), within the joint limits."""
+    its tolerance; goal error (m), via point errors (m or rad), within the joint limits, the angle to the
+    orientation target (rad; None without one)."""
 
     ok: bool
     t: np.ndarray
@@ -153,12 +242,14 @@ class Rows:
     goal_error_m: float
     via_errors: list[float]
     within_limits: bool
+    orientation_error_rad: float | None = None
 
 
-def constraint_rows(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints, target_rot: np.ndarray | None,
-                    vias: list, goal_tolerance_m: float, joint_limit_margin_rad: float, eye: np.ndarray) -> Rows:
-    """Goal, held orientation (target_rot (3, 3) or None), via points (t, kind, target, tol) and the active
-    joint limits of xi (T, D) as rows (shared by the general path and atp/plan/avoidance.py)."""
+def constraint_rows(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constraints,
+                    orientation: HandOrientation | None, vias: list, goal_tolerance_m: float,
+                    joint_limit_margin_rad: float, eye: np.ndarray) -> Rows:
+    """Goal, the hand's final orientation (hand_orientation's target, or None), via points (t, kind, target,
+    tol) and the active joint limits of xi (T, D) as rows (shared by the general path and atp/plan/avoidance.py)."""
     t_count, dof = xi.shape
     pts = sorted({t_count - 1, *[v[0] for v in vias if v[1] == "position"]})
     poses, jacs = robot.fk_and_jacobian(xi[pts])
@@ -168,12 +259,13 @@ def constraint_rows(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constr
     goal_err = float(np.linalg.norm(dx))
     rows_t, rows_w, resid = [np.full(3, t_count - 1)], [jac_t[:3]], [dx]
     ok = goal_err < goal_tolerance_m
-    if target_rot is not None:
-        dr = orientation_error(pose_t[:3, :3], target_rot)
-        rows_t.append(np.full(3, t_count - 1))
-        rows_w.append(jac_t[3:])
-        resid.append(dr)
-        ok &= bool(np.linalg.norm(dr) < ORIENTATION_TOLERANCE_RAD)
+    orientation_err = None
+    if orientation is not None:
+        w, r, orientation_err = orientation.linearised(pose_t[:3, :3], jac_t[3:])
+        rows_t.append(np.full(len(r), t_count - 1))
+        rows_w.append(w)
+        resid.append(r)
+        ok &= bool(orientation_err < orientation.tolerance_rad)
     via_err = []
     for t, kind, target, tol in vias:
         if kind == "joints":
@@ -197,7 +289,7 @@ def constraint_rows(robot: Robot, xi: np.ndarray, goal: np.ndarray, cons: Constr
         rows_w.append(eye[ld])
         resid.append(lr)
     return Rows(bool(ok), np.concatenate(rows_t).astype(int), np.concatenate(rows_w), np.concatenate(resid),
-                goal_err, via_err, within_limits)
+                goal_err, via_err, within_limits, orientation_err)
 
 
 def via_error(robot: Robot, xi: np.ndarray, via) -> float:

@@ -22,10 +22,11 @@ from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentErro
 from atp.learn.region import GoalRegion
 from atp.plan import avoidance
 from atp.plan.clearance import certified_clearance
-from atp.plan.constraints import Constraints, ProjectionConfig, apply_start
+from atp.plan.constraints import Constraints, ProjectionConfig, apply_start, hand_orientation
 from atp.plan.decode import NumpyDecoder
 from atp.plan.projection import project
 from atp.plan.timing import parametrize
+from atp.robot.orientation import HandOrientation
 from atp.robot.spheres import arm_spheres
 from atp.store import LoadedModel
 
@@ -58,6 +59,8 @@ class PlanResult:
     timing_ms: dict
     min_clearance_m: float | None = None     # with obstacles: the certified smallest distance to any (m)
     avoidance: str | None = None             # with obstacles: what the clear motion started from (TRACK_KINDS)
+    goal_orientation_error_rad: float | None = None       # with an orientation target: the angle to it at the
+    raw_goal_orientation_error_rad: float | None = None   # end, and the decoder's (rad)
 
 
 @dataclass
@@ -75,6 +78,8 @@ class _Stage:
     min_clearance_m: float | None = None
     avoidance: str | None = None
     error: AtpError | None = None
+    orientation: HandOrientation | None = None
+    raw_orientation_error_rad: float | None = None
 
     def avoided(self, outcome: avoidance.ObstacleOutcome) -> None:
         """Take the obstacle stage's outcome (its trajectory, and its goal and via errors when it is clear)."""
@@ -195,6 +200,11 @@ class Planner:
         raw = np.linalg.norm(self.robot.fk(xi[js, -1]) - goals[js], axis=1)
         for j, err in zip(js, raw):
             stage = _Stage(xi[j], float(err), float(err))
+            cons = batch[j].constraints
+            if cons.orientation_field is not None:
+                rot = self.robot.fk_pose(xi[j, -1])[:3, :3]
+                stage.orientation = hand_orientation(cons, rot)
+                stage.raw_orientation_error_rad = stage.orientation.error_rad(rot)
             if batch[j].constraints.obstacles:
                 try:
                     stage.min_clearance_m = check_unprojected(self.robot, xi[j], batch[j].constraints)
@@ -216,7 +226,8 @@ class Planner:
             projected = project(self.robot, xi[js], goals[js], [batch[j].constraints for j in js], cfg)
             for j, pr in zip(js, projected):
                 out[j] = _Stage(pr.positions, pr.goal_error_m, pr.raw_goal_error_m, pr.iterations, pr.converged,
-                                pr.via_errors, error=pr.error)
+                                pr.via_errors, error=pr.error, orientation=pr.orientation,
+                                raw_orientation_error_rad=pr.raw_orientation_error_rad)
             avoiding = [(j, pr) for j, pr in zip(js, projected) if batch[j].constraints.obstacles and pr.converged]
             if avoiding:
                 ks = [j for j, _ in avoiding]
@@ -237,12 +248,16 @@ class Planner:
             timing = parametrize(stage.positions, self.robot.velocity_limits, req.duration_s, *limits)
         except AtpError as e:
             return e
+        angle = None
+        if stage.orientation is not None:
+            angle = stage.orientation.error_rad(self.robot.fk_pose(stage.positions[-1])[:3, :3])
         return PlanResult(
             positions=stage.positions, velocities=timing.velocities, time_from_start=timing.time_from_start,
             goal_error_m=float(stage.goal_error_m), raw_goal_error_m=float(stage.raw_goal_error_m),
             via_errors=stage.via_errors, c=int(req.c), z=z.tolist(), iterations=stage.iterations,
             converged=stage.converged, duration_s=timing.duration_s, stretched=timing.stretched,
-            timing_ms=timing_ms, min_clearance_m=stage.min_clearance_m, avoidance=stage.avoidance)
+            timing_ms=timing_ms, min_clearance_m=stage.min_clearance_m, avoidance=stage.avoidance,
+            goal_orientation_error_rad=angle, raw_goal_orientation_error_rad=stage.raw_orientation_error_rad)
 
     def encode(self, positions: np.ndarray) -> dict:
         """positions (T, D) rad -> c, c_probs, z, predicted goal."""

@@ -28,6 +28,7 @@ import numpy as np
 from atp.plan.clearance import ARC_FACTOR, BatchObstacles, evaluate, excess
 from atp.robot.ik import REACH_ITERATIONS, reach_batch
 from atp.robot.kinematics import Robot
+from atp.robot.orientation import HandOrientation
 from atp.robot.spheres import ArmSpheres
 
 EDGE_STEP_RAD = 0.04          # largest joint change between two checked configurations of an edge
@@ -79,12 +80,12 @@ def subdivide(q: np.ndarray, step: float = EDGE_STEP_RAD) -> np.ndarray:
     return np.concatenate(pieces)
 
 
-def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, target_rot: np.ndarray | None,
+def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, orientation: HandOrientation | None,
                         seeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Damped least-squares IK for the goal position (and orientation target_rot (3, 3) if held) from
+    """Damped least-squares IK for the goal position (and the hand orientation's target, if any) from
     seeds (K, D) within the allowed range -> (the configurations that reach it (R, D), those of them that
     keep the clearance (G, D))."""
-    q = reach_batch(robot, goal, target_rot, seeds, check.lower, check.upper)
+    q = reach_batch(robot, goal, orientation, seeds, check.lower, check.upper)
     return q, q[check.configs_free(q)]
 
 
@@ -172,7 +173,7 @@ def resample(path: np.ndarray, count: int) -> np.ndarray:
     return np.stack([np.interp(u, s, path[:, d]) for d in range(path.shape[1])], axis=1)
 
 
-def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, target_rot: np.ndarray | None,
+def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, orientation: HandOrientation | None,
                         rng: np.random.Generator, max_seeds: int, chunk: int, enough: int,
                         iterations: int = REACH_ITERATIONS) -> tuple[np.ndarray, int, np.ndarray]:
     """Collision-free postures of the arm with the hand at the goal, by IK from seeds uniform over the
@@ -187,7 +188,7 @@ def clear_goal_postures(robot: Robot, check: SceneCheck, goal: np.ndarray, targe
     while spent < max_seeds and sum(len(g) for g in found) < enough:
         n = min(chunk, max_seeds - spent)
         spent += n
-        q = reach_batch(robot, goal, target_rot, rng.uniform(check.lower, check.upper, size=(n, dof)),
+        q = reach_batch(robot, goal, orientation, rng.uniform(check.lower, check.upper, size=(n, dof)),
                          check.lower, check.upper, iterations)
         if len(q) == 0:
             continue

@@ -3,7 +3,8 @@ its motion bent onto other final postures of the arm at the goal, smooth-noise r
 sampling-based paths (atp/plan/sampling.py) for the last resort and the escalation. Each is a pure
 function of its inputs and a fixed seed: the same request gives the same starts.
 
-Shapes: xi (T, D) rad; starts (K, T, D) rad; goal (3,) m; target_rot (3, 3) or None (a held orientation).
+Shapes: xi (T, D) rad; starts (K, T, D) rad; goal (3,) m; orientation: the hand's target at the goal
+(atp.robot.orientation.HandOrientation) or None.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from atp.plan.sampling import (SceneCheck, clear_goal_postures, goal_configurati
                                rrt_connect, shortcut)
 from atp.robot.ik import reach_batch
 from atp.robot.kinematics import Robot
+from atp.robot.orientation import HandOrientation
 from atp.robot.spheres import ArmSpheres
 
 # --- smooth-noise restarts
@@ -113,10 +115,10 @@ def _posture_noise(dof: int, seed: int, seeds: int, scales_rad: tuple) -> np.nda
 
 
 def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
-                  q_end: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray,
+                  q_end: np.ndarray, goal: np.ndarray, orientation: HandOrientation | None, lower: np.ndarray,
                   upper: np.ndarray, count: int | None = None, seed: int = RESTART_SEED) -> np.ndarray:
     """Other final postures (G, D), G <= count, that put the hand on the goal (3,) (and keep the held
-    orientation target_rot (3, 3), if any) with the whole arm keeping the clearance: damped least-squares
+    hand orientation's target, if any) with the whole arm keeping the clearance: damped least-squares
     IK (the position rows, or all six) from q_end (D,) plus Gaussian noise of GOAL_POSTURE_SCALES_RAD,
     within [lower, upper]; nearest to q_end first (joint-space L1), at least
     GOAL_POSTURE_SEPARATION_RAD apart. Deterministic."""
@@ -124,7 +126,7 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
     count = GOAL_POSTURES if count is None else count
     dof = len(q_end)
     seeds = q_end + _posture_noise(dof, seed, GOAL_POSTURE_SEEDS, GOAL_POSTURE_SCALES_RAD)
-    q = reach_batch(robot, goal, target_rot, seeds, lower, upper, GOAL_POSTURE_IK_ITERATIONS,
+    q = reach_batch(robot, goal, orientation, seeds, lower, upper, GOAL_POSTURE_IK_ITERATIONS,
                     GOAL_POSTURE_IK_TOLERANCE_M, PSEUDO_INVERSE_DAMPING)
     if len(q) == 0:
         return q
@@ -139,7 +141,7 @@ def goal_postures(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item
 
 
 def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, xi: np.ndarray, goal: np.ndarray,
-                  target_rot: np.ndarray | None, lower: np.ndarray, upper: np.ndarray,
+                  orientation: HandOrientation | None, lower: np.ndarray, upper: np.ndarray,
                   seed: int = RESTART_SEED) -> np.ndarray | None:
     """A trajectory (T, D) from xi's start (xi (T, D)) to a collision-free goal posture along a certified
     RRT-Connect path (shortened, resampled to T waypoints equally spaced in joint space), or None when
@@ -150,7 +152,7 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
     scales = np.repeat(GOAL_POSTURE_SCALES_RAD, -(-SAMPLED_IK_SEEDS // len(GOAL_POSTURE_SCALES_RAD)))
     seeds = np.concatenate([xi[-1] + scales[:, None] * rng.standard_normal((len(scales), dof)),
                             rng.uniform(lower, upper, size=(SAMPLED_IK_SEEDS, dof))])
-    _, goals = goal_configurations(robot, check, goal, target_rot, seeds)
+    _, goals = goal_configurations(robot, check, goal, orientation, seeds)
     if len(goals) == 0:
         return None
     goals = goals[np.argsort(np.abs(goals - xi[-1]).sum(axis=1), kind="stable")]
@@ -162,7 +164,7 @@ def sampled_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: flo
 
 
 def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: float, xi: np.ndarray,
-                    goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray, upper: np.ndarray,
+                    goal: np.ndarray, orientation: HandOrientation | None, lower: np.ndarray, upper: np.ndarray,
                     seed: int = RESTART_SEED) -> tuple[np.ndarray | None, Escalation]:
     """sampled_start with the escalation's budget: goal postures from up to ESCALATION_IK_SEEDS uniform IK
     seeds (atp.plan.sampling.clear_goal_postures), RRT-Connect with ESCALATION_EXTENSIONS. -> (a trajectory
@@ -170,7 +172,7 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
     t_count, dof = xi.shape
     rng = np.random.default_rng(seed)
     check = SceneCheck(robot, arm, obstacles, clearance + ESCALATION_EXTRA_CLEARANCE_M, lower, upper)
-    goals, solutions, blocking = clear_goal_postures(robot, check, goal, target_rot, rng, ESCALATION_IK_SEEDS,
+    goals, solutions, blocking = clear_goal_postures(robot, check, goal, orientation, rng, ESCALATION_IK_SEEDS,
                                                      ESCALATION_IK_CHUNK, ESCALATION_GOALS_ENOUGH,
                                                      ESCALATION_IK_ITERATIONS)
     path = None
@@ -178,7 +180,7 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
         # the clear region at the goal can be small (one benchmark scene: 6 clear among ~16000 solutions, all
         # near a joint limit): more roots for the goal tree from IK around the ones found
         seeds = goals[:, None, :] + ESCALATION_GROW_SCALE_RAD * rng.standard_normal((len(goals), ESCALATION_GROW_SEEDS, dof))
-        near = reach_batch(robot, goal, target_rot, seeds.reshape(-1, dof), check.lower, check.upper,
+        near = reach_batch(robot, goal, orientation, seeds.reshape(-1, dof), check.lower, check.upper,
                             ESCALATION_IK_ITERATIONS)
         goals = np.concatenate([goals, near[check.configs_free(near)]])
         goals = goals[np.argsort(np.abs(goals - xi[-1]).sum(axis=1), kind="stable")]
@@ -190,12 +192,12 @@ def escalated_start(robot: Robot, arm: ArmSpheres, obstacles: list, clearance: f
 
 
 def bent_motions(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
-                 xi: np.ndarray, goal: np.ndarray, target_rot: np.ndarray | None, lower: np.ndarray,
+                 xi: np.ndarray, goal: np.ndarray, orientation: HandOrientation | None, lower: np.ndarray,
                  upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """xi (T, D) bent onto other final postures (goal_postures) by the goal ramp, the minimum-M-norm change
     that moves only the end, so that the shape of the motion stays -> (the GOAL_POSTURE_TRACKS_FIRST that
     collide least (F, T, D), the next ones, to try later (L, T, D)), each in the order of their postures."""
-    ends = goal_postures(robot, arm, obstacles, item, clearance, xi[-1], goal, target_rot, lower, upper,
+    ends = goal_postures(robot, arm, obstacles, item, clearance, xi[-1], goal, orientation, lower, upper,
                          seed=RESTART_SEED)
     bent = xi[None] + unit_ramp(len(xi))[None, :, None] * (ends - xi[-1])[:, None, :]
     order = np.arange(len(bent))

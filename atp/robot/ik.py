@@ -6,6 +6,7 @@ import numpy as np
 
 from atp.kernels import parallel as parallel_kernels
 from atp.robot.kinematics import Robot
+from atp.robot.orientation import HandOrientation, orientation_error
 
 IK_POSITION_TOL_M = 1e-7
 IK_ORIENTATION_TOL_RAD = 1e-6
@@ -13,18 +14,8 @@ IK_DAMPING = 1e-3
 IK_NULLSPACE_GAIN = 0.1
 # reach_batch: goal postures from many seeds (the avoidance's other final postures, the sampled starts)
 REACH_ITERATIONS = 150
-REACH_TOLERANCE_M = 1e-6      # position (m) and, when held, orientation (rad)
+REACH_TOLERANCE_M = 1e-6      # position (m) and, with an orientation, its angle (rad)
 REACH_DAMPING = 1e-2
-
-
-def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Rotation vector taking `current` to `target`, both (..., 3, 3), in the base frame -> (..., 3)."""
-    r = target @ np.swapaxes(current, -1, -2)
-    angle = np.arccos(np.clip((np.trace(r, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0))
-    axis = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
-    s = np.sin(angle)
-    scale = np.where(s > 1e-9, angle / (2 * np.where(s > 1e-9, s, 1.0)), 0.5)
-    return axis * scale[..., None]
 
 
 def solve_ik(
@@ -116,19 +107,19 @@ def _c64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
-def reach_batch(robot: Robot, goal: np.ndarray, target_rot: np.ndarray | None, seeds: np.ndarray,
+def reach_batch(robot: Robot, goal: np.ndarray, orientation: HandOrientation | None, seeds: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, iterations: int = REACH_ITERATIONS,
                  tolerance_m: float = REACH_TOLERANCE_M, damping: float = REACH_DAMPING) -> np.ndarray:
-    """Damped least-squares IK for the goal (3,) position (all six rows with target_rot (3, 3)) from seeds
-    (K, D), kept within [lower, upper], each seed stopping once it is within tolerance_m / 100 (the
+    """Damped least-squares IK for the goal (3,) position (and the hand orientation's rows: six for a whole
+    one, five for an axis) from seeds (K, D), kept within [lower, upper], each seed stopping once it is within tolerance_m / 100 (the
     escalation's many seeds: most converge in ~15 iterations, the rest are out of reach from where they
     started) -> the configurations (R, D) within tolerance_m (and rad) of the goal. Unlike solve_ik_batch:
     one goal for every seed, no pull in the null space (the seeds' spread is the point), and the solutions
     that miss are dropped."""
     chain = robot.chain
-    held = target_rot is not None
-    q, ok = parallel_kernels.reach(_c64(seeds).reshape(-1, robot.dof), _c64(goal),
-                                _c64(target_rot if held else np.eye(3)), held, _c64(lower), _c64(upper),
+    mode, target = (0, np.eye(3)) if orientation is None else orientation.kernel_target()
+    q, ok = parallel_kernels.reach(_c64(seeds).reshape(-1, robot.dof), _c64(goal), _c64(target), int(mode),
+                                _c64(lower), _c64(upper),
                                 int(iterations), float(tolerance_m), float(damping), chain._base, chain._sin_part,
                                 chain._cos_part, chain.axes, chain.tail)
     return q[ok]

@@ -50,6 +50,14 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--codes", help="stream: 'all' or a list of codes")
     plan.add_argument("--sweep-channel", type=int, help="stream: the z channel to sweep")
     plan.add_argument("--sweep-values", type=_floats, help="stream: the values of the swept channel")
+    plan.add_argument("--goal-quaternion", type=_floats, metavar="X,Y,Z,W",
+                      help="the hand's orientation at the end (base frame, ROS order)")
+    plan.add_argument("--goal-rpy", type=_floats, metavar="R,P,Y", help="the same as roll, pitch, yaw (rad, fixed axes)")
+    plan.add_argument("--goal-axis", type=_floats, metavar="AX,AY,AZ",
+                      help="a hand-frame axis that must point along --goal-direction at the end (yaw free)")
+    plan.add_argument("--goal-direction", type=_floats, metavar="DX,DY,DZ", help="its direction (base frame)")
+    plan.add_argument("--orientation-tolerance", type=float, metavar="RAD",
+                      help="of --goal-quaternion / --goal-rpy (default 0.001) or --goal-axis (default 0.01)")
     plan.add_argument("--execute", action="store_true",
                       help="execute on the simulated arm (atp-sim up); without --start, plan from its current joints")
     plan.add_argument("--robot", default=None, help="the simulated arm for --execute / --png (default: the model's "
@@ -137,12 +145,27 @@ def _health(client: Client, args) -> int:
     return 0 if health is not None else 4
 
 
+def _orientation(args) -> dict:
+    """The orientation constraint the flags give: goal_orientation or goal_axis (the service checks the rest)."""
+    tol = {} if args.orientation_tolerance is None else {"tolerance_rad": args.orientation_tolerance}
+    out = {}
+    if args.goal_quaternion is not None or args.goal_rpy is not None:
+        key = "quaternion" if args.goal_quaternion is not None else "rpy"
+        out["goal_orientation"] = {key: args.goal_quaternion if key == "quaternion" else args.goal_rpy, **tol}
+    if args.goal_axis is not None or args.goal_direction is not None:
+        if args.goal_axis is None or args.goal_direction is None:
+            raise SystemExit("atp plan: --goal-axis and --goal-direction go together")
+        out["goal_axis"] = {"axis": args.goal_axis, "direction": args.goal_direction, **tol}
+    return out
+
+
 def _plan(client: Client, args) -> int:
     if (args.execute or args.png) and not args.robot:
         args.robot = client.robot_of(args.model)
     constraints = {"start": args.start} if args.start else {}
     if args.execute and not args.start:
         constraints = {"start": sim.state(client.session, client.prefix, args.robot).positions}
+    constraints.update(_orientation(args))
     common = dict(model=args.model, version=args.version, project=not args.no_project, duration_s=args.duration,
                   **constraints)
     if args.codes or args.sweep_channel is not None:

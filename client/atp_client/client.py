@@ -266,7 +266,8 @@ class Client:
              duration_s: float | None = None, timeout_s: float | None = None, **constraints) -> Plan:
         """One plan to goal (3,) m with discrete code c and continuous latent z (Z,).
         constraints: start (D,) rad, via_points [{index|phase, joints|position, tolerance}], joint_limits,
-        hold_orientation, goal_tolerance_m, obstacles [{shape, center, radius|half_extents|height, rpy, name}],
+        hold_orientation, goal_orientation {quaternion [x, y, z, w] | rpy, tolerance_rad}, goal_axis {axis,
+        direction, tolerance_rad}, goal_tolerance_m, obstacles [{shape, center, radius|half_extents|height, rpy, name}],
         clearance_m, scene (a name published on <prefix>/scene/<name>). Raises the ServiceError subclass of
         the wire error code."""
         body = plan_body(goal, c, z, model=model, version=version, project=project, duration_s=duration_s,
@@ -392,7 +393,8 @@ class Client:
 def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, duration_s=None, scene=None,
               **constraints) -> dict:
     """The wire request object (wire.PlanQuery's fields) of a plan call."""
-    known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m", "obstacles", "clearance_m"}
+    known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m", "obstacles", "clearance_m",
+             "goal_orientation", "goal_axis"}
     unknown = set(constraints) - known
     if unknown:
         raise TypeError(f"unknown constraint(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -420,6 +422,8 @@ def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, dura
             cons[k] = [_via_dict(p) for p in v]
         elif k == "obstacles" and v is not None:
             cons[k] = [_plain_obstacle(o) for o in v]
+        elif k in ("goal_orientation", "goal_axis") and v is not None:
+            cons[k] = _plain_obstacle(v)          # {"quaternion" | "rpy", "tolerance_rad"}, {"axis", "direction", ...}
         elif v is not None:
             cons[k] = v
     if cons:

@@ -137,6 +137,11 @@ _PLAN_PARAMS = {
     "hold_orientation": ("bool", ("constraints", "hold_orientation")),
     "goal_tolerance_m": ("number", ("constraints", "goal_tolerance_m")),
     "clearance_m": ("number", ("constraints", "clearance_m")),
+    "goal_quaternion": ("numbers", ("constraints", "goal_orientation", "quaternion")),
+    "goal_rpy": ("numbers", ("constraints", "goal_orientation", "rpy")),
+    "goal_axis": ("numbers", ("constraints", "goal_axis", "axis")),
+    "goal_direction": ("numbers", ("constraints", "goal_axis", "direction")),
+    "orientation_tolerance_rad": ("number", ("constraints", "orientation_tolerance_rad")),
     "scene": ("str", ("scene",)),
     "codes": ("codes", ("stream", "codes")),
     "sweep_channel": ("int", ("stream", "z_sweep", "channel")),
@@ -180,7 +185,18 @@ def parse_parameters(params: dict[str, str], table: dict | None = None) -> dict:
 
 
 def parse_plan_parameters(params: dict[str, str]) -> dict:
-    return parse_parameters(params, _PLAN_PARAMS)
+    out = parse_parameters(params, _PLAN_PARAMS)
+    cons = out.get("constraints", {})
+    if "orientation_tolerance_rad" in cons:
+        # the tolerance of whichever orientation constraint the selector gives (goal_quaternion / goal_rpy, or
+        # goal_axis / goal_direction); alone it is refused as an unknown constraints field
+        tol = cons["orientation_tolerance_rad"]
+        targets = [k for k in ("goal_orientation", "goal_axis") if k in cons]
+        for k in targets:
+            cons[k]["tolerance_rad"] = tol
+        if targets:
+            del cons["orientation_tolerance_rad"]
+    return out
 
 
 def parse_encode_parameters(params: dict[str, str]) -> dict:

@@ -37,6 +37,8 @@ class Plan:
     min_clearance_m: float | None = None     # with obstacles: the arm model's smallest distance (m)
     scenes: tuple[dict, ...] = ()            # {"name", "version", "source", "obstacles"} of each scene used
     avoidance: str | None = None             # with obstacles: what the clear motion started from (wire.md)
+    goal_orientation_error_rad: float | None = None       # with an orientation constraint: the angle to it at
+    raw_goal_orientation_error_rad: float | None = None   # the end (rad), and the decoder's
 
     @classmethod
     def from_wire(cls, d: dict) -> "Plan":
@@ -56,7 +58,9 @@ class Plan:
                        index=int(d["index"]), count=int(d["count"]), timing_ms=dict(d["timing_ms"]),
                        min_clearance_m=None if d.get("min_clearance_m") is None else float(d["min_clearance_m"]),
                        scenes=tuple(dict(s) for s in d.get("scenes", ())),
-                       avoidance=None if d.get("avoidance") is None else str(d["avoidance"]))
+                       avoidance=None if d.get("avoidance") is None else str(d["avoidance"]),
+                       goal_orientation_error_rad=_maybe_float(d.get("goal_orientation_error_rad")),
+                       raw_goal_orientation_error_rad=_maybe_float(d.get("raw_goal_orientation_error_rad")))
         except (KeyError, TypeError, ValueError) as e:
             raise ProtocolError(f"a plan reply that does not follow the wire contract: {type(e).__name__}: {e}") from None
         t = tfs.shape[0]
@@ -73,6 +77,9 @@ class Plan:
                 f"  goal [{', '.join(f'{v:.3f}' for v in self.goal)}] m: error {self.goal_error_m * 1000:.4f} mm "
                 f"after projection ({self.raw_goal_error_m * 1000:.2f} mm from the decoder), "
                 f"{'converged' if self.converged else 'NOT converged'} in {self.iterations} iterations\n"
+                + (f"  orientation: {self.goal_orientation_error_rad * 1000:.4f} mrad from the target "
+                   f"({self.raw_goal_orientation_error_rad * 1000:.1f} mrad from the decoder)\n"
+                   if self.goal_orientation_error_rad is not None else "") +
                 f"  {self.positions.shape[0]} waypoints x {self.positions.shape[1]} joints over {self.duration_s:.2f} s"
                 f"{' (stretched to the velocity limits)' if self.stretched else ''}\n"
                 f"  final joints [rad]: [{end}]\n"
@@ -87,7 +94,12 @@ class Plan:
                 "c": self.c, "z": self.z.tolist(), "model": {"name": self.model, "version": self.model_version},
                 "instance": self.instance, "index": self.index, "count": self.count, "timing_ms": self.timing_ms,
                 "min_clearance_m": self.min_clearance_m, "scenes": [dict(s) for s in self.scenes],
-                "avoidance": self.avoidance}
+                "avoidance": self.avoidance, "goal_orientation_error_rad": self.goal_orientation_error_rad,
+                "raw_goal_orientation_error_rad": self.raw_goal_orientation_error_rad}
+
+
+def _maybe_float(v) -> float | None:
+    return None if v is None else float(v)
 
 
 @dataclass(frozen=True)

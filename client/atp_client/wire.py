@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 WIRE_VERSION = 1
 DEFAULT_PREFIX = "atp"
@@ -26,6 +26,7 @@ MAX_OBSTACLES = 256                     # per plan: request, named scene and ser
 MAX_OBSTACLE_SIZE_M = 100.0
 DEFAULT_CLEARANCE_M = 0.01
 MAX_CLEARANCE_M = 0.5
+MAX_ORIENTATION_TOLERANCE_RAD = 0.5     # goal_orientation / goal_axis tolerance_rad
 SCENE_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"    # a key chunk: atp/scene/<name>
 
 MSGPACK_ENCODING = "application/msgpack"
@@ -125,10 +126,54 @@ class SceneMessage(_Strict):
     obstacles: ObstacleList = Field(default_factory=list)
 
 
+Angle = Annotated[Finite, Field(gt=0.0, le=MAX_ORIENTATION_TOLERANCE_RAD)]
+
+
+class GoalOrientationSpec(_Strict):
+    """The hand's (the model's ee_link frame's) orientation at the end in the base frame: exactly one of
+    `quaternion` [x, y, z, w] (ROS order; normalised, not zero) or `rpy` [roll, pitch, yaw] (rad, fixed
+    axes as URDF). Met when the angle between the two is below `tolerance_rad` (default 0.001)."""
+
+    quaternion: Annotated[list[Finite], Field(min_length=4, max_length=4)] | None = None
+    rpy: Vec3 | None = None
+    tolerance_rad: Angle | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        if (self.quaternion is None) == (self.rpy is None):
+            raise ValueError("goal_orientation needs exactly one of quaternion or rpy")
+        return self
+
+    @field_validator("quaternion")
+    @classmethod
+    def _quaternion_not_zero(cls, v):
+        if v is not None and sum(x * x for x in v) < 1e-18:
+            raise ValueError("the quaternion is zero")
+        return v
+
+
+class GoalAxisSpec(_Strict):
+    """At the end the hand-frame `axis` points along the base-frame `direction` (both normalised, not zero);
+    rotation about it is free. Met when the angle between them is below `tolerance_rad` (default 0.01)."""
+
+    axis: Vec3
+    direction: Vec3
+    tolerance_rad: Angle | None = None
+
+    @field_validator("axis", "direction")
+    @classmethod
+    def _not_zero(cls, v):
+        if sum(x * x for x in v) < 1e-18:
+            raise ValueError("a zero vector has no direction")
+        return v
+
+
 class ConstraintsSpec(_Strict):
     """What the projection must meet besides the goal. start (D,) rad: the first waypoint;
-    goal_tolerance_m: how close the hand must end to the goal (m); obstacles: the arm keeps clearance_m
-    (m, default 0.01) from each over the whole motion (added to the scenes' obstacles)."""
+    goal_tolerance_m: how close the hand must end to the goal (m); the hand's final orientation: at most
+    one of hold_orientation (the decoder's own), goal_orientation (whole) and goal_axis (an axis along a
+    direction, yaw free); obstacles: the arm keeps clearance_m (m, default 0.01) from each over the whole
+    motion (added to the scenes' obstacles)."""
 
     start: FloatList | None = None
     via_points: Annotated[list[ViaPointSpec], Field(max_length=64)] = Field(default_factory=list)
@@ -137,6 +182,9 @@ class ConstraintsSpec(_Strict):
     goal_tolerance_m: Annotated[Finite, Field(gt=0.0, le=0.1)] | None = None
     obstacles: ObstacleList = Field(default_factory=list)
     clearance_m: Annotated[Finite, Field(ge=0.0, le=MAX_CLEARANCE_M)] | None = None
+    # at most one of hold_orientation, goal_orientation and goal_axis: the service refuses two, naming the field
+    goal_orientation: GoalOrientationSpec | None = None
+    goal_axis: GoalAxisSpec | None = None
 
 
 class ZSweep(_Strict):
@@ -247,6 +295,10 @@ class PlanReply(BaseModel):
     # taught style); null without obstacles
     avoidance: str | None = None
     scenes: list[SceneRef] = Field(default_factory=list)
+    # with goal_orientation, goal_axis or hold_orientation: the angle between the hand's final orientation and
+    # the target (rad), and the decoder's; null without one
+    goal_orientation_error_rad: float | None = None
+    raw_goal_orientation_error_rad: float | None = None
 
 
 class EncodeReply(BaseModel):

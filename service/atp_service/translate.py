@@ -14,7 +14,8 @@ import numpy as np
 from atp.errors import InfeasibleConstraintsError, InvalidArgumentError
 from atp.plan.obstacles import DEFAULT_CLEARANCE_M, Obstacle, check_count
 from atp.plan.planner import PlanRequest, PlanResult
-from atp.plan.constraints import Constraints, ViaPoint
+from atp.plan.constraints import (AXIS_TOLERANCE_RAD, ORIENTATION_TOLERANCE_RAD, Constraints, GoalAxis, GoalOrientation,
+                                  ViaPoint)
 from atp.plan.timing import MAX_DURATION_S, MIN_DURATION_S
 from atp_client.wire import MAX_PLANS_PER_QUERY, PlanQuery, ViaPointSpec
 
@@ -109,13 +110,15 @@ def expand(query: PlanQuery, entry: Entry, scenes: list[Scene] = ()) -> list[Pla
     start = tuple(cons.start) if cons.start is not None else None
     obstacles = plan_obstacles(query, list(scenes))
     clearance = cons.clearance_m if cons.clearance_m is not None else DEFAULT_CLEARANCE_M
+    orientation, axis = goal_orientation(cons.goal_orientation), goal_axis(cons.goal_axis)
     out = []
     vias_by_goal = {}
     for code, zz, goal in itertools.product(codes, zs, goals):
         if goal not in vias_by_goal:
             vias_by_goal[goal] = _via_points(cons.via_points, entry, goal)
         constraints = Constraints(start=start, via_points=vias_by_goal[goal], joint_limits=cons.joint_limits,
-                                  hold_orientation=cons.hold_orientation, obstacles=obstacles, clearance_m=clearance)
+                                  hold_orientation=cons.hold_orientation, obstacles=obstacles, clearance_m=clearance,
+                                  goal_orientation=orientation, goal_axis=axis)
         out.append(PlanRequest(goal=goal, c=int(code), z=zz, constraints=constraints, project=query.project,
                                duration_s=query.duration_s, goal_tolerance_m=cons.goal_tolerance_m))
     return out
@@ -142,7 +145,30 @@ def plan_reply(result: PlanResult, req: PlanRequest, entry: Entry, index: int, c
         "min_clearance_m": None if result.min_clearance_m is None else float(result.min_clearance_m),
         "avoidance": result.avoidance,
         "scenes": [s.ref() for s in scenes],
+        "goal_orientation_error_rad": _maybe_float(result.goal_orientation_error_rad),
+        "raw_goal_orientation_error_rad": _maybe_float(result.raw_goal_orientation_error_rad),
     }
+
+
+def _maybe_float(v) -> float | None:
+    return None if v is None else float(v)
+
+
+def goal_orientation(spec) -> GoalOrientation | None:
+    """The wire's goal_orientation (quaternion or rpy, tolerance) as the planner's."""
+    if spec is None:
+        return None
+    tol = ORIENTATION_TOLERANCE_RAD if spec.tolerance_rad is None else spec.tolerance_rad
+    if spec.quaternion is not None:
+        return GoalOrientation.from_quaternion(spec.quaternion, tol)
+    return GoalOrientation.from_rpy(spec.rpy, tol)
+
+
+def goal_axis(spec) -> GoalAxis | None:
+    if spec is None:
+        return None
+    tol = AXIS_TOLERANCE_RAD if spec.tolerance_rad is None else spec.tolerance_rad
+    return GoalAxis(tuple(spec.axis), tuple(spec.direction), tol)
 
 
 def encode_reply(out: dict, entry: Entry, instance: str) -> dict:
