@@ -116,6 +116,33 @@ def test_goal_handle_and_fields_follow_each_other(page):
     wait(lambda: np.allclose(page.plan.goal, [0.05, -0.65, 0.3]), 20.0)
 
 
+def test_the_goal_handles_orientation_and_free_yaw(page, lwr4):
+    """Orientation on: the handle takes the shown plan's final hand orientation and the plan keeps it;
+    turned by its rings, the plan follows; free yaw: only the hand's z axis along the handle's."""
+    from atp.robot.orientation import rotation_angle
+    from atp_ui.kinematics import wxyz_matrix
+
+    page.model_dd.value = "lwr4-grasp/v2"
+    wait(lambda: page.view.name == "lwr4-grasp" and page.plan is not None, 30.0)
+    page.orient_cb.value = True
+    wait(lambda: page.plan.goal_orientation_error_rad is not None, 20.0)
+    assert page.plan.goal_orientation_error_rad < 1e-3 and page.plan.raw_goal_orientation_error_rad < 0.05
+    turned = wxyz_matrix(page.goal_handle.wxyz) @ wxyz_matrix((np.cos(0.15), np.sin(0.15), 0.0, 0.0))
+    from atp_ui.kinematics import matrix_wxyz
+    page.goal_handle.wxyz = tuple(matrix_wxyz(turned))                  # as a drag of its x ring does
+    page._on_goal_drag()
+    wait(lambda: page.plan.raw_goal_orientation_error_rad > 0.2, 20.0)
+    hand = lwr4.fk_pose(np.asarray(page.plan.positions)[-1])[:3, :3]
+    assert rotation_angle(hand, turned) < 1e-3 and "hand orientation" in page.status.content
+    page.free_yaw_cb.value = True
+    wait(lambda: page.plan.goal_orientation is not None and "axis" in page.plan.goal_orientation, 20.0)
+    hand = lwr4.fk_pose(np.asarray(page.plan.positions)[-1])[:3, :3]
+    assert np.arccos(np.clip(hand[:, 2] @ turned[:, 2], -1, 1)) < 0.01 and "free yaw" in page.status.content
+    page.free_yaw_cb.value = False
+    page.orient_cb.value = False
+    wait(lambda: page.plan.goal_orientation_error_rad is None, 20.0)
+
+
 def test_from_demo_sets_its_code_and_plans_it(page):
     page.demo_dd.value = page.demo_dd.options[2]              # "1: bottle_down_30deg"
     demo = page.view.demos[1]

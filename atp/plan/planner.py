@@ -61,6 +61,7 @@ class PlanResult:
     avoidance: str | None = None             # with obstacles: what the clear motion started from (TRACK_KINDS)
     goal_orientation_error_rad: float | None = None       # with an orientation target: the angle to it at the
     raw_goal_orientation_error_rad: float | None = None   # end, and the decoder's (rad)
+    orientation: HandOrientation | None = None            # that target (hold_orientation: the decoder's own)
 
 
 @dataclass
@@ -257,7 +258,8 @@ class Planner:
             via_errors=stage.via_errors, c=int(req.c), z=z.tolist(), iterations=stage.iterations,
             converged=stage.converged, duration_s=timing.duration_s, stretched=timing.stretched,
             timing_ms=timing_ms, min_clearance_m=stage.min_clearance_m, avoidance=stage.avoidance,
-            goal_orientation_error_rad=angle, raw_goal_orientation_error_rad=stage.raw_orientation_error_rad)
+            goal_orientation_error_rad=angle, raw_goal_orientation_error_rad=stage.raw_orientation_error_rad,
+            orientation=stage.orientation)
 
     def encode(self, positions: np.ndarray) -> dict:
         """positions (T, D) rad -> c, c_probs, z, predicted goal."""

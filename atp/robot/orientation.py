@@ -159,6 +159,26 @@ class HandOrientation:
             return WHOLE, np.ascontiguousarray(self.rotation, dtype=np.float64)
         return AXIS, np.stack([self.axis, self.direction, np.zeros(3)]).astype(np.float64)
 
+    def to_dict(self) -> dict:
+        """The wire's form: {"quaternion": [x, y, z, w], "tolerance_rad"} or {"axis", "direction", "tolerance_rad"}."""
+        if self.rotation is not None:
+            return {"quaternion": matrix_quaternion(self.rotation).tolist(), "tolerance_rad": self.tolerance_rad}
+        return {"axis": self.axis.tolist(), "direction": self.direction.tolist(), "tolerance_rad": self.tolerance_rad}
+
+    @classmethod
+    def from_dict(cls, d: dict, field: str = "goal_orientation") -> "HandOrientation":
+        """to_dict's form back (a quaternion, or an axis and a direction; tolerance_rad optional, default 0)."""
+        if not isinstance(d, dict):
+            raise InvalidArgumentError(f"{field} must be an object", field=field)
+        tol = d.get("tolerance_rad", 0.0)
+        if not isinstance(tol, (int, float)) or not np.isfinite(tol) or tol < 0:
+            raise InvalidArgumentError(f"{field}.tolerance_rad must be a number >= 0", field=f"{field}.tolerance_rad")
+        if "quaternion" in d:
+            return cls(float(tol), rotation=quaternion_matrix(d["quaternion"], f"{field}.quaternion"))
+        if "axis" in d and "direction" in d:
+            return cls(float(tol), axis=unit(d["axis"], f"{field}.axis"), direction=unit(d["direction"], f"{field}.direction"))
+        raise InvalidArgumentError(f"{field} needs a quaternion, or an axis and a direction", field=field)
+
     def aligned(self, rot: np.ndarray) -> np.ndarray:
         """The whole rotation (3, 3) nearest to rot that meets this target: the target itself, or rot turned
         by the smallest rotation that takes its axis onto the direction."""

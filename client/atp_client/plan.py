@@ -39,6 +39,7 @@ class Plan:
     avoidance: str | None = None             # with obstacles: what the clear motion started from (wire.md)
     goal_orientation_error_rad: float | None = None       # with an orientation constraint: the angle to it at
     raw_goal_orientation_error_rad: float | None = None   # the end (rad), and the decoder's
+    goal_orientation: dict | None = None                  # the target itself (wire.PlanReply)
 
     @classmethod
     def from_wire(cls, d: dict) -> "Plan":
@@ -60,7 +61,8 @@ class Plan:
                        scenes=tuple(dict(s) for s in d.get("scenes", ())),
                        avoidance=None if d.get("avoidance") is None else str(d["avoidance"]),
                        goal_orientation_error_rad=_maybe_float(d.get("goal_orientation_error_rad")),
-                       raw_goal_orientation_error_rad=_maybe_float(d.get("raw_goal_orientation_error_rad")))
+                       raw_goal_orientation_error_rad=_maybe_float(d.get("raw_goal_orientation_error_rad")),
+                       goal_orientation=None if d.get("goal_orientation") is None else dict(d["goal_orientation"]))
         except (KeyError, TypeError, ValueError) as e:
             raise ProtocolError(f"a plan reply that does not follow the wire contract: {type(e).__name__}: {e}") from None
         t = tfs.shape[0]
@@ -95,7 +97,8 @@ class Plan:
                 "instance": self.instance, "index": self.index, "count": self.count, "timing_ms": self.timing_ms,
                 "min_clearance_m": self.min_clearance_m, "scenes": [dict(s) for s in self.scenes],
                 "avoidance": self.avoidance, "goal_orientation_error_rad": self.goal_orientation_error_rad,
-                "raw_goal_orientation_error_rad": self.raw_goal_orientation_error_rad}
+                "raw_goal_orientation_error_rad": self.raw_goal_orientation_error_rad,
+                "goal_orientation": self.goal_orientation}
 
 
 def _maybe_float(v) -> float | None:

@@ -21,7 +21,7 @@ from atp_client.errors import ProtocolError, ServiceTimeout, ServiceUnavailable,
 JSON_ENCODING = "application/json"
 DEFAULT_TIMEOUT_S = 5.0
 EXECUTE_TIMEOUT_MARGIN_S = 30.0    # on top of the trajectory's duration (the sim replies when it ends)
-TRAJECTORY_FIELDS = ("joint_names", "positions", "velocities", "time_from_start", "goal")
+TRAJECTORY_FIELDS = ("joint_names", "positions", "velocities", "time_from_start", "goal", "goal_orientation")
 
 
 class ExecutedMotion(BaseModel):
@@ -60,6 +60,7 @@ class ExecutionReport(BaseModel):
     goal_m: list[float]
     goal_source: str                     # plan (its `goal`) | last_waypoint (FK of it)
     final_goal_error_m: float
+    final_orientation_error_rad: float | None = None   # with the plan's goal_orientation: the hand against it (rad)
     final_waypoint_error_m: float
     start_offset_rad: float              # the largest joint offset of the arm from the first waypoint
     duration_s: float                    # the trajectory's

@@ -299,6 +299,10 @@ class PlanReply(BaseModel):
     # the target (rad), and the decoder's; null without one
     goal_orientation_error_rad: float | None = None
     raw_goal_orientation_error_rad: float | None = None
+    # the orientation target the plan met: {"quaternion": [x, y, z, w], "tolerance_rad"} (goal_orientation, and
+    # hold_orientation's decoded one) or {"axis", "direction", "tolerance_rad"} (goal_axis); the simulator's
+    # execution report measures the hand against it (final_orientation_error_rad)
+    goal_orientation: dict | None = None
 
 
 class EncodeReply(BaseModel):

@@ -147,6 +147,7 @@ def plan_reply(result: PlanResult, req: PlanRequest, entry: Entry, index: int, c
         "scenes": [s.ref() for s in scenes],
         "goal_orientation_error_rad": _maybe_float(result.goal_orientation_error_rad),
         "raw_goal_orientation_error_rad": _maybe_float(result.raw_goal_orientation_error_rad),
+        "goal_orientation": None if result.orientation is None else result.orientation.to_dict(),
     }
 
 

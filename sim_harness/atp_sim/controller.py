@@ -367,7 +367,7 @@ class Controller:
     def _finish(self, world: World, m: Motion, sim_t: float, cancelled: bool) -> None:
         """Write the execution report and release the waiter; the motion is no longer current."""
         q, _ = world.joint_state()
-        ee, _ = world.ee_pose()
+        ee, ee_rot = world.ee_pose()
         dof = self.robot.dof
         rms = np.sqrt(m.sq_sum / m.count) if m.count else np.zeros(dof)
         mx = m.abs_max if m.abs_max is not None else np.zeros(dof)
@@ -391,6 +391,8 @@ class Controller:
             "goal_m": m.goal_m.tolist(),
             "goal_source": m.goal_source,
             "final_goal_error_m": goal_err,
+            "final_orientation_error_rad": (None if m.traj.orientation is None else
+                                            m.traj.orientation.error_rad(ee_rot)),
             "final_waypoint_error_m": float(np.linalg.norm(ee - self.robot.fk(m.traj.positions[-1]))),
             "start_offset_rad": float(np.abs(m.start_offset_rad).max()),
             "duration_s": m.ref.duration_s,

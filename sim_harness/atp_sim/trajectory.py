@@ -16,6 +16,7 @@ from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from atp.errors import InvalidArgumentError
 from atp.robot.kinematics import Robot
+from atp.robot.orientation import HandOrientation
 from atp_sim.config import (JOINT_LIMIT_SLACK_RAD, LIMIT_CHECK_SAMPLES_PER_S, MAX_TRAJECTORY_DURATION_S,
                             MAX_WAYPOINTS, VELOCITY_LIMIT_SLACK)
 
@@ -29,6 +30,7 @@ class Trajectory:
     positions: np.ndarray
     velocities: np.ndarray | None
     goal: np.ndarray | None
+    orientation: HandOrientation | None = None       # the plan's goal_orientation (its target), if it carries one
 
     @property
     def duration_s(self) -> float:
@@ -112,7 +114,11 @@ def parse_trajectory(doc: dict, robot: Robot) -> Trajectory:
         goal = _array(doc, "goal", 1)
         if goal.shape != (3,):
             raise InvalidArgumentError(f"goal: expected 3 numbers (m), got shape {goal.shape}", field="goal")
-    return Trajectory(times=times - times[0], positions=positions[:, order], velocities=velocities, goal=goal)
+    orientation = None
+    if doc.get("goal_orientation") is not None:
+        orientation = HandOrientation.from_dict(doc["goal_orientation"])
+    return Trajectory(times=times - times[0], positions=positions[:, order], velocities=velocities, goal=goal,
+                      orientation=orientation)
 
 
 def minimum_jerk(s: np.ndarray) -> np.ndarray:

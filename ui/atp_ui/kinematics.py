@@ -115,7 +115,7 @@ def local_transforms(motions: list[JointMotion], q) -> np.ndarray:
 
 
 class ChainFK:
-    """Tip positions of a serial chain. Build with from_urdf()."""
+    """Tip frames and positions of a serial chain. Build with from_urdf()."""
 
     def __init__(self, steps: list[ChainStep], dof: int):
         self.steps = steps
@@ -142,8 +142,8 @@ class ChainFK:
                                    index=index.get(j.name) if kind != "fixed" else None))
         return cls(steps, len(joint_names))
 
-    def positions(self, q) -> np.ndarray:
-        """q (B, D) or (D,) radians -> tip positions (B, 3) or (3,) metres."""
+    def poses(self, q) -> np.ndarray:
+        """q (B, D) or (D,) radians -> tip frames (B, 4, 4) or (4, 4) in the base frame (metres)."""
         q = np.asarray(q, dtype=np.float64)
         single = q.ndim == 1
         qb = q[None] if single else q
@@ -156,8 +156,11 @@ class ChainFK:
             if s.index is None:
                 continue
             t = t @ motion(s.kind, s.axis, qb[:, s.index])
-        out = t[:, :3, 3]
-        return out[0] if single else out
+        return t[0] if single else t
+
+    def positions(self, q) -> np.ndarray:
+        """q (B, D) or (D,) radians -> tip positions (B, 3) or (3,) metres."""
+        return self.poses(q)[..., :3, 3]
 
 
 def segments(path: np.ndarray) -> np.ndarray:
@@ -187,3 +190,23 @@ def grid_segments(half_size_m: float, cell_m: float, section_m: float) -> tuple[
     ratio = v / section_m
     section = np.isclose(ratio, np.round(ratio), atol=1e-6)
     return np.concatenate([along_x, along_y]).astype(np.float32), np.concatenate([section, section])
+
+
+def wxyz_matrix(wxyz) -> np.ndarray:
+    """A unit quaternion (w, x, y, z) (viser's order) -> (3, 3) rotation."""
+    w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def matrix_wxyz(r) -> np.ndarray:
+    """(3, 3) rotation -> unit quaternion (w, x, y, z), w >= 0."""
+    m = np.asarray(r, dtype=np.float64)
+    w = np.sqrt(max(0.0, 1.0 + np.trace(m))) / 2
+    x = np.copysign(np.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2, m[2, 1] - m[1, 2])
+    y = np.copysign(np.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2, m[0, 2] - m[2, 0])
+    z = np.copysign(np.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2, m[1, 0] - m[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
+

@@ -26,7 +26,7 @@ from atp_client.plan import Plan
 from atp_ui import config as C
 from atp_ui.arm import ArmDrawing
 from atp_ui.camera import chain_reach_m, default_camera
-from atp_ui.kinematics import box_edges, grid_segments, segments
+from atp_ui.kinematics import box_edges, grid_segments, matrix_wxyz, segments, wxyz_matrix
 from atp_ui.latest import LatestWins
 from atp_ui.obstacles import draw_obstacles
 from atp_ui.ribbon import HandPathRibbon, add_band
@@ -57,9 +57,18 @@ class PlanRequest:
     c: int
     z: tuple[float, ...]
     scene: str | None = None
+    orientation: tuple[float, float, float, float] | None = None   # the hand at the end, (x, y, z, w) (ROS order)
+    free_yaw: bool = False            # only the hand's z axis along the orientation's, turning about it free
 
     def constraints(self) -> dict:
-        return {} if self.scene is None else {"scene": self.scene}
+        out = {} if self.scene is None else {"scene": self.scene}
+        if self.orientation is not None:
+            x, y, z, w = self.orientation
+            if self.free_yaw:
+                out["goal_axis"] = {"axis": [0.0, 0.0, 1.0], "direction": wxyz_matrix((w, x, y, z))[:, 2].tolist()}
+            else:
+                out["goal_orientation"] = {"quaternion": list(self.orientation)}
+        return out
 
 
 @dataclass(frozen=True)
@@ -197,8 +206,14 @@ class TuningPage:
         self.latent_folder = g.add_folder("Motion: c and z")
         with g.add_folder("Goal (m, base frame)"):
             self.goal_fields = [g.add_number(f"goal {a}", 0.0, step=C.GOAL_STEP_M) for a in "xyz"]
+            self.orient_cb = g.add_checkbox("orientation", False, hint="the hand ends in the goal handle's orientation "
+                                            "(turn it by its rings)")
+            self.free_yaw_cb = g.add_checkbox("free yaw", False, hint="only the hand's z axis along the handle's; "
+                                              "turning about it is free")
         for f in self.goal_fields:
             f.on_update(lambda _: self._quiet_guard(self._on_goal_fields))
+        self.orient_cb.on_update(lambda _: self._quiet_guard(self._on_orientation_toggle))
+        self.free_yaw_cb.on_update(lambda _: self._quiet_guard(self.request_plan))
         with g.add_folder("Obstacles"):
             self.scene_field = g.add_text("scene", "", hint="plan around the obstacles put on "
                                           f"{self.client.prefix}/scene/<name> (empty: none but the service's own)")
@@ -215,8 +230,7 @@ class TuningPage:
                                             hint="runs the current plan on atp-sim (disabled: none alive)")
             self.sim_status = g.add_html(f'<div id="{SIM_STATUS_ID}" data-state="none">no simulator alive</div>')
         self.execute_btn.on_click(lambda _: self._on_execute())
-        self.goal_handle = s.add_transform_controls("/goal", scale=0.12, disable_rotations=True,
-                                                    position=(0.0, -0.7, 0.2))
+        self.goal_handle = s.add_transform_controls("/goal", scale=0.12, position=(0.0, -0.7, 0.2))
         self.goal_handle.on_update(lambda _: self._quiet_guard(self._on_goal_drag))
         # The plan's hand path moves by bone poses, drawn in the same browser frame as the arm (atp_ui.ribbon).
         self._path = HandPathRibbon(s, "/plan/path", C.COLOR_PLAN, C.PATH_HALF_WIDTH_M, material=C.ARM_MATERIAL)
@@ -395,6 +409,18 @@ class TuningPage:
         if request:
             self.request_plan()
 
+    def _on_orientation_toggle(self) -> None:
+        """Orientation on: the handle takes the shown plan's final hand orientation, so the plan starts from
+        where the decoder ends (then its rings turn it)."""
+        if self.orient_cb.value and self.plan is not None and self.view is not None:
+            pose = self.view.robot.fk.poses(np.asarray(self.plan.positions)[-1])
+            self._quiet.on = True
+            try:
+                self.goal_handle.wxyz = tuple(matrix_wxyz(pose[:3, :3]))
+            finally:
+                self._quiet.on = False
+        self.request_plan()
+
     def _on_goal_drag(self) -> None:
         p = np.asarray(self.goal_handle.position, dtype=np.float64)
         self._quiet.on = True
@@ -424,9 +450,14 @@ class TuningPage:
             return None
         c = int(str(self.c_dd.value).split(":", 1)[0])
         scene = str(self.scene_field.value).strip() or None
+        orientation = None
+        if self.orient_cb.value:
+            w, x, y, z = (float(v) for v in self.goal_handle.wxyz)
+            orientation = (x, y, z, w)
         return PlanRequest(model=view.name, version=view.version,
                            goal=tuple(float(f.value) for f in self.goal_fields), c=c,
-                           z=tuple(float(s.value) for s in self._z_sliders), scene=scene)
+                           z=tuple(float(s.value) for s in self._z_sliders), scene=scene, orientation=orientation,
+                           free_yaw=bool(self.free_yaw_cb.value))
 
     def request_plan(self) -> int | None:
         """Send a plan query for the controls' current state (latest wins); a sweep too when one is on."""
@@ -501,7 +532,15 @@ class TuningPage:
                 f"<b>{plan.goal_error_m * 1e3:.4f} mm</b><br>"
                 f"latency: round trip <b>{round_trip_ms:.1f} ms</b> · service "
                 f"{t.get('decode', 0) + t.get('project', 0):.2f} ms planning, {t.get('queue', 0):.2f} ms queued · "
-                f"{plan.duration_s:.2f} s motion{self._obstacle_text(plan)}")
+                f"{plan.duration_s:.2f} s motion{self._obstacle_text(plan)}{self._orientation_text(plan)}")
+
+    @staticmethod
+    def _orientation_text(plan: Plan) -> str:
+        if plan.goal_orientation_error_rad is None:
+            return ""
+        kind = "axis (free yaw)" if plan.goal_orientation and "axis" in plan.goal_orientation else "orientation"
+        return (f"<br>hand {kind}: raw <b>{plan.raw_goal_orientation_error_rad * 1e3:.1f} mrad</b> · projected "
+                f"<b>{plan.goal_orientation_error_rad * 1e3:.3f} mrad</b>")
 
     @staticmethod
     def _obstacle_text(plan: Plan) -> str:
@@ -526,6 +565,8 @@ class TuningPage:
                           "data-goal": ",".join(f"{v:.4f}" for v in plan.goal),
                           "data-raw-goal-error-m": f"{plan.raw_goal_error_m:.6g}",
                           "data-goal-error-m": f"{plan.goal_error_m:.6g}",
+                          "data-orientation-error-rad": ("" if plan.goal_orientation_error_rad is None
+                                                         else f"{plan.goal_orientation_error_rad:.6g}"),
                           "data-scenes": ",".join(f"{sc['name']}:{int(sc['version'])}" for sc in plan.scenes)})
             if plan.min_clearance_m is not None:
                 attrs["data-min-clearance-m"] = f"{plan.min_clearance_m:.6g}"
