@@ -167,7 +167,7 @@ def test_the_compiled_timing_is_the_numpy_formulas(lwr4):
             if limited:
                 ref = limit_tangents(q, ref, lwr4.lower, lwr4.upper)
                 changed += not np.array_equal(ref, central_tangents(q))
-            m, per_segment = hermite_timing(q, speed, lwr4.lower, lwr4.upper, limited, 20)
+            m, per_segment = hermite_timing(q, speed, lwr4.lower, lwr4.upper, limited, 20, np.zeros(7))
             np.testing.assert_array_equal(m, ref)
             assert per_segment * 49 == minimum_duration(q, lwr4.velocity_limits, tangents=ref)
     assert changed >= 5                     # the limits did change the tangents of several (8 of the 30)

@@ -57,15 +57,18 @@ def segment_range(p0, p1, m0, m1):
 
 
 @njit(cache=True, nogil=True)
-def hermite_timing(positions, speed, lower, upper, limited, halvings):
+def hermite_timing(positions, speed, lower, upper, limited, halvings, start_tangent):
     """The tangents (T, D) of the Hermite curve through positions (T, D) and the shortest segment duration
     (s) keeping its velocity within speed (D,) rad/s (VELOCITY_LIMIT_FRACTION of the limits): the central
-    differences (zero at both ends); with limited, each joint's end tangents of the segments whose curve
-    leaves [lower, upper] (both waypoints within them) halved, pass after pass, at most `halvings` times,
-    then zeroed (atp.plan.timing.limit_tangents); then the segments' peak rates (atp.plan.timing.hermite_peak_rates)
-    over speed, their largest."""
+    differences (zero at both ends, but start_tangent (D,) at the first waypoint: a moving start); with
+    limited, each joint's end tangents of the segments whose curve leaves [lower, upper] (both waypoints
+    within them) halved, pass after pass, at most `halvings` times, then zeroed, the first waypoint's given
+    tangent excepted (atp.plan.timing.limit_tangents); then the segments' peak rates
+    (atp.plan.timing.hermite_peak_rates) over speed, their largest."""
     t_count, dof = positions.shape
     m = np.zeros((t_count, dof))
+    for j in range(dof):
+        m[0, j] = start_tangent[j]
     for t in range(1, t_count - 1):
         for j in range(dof):
             m[t, j] = (positions[t + 1, j] - positions[t - 1, j]) / 2
@@ -91,7 +94,7 @@ def hermite_timing(positions, speed, lower, upper, limited, halvings):
                     break
                 factor = 0.5 if halving < halvings else 0.0
                 for t in range(t_count - 1):
-                    if out[t]:
+                    if out[t] and (t > 0 or start_tangent[j] == 0.0):
                         m[t, j] *= factor
                 for t in range(t_count - 1):
                     if out[t]:
@@ -112,4 +115,4 @@ def warm_up() -> None:
     """Compile (or load from numba's cache) the kernel, on tiny inputs."""
     q = np.array([[0.0, 0.0], [0.5, 0.9], [0.0, 0.99]])
     for limited in (False, True):
-        hermite_timing(q, np.ones(2), np.full(2, -1.0), np.ones(2), limited, 2)
+        hermite_timing(q, np.ones(2), np.full(2, -1.0), np.ones(2), limited, 2, np.zeros(2))

@@ -26,6 +26,7 @@ PSEUDO_INVERSE_DAMPING = 1e-4       # damped least squares near singularities, (
 ORIENTATION_TOLERANCE_RAD = 1e-3    # hold_orientation, and goal_orientation by default: the angle between
 AXIS_TOLERANCE_RAD = 1e-2           # goal_axis by default: the angle between the hand's axis and the direction
 MAX_ORIENTATION_TOLERANCE_RAD = 0.5
+START_VELOCITY_REACH = 0.3          # a start velocity bends the first 30 % of the trajectory
 DEFAULT_MAX_ITERATIONS = 30
 
 # A via point resolved against a trajectory of T waypoints: (waypoint t, "joints" | "position",
@@ -137,8 +138,12 @@ class Constraints:
     clearance_m: float = DEFAULT_CLEARANCE_M
     goal_orientation: GoalOrientation | None = None
     goal_axis: GoalAxis | None = None
+    start_velocity: tuple[float, ...] | None = None     # (D,) rad/s at the start; needs start
 
     def __post_init__(self):
+        if self.start_velocity is not None and self.start is None:
+            raise InvalidArgumentError("start_velocity needs constraints.start: the moving state's position",
+                                       field="constraints.start_velocity")
         if self.goal_orientation is not None and self.goal_axis is not None:
             raise InvalidArgumentError("goal_orientation and goal_axis cannot both be given: the axis is part of the "
                                        "orientation", field="constraints.goal_axis")
@@ -191,6 +196,22 @@ def apply_start(xi: np.ndarray, start: np.ndarray) -> np.ndarray:
     """Move the start of xi (B, T, D) to start (B, D), spreading the change smoothly; the goal stays."""
     shape = start_shape(xi.shape[1])
     return xi + shape[None, :, None] * (start - xi[:, 0])[:, None, :]
+
+def start_velocity_shape(num_waypoints: int) -> np.ndarray:
+    """How a start velocity bends the start of a trajectory, per segment of it: s_t = t (1 - t/K)^2 up to
+    K = START_VELOCITY_REACH of the waypoints, 0 after; s_0 = 0 and its slope at the start is one segment
+    per segment, so xi + s v h leaves the start at the velocity v (h the segment duration). (T,)."""
+    k = max(2, int(round(START_VELOCITY_REACH * (num_waypoints - 1))))
+    t = np.arange(num_waypoints, dtype=np.float64)
+    return np.where(t < k, t * (1 - t / k) ** 2, 0.0)
+
+
+def apply_start_velocity(xi: np.ndarray, velocity: np.ndarray, segment_s: float) -> np.ndarray:
+    """xi (B, T, D) bent to leave its start at velocity (B, D) rad/s, segment_s the segment duration (s):
+    the decoded motion taken up from a moving state; start and goal stay."""
+    shape = start_velocity_shape(xi.shape[1])
+    return xi + shape[None, :, None] * (np.asarray(velocity) * segment_s)[:, None, :]
+
 
 def resolve_vias(constraints: Constraints, num_waypoints: int) -> list[Via]:
     """The via points of one item as (t, kind, target, tolerance) for a trajectory of num_waypoints."""

@@ -22,10 +22,11 @@ from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentErro
 from atp.learn.region import GoalRegion
 from atp.plan import avoidance
 from atp.plan.clearance import certified_clearance
-from atp.plan.constraints import Constraints, ProjectionConfig, apply_start, hand_orientation
+from atp.plan.constraints import (Constraints, ProjectionConfig, apply_start, apply_start_velocity,
+                                  hand_orientation)
 from atp.plan.decode import NumpyDecoder
 from atp.plan.projection import project
-from atp.plan.timing import parametrize
+from atp.plan.timing import DEFAULT_DURATION_S, parametrize
 from atp.robot.orientation import HandOrientation
 from atp.robot.spheres import arm_spheres
 from atp.store import LoadedModel
@@ -148,6 +149,17 @@ class Planner:
                                            field="constraints.start")
             if not self.robot.within_limits(s):
                 raise InvalidArgumentError("start is outside the joint limits", field="constraints.start")
+        if req.constraints.start_velocity is not None:
+            v = np.asarray(req.constraints.start_velocity, dtype=np.float64)
+            if v.shape != (self.robot.dof,) or not np.all(np.isfinite(v)):
+                raise InvalidArgumentError(f"start_velocity must be {self.robot.dof} finite joint velocities (rad/s)",
+                                           field="constraints.start_velocity")
+            over = np.flatnonzero(np.abs(v) > self.robot.velocity_limits)
+            if len(over):
+                j = int(over[0])
+                raise InvalidArgumentError(
+                    f"start_velocity of {self.robot.joint_names[j]} is {v[j]:.3f} rad/s, past its limit "
+                    f"{self.robot.velocity_limits[j]:.3f} rad/s", field="constraints.start_velocity")
         check_goal_in_region(goal, self.region, self.loaded.ident)
 
     def plan_batch(self, requests: list[PlanRequest]) -> list[PlanResult | AtpError]:
@@ -190,6 +202,13 @@ class Planner:
         to_home = [j for j, r in enumerate(batch) if r.project and r.constraints.start is None]
         if to_home:
             xi[to_home] = apply_start(xi[to_home], np.broadcast_to(self.home, (len(to_home), self.robot.dof)))
+        for j, r in enumerate(batch):
+            if r.constraints.start_velocity is not None:
+                # from a moving state: the start is the request's (projection), the start leaves at its velocity
+                start = np.asarray(r.constraints.start, dtype=np.float64)
+                moved = apply_start(xi[j:j + 1], start[None])
+                segment = (r.duration_s or DEFAULT_DURATION_S) / (xi.shape[1] - 1)
+                xi[j] = apply_start_velocity(moved, np.asarray(r.constraints.start_velocity)[None], segment)[0]
         return xi
 
     def _unprojected(self, xi: np.ndarray, goals: np.ndarray, batch: list[PlanRequest]) -> dict[int, "_Stage"]:
@@ -246,7 +265,8 @@ class Planner:
         try:
             # with the joint limits on, the executed curve keeps within them between waypoints too
             limits = (self.robot.lower, self.robot.upper) if req.constraints.joint_limits else (None, None)
-            timing = parametrize(stage.positions, self.robot.velocity_limits, req.duration_s, *limits)
+            timing = parametrize(stage.positions, self.robot.velocity_limits, req.duration_s, *limits,
+                                 start_velocity=req.constraints.start_velocity)
         except AtpError as e:
             return e
         angle = None

@@ -25,6 +25,8 @@ VELOCITY_LIMIT_FRACTION = 0.9       # plan at most this share of each joint's ve
 DEFAULT_DURATION_S = 4.0            # when no duration is asked for (stretched if too fast)
 MIN_DURATION_S = 0.1
 MAX_DURATION_S = 600.0
+START_ITERATIONS = 20               # of the duration's fixed point with a start velocity
+START_FIXED_POINT_TOLERANCE = 1e-9  # relative, of the segment duration
 
 
 @dataclass(frozen=True)
@@ -129,28 +131,42 @@ def minimum_duration(positions: np.ndarray, velocity_limits: np.ndarray,
 
 
 def parametrize(positions: np.ndarray, velocity_limits: np.ndarray, duration_s: float | None = None,
-                lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> Timing:
+                lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                start_velocity: np.ndarray | None = None) -> Timing:
     """Times and velocities for positions (T, D); with the joint limits lower, upper (D,) rad, the curve
-    between two waypoints within them stays within them (limit_tangents). Computed by
-    atp.kernels.timing.hermite_timing, the compiled central_tangents, limit_tangents and minimum_duration."""
+    between two waypoints within them stays within them (limit_tangents); with start_velocity (D,) rad/s
+    the first waypoint's velocity is exactly it (a plan from a moving state; each joint's speed bound is
+    then at least its start speed). Computed by atp.kernels.timing.hermite_timing, the compiled
+    central_tangents, limit_tangents and minimum_duration; with a start velocity, whose first tangent is that
+    velocity times the segment duration, the duration is the fixed point of duration -> max(wanted,
+    shortest) (START_ITERATIONS at most, then the shortest found)."""
     if duration_s is not None and not (MIN_DURATION_S <= duration_s <= MAX_DURATION_S):
         raise InvalidArgumentError(f"duration_s must be in [{MIN_DURATION_S}, {MAX_DURATION_S}] s, got {duration_s}",
                                    field="duration_s")
     t_count = positions.shape[0]
     limited = lower is not None and upper is not None
     dof = positions.shape[1]
-    # central_tangents, limit_tangents and minimum_duration's segment time, compiled into one loop
     q = np.ascontiguousarray(positions, dtype=np.float64)
     if not q.flags.writeable:
         q = q.copy()                    # (numba compiles another version for read-only arrays)
-    m, per_segment = timing_kernels.hermite_timing(
-        q, VELOCITY_LIMIT_FRACTION * np.asarray(velocity_limits, dtype=np.float64),
-        np.asarray(lower if limited else np.zeros(dof), dtype=np.float64),
-        np.asarray(upper if limited else np.zeros(dof), dtype=np.float64), limited, TANGENT_HALVINGS)
-    shortest = float(per_segment * (t_count - 1))
+    speed = VELOCITY_LIMIT_FRACTION * np.asarray(velocity_limits, dtype=np.float64)
+    v0 = np.zeros(dof) if start_velocity is None else np.asarray(start_velocity, dtype=np.float64)
+    speed = np.maximum(speed, np.abs(v0))
+    lo = np.asarray(lower if limited else np.zeros(dof), dtype=np.float64)
+    hi = np.asarray(upper if limited else np.zeros(dof), dtype=np.float64)
     wanted = DEFAULT_DURATION_S if duration_s is None else float(duration_s)
-    duration = max(wanted, shortest)
+    segment = wanted / (t_count - 1)
+    for _ in range(START_ITERATIONS if start_velocity is not None else 1):
+        # central_tangents, limit_tangents and minimum_duration's segment time, compiled into one loop
+        m, per_segment = timing_kernels.hermite_timing(q, speed, lo, hi, limited, TANGENT_HALVINGS, v0 * segment)
+        if per_segment <= segment * (1 + START_FIXED_POINT_TOLERANCE):
+            break
+        segment = per_segment
+    shortest = float(per_segment * (t_count - 1))
+    duration = max(wanted if segment == wanted / (t_count - 1) else segment * (t_count - 1), shortest)
     times = np.linspace(0.0, duration, t_count)
     vel = m / (duration / (t_count - 1)) if t_count > 1 else np.zeros_like(positions)
+    if start_velocity is not None:
+        vel[0] = v0                     # m[0] / segment, up to the rounding of the division
     return Timing(time_from_start=times, velocities=vel, duration_s=duration, requested_duration_s=duration_s,
-                  stretched=duration > wanted)
+                  stretched=duration > wanted * (1 + 1e-12))

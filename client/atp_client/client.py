@@ -265,7 +265,7 @@ class Client:
              model: str | None = None, version: int | None = None, project: bool = True,
              duration_s: float | None = None, timeout_s: float | None = None, **constraints) -> Plan:
         """One plan to goal (3,) m with discrete code c and continuous latent z (Z,).
-        constraints: start (D,) rad, via_points [{index|phase, joints|position, tolerance}], joint_limits,
+        constraints: start (D,) rad, start_velocity (D,) rad/s (a moving start; needs start), via_points [{index|phase, joints|position, tolerance}], joint_limits,
         hold_orientation, goal_orientation {quaternion [x, y, z, w] | rpy, tolerance_rad}, goal_axis {axis,
         direction, tolerance_rad}, goal_tolerance_m, obstacles [{shape, center, radius|half_extents|height, rpy, name}],
         clearance_m, scene (a name published on <prefix>/scene/<name>). Raises the ServiceError subclass of
@@ -394,7 +394,7 @@ def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, dura
               **constraints) -> dict:
     """The wire request object (wire.PlanQuery's fields) of a plan call."""
     known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m", "obstacles", "clearance_m",
-             "goal_orientation", "goal_axis"}
+             "goal_orientation", "goal_axis", "start_velocity"}
     unknown = set(constraints) - known
     if unknown:
         raise TypeError(f"unknown constraint(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -416,7 +416,7 @@ def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, dura
         body["scene"] = str(scene)
     cons = {}
     for k, v in constraints.items():
-        if k == "start" and v is not None:
+        if k in ("start", "start_velocity") and v is not None:
             cons[k] = [float(x) for x in v]
         elif k == "via_points" and v is not None:
             cons[k] = [_via_dict(p) for p in v]

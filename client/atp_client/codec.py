@@ -133,6 +133,7 @@ _PLAN_PARAMS = {
     "duration_s": ("number", ("duration_s",)),
     "format": ("str", ("format",)),
     "start": ("numbers", ("constraints", "start")),
+    "start_velocity": ("numbers", ("constraints", "start_velocity")),
     "joint_limits": ("bool", ("constraints", "joint_limits")),
     "hold_orientation": ("bool", ("constraints", "hold_orientation")),
     "goal_tolerance_m": ("number", ("constraints", "goal_tolerance_m")),

@@ -176,6 +176,7 @@ class ConstraintsSpec(_Strict):
     motion (added to the scenes' obstacles)."""
 
     start: FloatList | None = None
+    start_velocity: FloatList | None = None     # (D,) rad/s at the start, a moving state; needs start
     via_points: Annotated[list[ViaPointSpec], Field(max_length=64)] = Field(default_factory=list)
     joint_limits: bool = True
     hold_orientation: bool = False

@@ -108,6 +108,7 @@ def expand(query: PlanQuery, entry: Entry, scenes: list[Scene] = ()) -> list[Pla
         raise InvalidArgumentError(f"the stream asks for {count} plans, at most {MAX_PLANS_PER_QUERY} per query",
                                    field="stream")
     start = tuple(cons.start) if cons.start is not None else None
+    start_velocity = tuple(cons.start_velocity) if cons.start_velocity is not None else None
     obstacles = plan_obstacles(query, list(scenes))
     clearance = cons.clearance_m if cons.clearance_m is not None else DEFAULT_CLEARANCE_M
     orientation, axis = goal_orientation(cons.goal_orientation), goal_axis(cons.goal_axis)
@@ -116,7 +117,8 @@ def expand(query: PlanQuery, entry: Entry, scenes: list[Scene] = ()) -> list[Pla
     for code, zz, goal in itertools.product(codes, zs, goals):
         if goal not in vias_by_goal:
             vias_by_goal[goal] = _via_points(cons.via_points, entry, goal)
-        constraints = Constraints(start=start, via_points=vias_by_goal[goal], joint_limits=cons.joint_limits,
+        constraints = Constraints(start=start, start_velocity=start_velocity, via_points=vias_by_goal[goal],
+                                  joint_limits=cons.joint_limits,
                                   hold_orientation=cons.hold_orientation, obstacles=obstacles, clearance_m=clearance,
                                   goal_orientation=orientation, goal_axis=axis)
         out.append(PlanRequest(goal=goal, c=int(code), z=zz, constraints=constraints, project=query.project,
