@@ -33,9 +33,9 @@ import atp.plan.starts
 from atp.robot.spheres import arm_spheres
 from atp.errors import AtpError
 from atp.plan.planner import Planner, PlanRequest
-from atp.learn.region import GoalRegion
+
 from atp.store import load_model
-from bench.bench_obstacles import OBSTACLE_COUNT_BINS, STORE, make_scene, scene_request
+from bench.bench_obstacles import OBSTACLE_COUNT_BINS, STORE, make_scene, scene_goals, scene_request
 from bench.common import emit
 
 
@@ -43,7 +43,7 @@ def scenes(planner: Planner, count: int, seed: int) -> list[dict]:
     """bench_obstacles' scenes: the same draws in the same order."""
     rng = np.random.default_rng(seed)
     arm = arm_spheres(planner.robot)
-    goals = GoalRegion.from_manifest(planner.loaded.manifest).grid(4)
+    goals = scene_goals()
     out = []
     i = -1
     while len(out) < count and i < 10 * count:

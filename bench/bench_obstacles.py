@@ -1,6 +1,6 @@
 """Collision-free planning against random scenes, checked in PyBullet, side by side with SLSQP.
 
-Scenes: for goals spread over the bundled model's goal region (codes 0 and 1 alternating), the
+Scenes: for goals spread over the paper's workspace box (scene_goals; codes 0 and 1 alternating), the
 obstacle-free plan is made first; then 1-10 obstacles (spheres, boxes and cylinders of 3-16 cm, random
 orientations) are placed, at least one *on* the plan's path (centred within 2 cm of one of the arm
 model's sphere centres at a waypoint in the middle of the motion) and the rest on it or *near* it
@@ -44,7 +44,7 @@ from atp.errors import AtpError
 from atp.plan.obstacles import Obstacle
 from atp.plan.planner import Planner, PlanRequest
 from atp.plan.constraints import Constraints
-from atp.learn.region import GoalRegion
+from atp.learn.region import legacy_region
 from atp.store import load_model
 from bench.common import emit, slsqp_goal_problem
 
@@ -54,11 +54,19 @@ TARGET_TIME_RATIO = 5.0
 TARGET_SLSQP_SPEEDUP = 50.0
 CLEARANCE_M = 0.01
 CHECK_PER_INTERVAL = 8
+CHECK_STEP_RAD = 0.02
 ON_PATH_JITTER_M = 0.02
 NEAR_GAP_M = (0.0, 0.10)
 GOAL_KEEP_OUT_M = 0.05
 START_KEEP_OUT_M = 0.02
 SLSQP_MAX_ITER = 200
+
+
+def scene_goals() -> np.ndarray:
+    """The scenes' goals (G, 3) m: a 4 x 4 x 4 grid over the paper's workspace box, the task every bundled
+    model plans (a fixed set, so that the scenes stay the same when the bundled model changes; the first
+    model's goal region was this box)."""
+    return legacy_region().grid(4)
 
 
 def random_obstacle(rng, center, name) -> Obstacle:
@@ -109,7 +117,9 @@ def pybullet_distance(world, positions: np.ndarray, obstacles) -> float:
     """The URDF geometry's smallest distance (m) to the obstacles along the motion (PyBullet)."""
     world.set_scene(obstacles)
     best = np.inf
-    for q in interpolation(len(positions), CHECK_PER_INTERVAL) @ positions:
+    # CHECK_PER_INTERVAL samples an interval, more where a joint steps farther than CHECK_STEP_RAD between them
+    per = max(CHECK_PER_INTERVAL, int(np.ceil(np.abs(np.diff(positions, axis=0)).max() / CHECK_STEP_RAD)))
+    for q in interpolation(len(positions), per) @ positions:
         world.set_joints(q)
         best = min(best, min(world.scene_distances(0.3).values()))
     return best
@@ -223,6 +233,8 @@ def main(argv=None) -> int:
     ap.add_argument("--slsqp", type=int, default=20, help="scenes also solved by SLSQP")
     ap.add_argument("--sim", type=int, default=3, help="scenes also executed on the simulated arm")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model-version", type=int, default=None,
+                    help="the bundled model's version (default: the newest); its goal region sets the goals")
     ap.add_argument("--only", type=str, default=None, metavar="N,N,...",
                     help="plan only these scenes (numbers as in the rows; the others are drawn, not planned, so "
                          "the scenes are the same as in a full run with this seed)")
@@ -235,12 +247,11 @@ def main(argv=None) -> int:
     from atp_sim.world import World
 
     rng = np.random.default_rng(args.seed)
-    loaded = load_model(STORE, "lwr4-grasp")
+    loaded = load_model(STORE, "lwr4-grasp", args.model_version)
     planner = Planner(loaded)
     robot = planner.robot
     arm = arm_spheres(robot)
-    region = GoalRegion.from_manifest(loaded.manifest)
-    goals = region.grid(4)
+    goals = scene_goals()
     # warm-up: the first calls load numpy's linear algebra and fit nothing more (arm cached above)
     for _ in range(20):
         planner.plan_batch([PlanRequest(goal=tuple(goals[0]), c=1)])

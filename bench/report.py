@@ -530,6 +530,65 @@ def refused_scenes(now: Node, first: Node, obstacles: Node) -> str:
                "solvable ones planned in `obstacles.json`"], rows)])
 
 
+def pose(p: Node) -> str:
+    acc, tm, sq, sw = p["accuracy"], p["time"], p["slsqp"], p["sweep"]
+    rows = []
+    for kind, label, tol in (("whole", "whole (goal_orientation)", "0.1 mm and 1 mrad"),
+                             ("axis", "an axis (goal_axis, yaw free)", "0.1 mm and 10 mrad")):
+        a = acc[kind]
+        rows.append([label, f"{a['goals']}", f"{a['reachable_by_ik']}",
+                     f"**{of(a['planned_within_tolerance_of_reachable'], a['reachable_by_ik'])}**",
+                     f"{a['unreachable_refused_typed']} of {a['goals'] - a['reachable_by_ik']}",
+                     f"{sci(a['goal_error_m_max'])} m / {sci(a['angle_rad_max_of_planned'])} rad", tol,
+                     verdict(a["share_of_reachable"] >= acc["target_share"])])
+    o = p.get("obstacles")
+    parts = [
+        f"Pose goals over the bundled model's goal region ({p['model']}), each orientation turned "
+        f"{fixed(p['turn_deg'][0], 0)}-{fixed(p['turn_deg'][1], 0)} degrees from the decoded one; reachable: an IK of "
+        f"the pose from {p['ik_seeds']} seeds uniform over the joint range finds one; judged by PyBullet's FK of the "
+        f"URDF; target: at least {fixed(100 * acc['target_share'], 0)} % of the reachable ones planned within the "
+        "tolerances, the others refused with the typed error.",
+        table(["target", "goals", "reachable by IK", "planned within tolerance", "unreachable refused "
+               "(`infeasible_constraints`)", "largest error (PyBullet)", "tolerance", ""], rows),
+        f"Time: the whole-orientation plan p50 **{fixed(tm['whole_orientation_p50_ms'], 3)} ms** against "
+        f"{fixed(tm['position_only_p50_ms'], 3)} ms for the position-only plan of the same goals in the same run "
+        f"(ratio **{fixed(tm['ratio_p50'], 2)}**, target at most {fixed(tm['target_ratio'], 1)} — {verdict(tm['met'])}). "
+        f"The projection alone p50 {fixed(sq['ours_projection_p50_ms'], 3)} ms against scipy's SLSQP on the same "
+        f"problem {fixed(sq['slsqp_p50_ms'], 0)} ms over {sq['problems']} problems: **{fixed(sq['speedup_p50'], 0)}x** "
+        f"(target at least {fixed(sq['target_speedup'], 0)}x — {verdict(sq['met'])}; SLSQP met the pose in "
+        f"{of(sq['slsqp_met_the_pose'], sq['problems'])}).",
+    ]
+    if o is not None:
+        orows = [[label, of(o[k]["planned"], o["scenes"]),
+                  f"{o[k]['refused_goal_blocked']} ({o[k]['blocked_confirmed']} confirmed)",
+                  f"{o[k]['refused_other']}", f"{o[k]['colliding_in_pybullet']}",
+                  f"{fixed(o[k]['p50_ms'], 2)} ms", f"{fixed(o[k]['free_p50_ms'], 3)} ms", f"**{fixed(o[k]['p50_ratio'], 1)}x**",
+                  verdict(o[k]["met_time"])]
+                 for k, label in (("position", "none (position only)"), ("whole", "the free plan's own orientation"),
+                                  ("axis", "its hand z axis (yaw free)"))]
+        parts += [
+            f"With obstacles: the obstacle benchmark's generator (seed {o['seed']}) on this model's goals, planned "
+            "without an orientation and with the obstacle-free plan's own final orientation as the goal's. A scene "
+            "refused as blocked at the goal is one where the escalation found no collision-free posture of the arm "
+            "with the hand at the goal (in that pose) among its IK solutions; confirmed: a second IK of the pose from "
+            f"{o['blocked_check_seeds']} seeds uniform over the joint range finds none clear either (the planner's arm "
+            "model and certificate). A fixed hand pose leaves a 7-joint arm one degree of freedom at the goal, so "
+            "many more scenes are blocked with an orientation than without.",
+            table(["orientation", "planned", "refused, goal blocked", "refused, other", "colliding (PyBullet)",
+                   "p50 with obstacles", "p50 without", "ratio", f"target at most {fixed(o['target_ratio'], 0)}x"],
+                  orows)]
+    fixed_run, free_run = sw["orientation_fixed"], sw["orientation_free"]
+    parts.append(
+        f"The paper's limitation: z1 from {fixed(sw['values'][0], 0)} to {fixed(sw['values'][-1], 0)} at the "
+        f"demonstrated goal (c = {sw['code']}). Without an orientation the hand's final orientation moves up to "
+        f"{fixed(math.degrees(free_run['final_angle_max_rad']), 1)} degrees from the demonstration's; with it fixed "
+        f"every plan ends within **{sci(fixed_run['final_angle_max_rad'])} rad** of it (target "
+        f"{sci(sw['targets']['final_angle_rad'])}) while the hand paths still spread **{fixed(100 * fixed_run['mid_motion_spread_m'], 1)} cm** "
+        f"mid-motion (target at least {fixed(100 * sw['targets']['mid_motion_spread_m'], 0)} cm) — {verdict(sw['met'])}. "
+        "Picture: `docs/pose_sweep.png`.")
+    return "\n\n".join(parts)
+
+
 def ui(u: Node) -> str:
     page, bench, b = u["round_trip_ms_page_client"], u["round_trip_ms_bench_client"], u["breakdown_p50_ms"]
     target = 2 * page["p50"] + u["frame_ms"]["median"]
@@ -691,6 +750,7 @@ SECTIONS = (  # (title, render function, files it reads, experiment?)
     ("Obstacles", obstacles, ("obstacles.json", "experiments/obstacles_repeats.json"), False),
     ("Refused obstacle scenes", refused_scenes, ("obstacles_feasibility.json",
                                                  "experiments/obstacles_feasibility_first_version.json", "obstacles.json"), False),
+    ("Pose goals", pose, ("pose.json",), False),
     ("Tuning page latency", ui, ("ui.json",), False),
     ("Obstacle benchmark repeats", repeats, ("experiments/obstacles_repeats.json",), True),
     ("Avoidance variants: bent motions after one iteration, and the hold", partial(avoidance_variants,

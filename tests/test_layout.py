@@ -9,7 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "atp"
-SOURCES = [ROOT / "atp", ROOT / "service", ROOT / "client", ROOT / "sim_harness", ROOT / "ui"]
+SOURCES = [ROOT / "atp", ROOT / "service", ROOT / "client", ROOT / "sim_harness", ROOT / "ui", ROOT / "ros2"]
 MAX_FUNCTION_LINES = 100
 # The layers, lowest first: a sub-package may import its own layer's and lower ones, never a higher one.
 LAYERS = [

@@ -439,7 +439,8 @@ def test_a_blocked_final_posture_is_planned_clear(planner, monkeypatch, settings
 
 
 def test_rrt_connect_finds_a_certified_path_deterministically(planner):
-    from atp.plan.sampling import SceneCheck, goal_configurations, rrt_connect, subdivide
+    from atp.plan.clearance import subdivide
+    from atp.plan.sampling import SceneCheck, goal_configurations, rrt_connect
     robot = planner.robot
     free = _free_plan(planner)
     obs = [_on_path(planner, free.positions, 25, 12, 0.06), _elbow_ball_at_the_goal(planner, free)]

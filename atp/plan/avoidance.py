@@ -42,7 +42,7 @@ from atp.kernels import parallel as parallel_kernels
 from atp.kernels import timing as timing_kernels
 from atp.metric import metric
 from atp.plan.clearance import (ARC_FACTOR, BUFFER_M, SUBSAMPLES, BatchObstacles, clearance_value, excess,
-                                interpolation)
+                                fine_excess, interpolation)
 from atp.plan.constraints import (PSEUDO_INVERSE_DAMPING, Constraints, ProjectionConfig, Rows, constraint_rows,
                                   hand_orientation)
 from atp.plan.obstacles import Obstacle
@@ -356,8 +356,13 @@ class _Search:
             if self.best[i] is None or min_of[j] > self.best[i][0]:
                 self.best[i] = (min_of[j], tr.xi[j].copy(), int(ev.worst[j]), float(ev.goal_err[j]))
             if min_of[j] >= 0 and self.results[i] is None and (i not in self.held or asks.kind_of[j] == 0):
+                fine = fine_excess(self.robot, self.arm, self.batch, int(self.batch_items[i]), float(self.clearance[i]),
+                                   tr.xi[j])
+                if fine is not None and fine < 0:
+                    continue          # a large step whose sweep the waypoints' margins do not cover: not clear
+                low = min_of[j] if fine is None else min(min_of[j], fine)
                 res = AvoidanceResult(tr.xi[j].copy(), True, int(self.total[i]) - 1,
-                                      clearance_value(min_of[j], float(ev.bound_e[j]), self.clearance[i]),
+                                      clearance_value(low, float(ev.bound_e[j]), self.clearance[i]),
                                       int(ev.worst[j]), float(ev.goal_err[j]), ev.via_err.get(j, []),
                                       start=TRACK_KINDS[asks.kind_of[j]], escalation=self.escalations[i])
                 if (HOLD_ITERATIONS and asks.kind_of[j] != 0

@@ -37,6 +37,12 @@ from atp.robot.spheres import ArmSpheres
 SUBSAMPLES = 1
 ARC_FACTOR = 1.01               # arc length / chord of a sphere centre between two samples, bounded
 BUFFER_M = 0.03                 # CHOMP's epsilon: pairs this far beyond the clearance are near (the cost's reach)
+# The swept margin bounds a centre's path between two samples by ARC_FACTOR times its chord: true for
+# small joint steps (one joint turning 0.2 rad: arc / chord = 1.0017), not for large ones (a 1.4 rad step
+# of a shoulder joint: the arm sweeps far outside the chord's margin). A trajectory with a waypoint step
+# above CERTIFIED_STEP_RAD in any joint is certified on its polyline subdivided to FINE_STEP_RAD per joint.
+CERTIFIED_STEP_RAD = 0.2
+FINE_STEP_RAD = 0.04
 
 
 @lru_cache(maxsize=8)
@@ -167,13 +173,46 @@ def goal_inside(obstacles, goal: np.ndarray, clearance: float) -> int | None:
 def certified_clearance(robot: Robot, arm: ArmSpheres, xi: np.ndarray, obstacles: list, clearance: np.ndarray,
                         buffer_m: float = BUFFER_M) -> tuple[np.ndarray, np.ndarray]:
     """For trajectories xi (B, T, D) (B = 1 for a single configuration row too) -> (the certified smallest
-    distance to any obstacle over the motion (B,) m, the closest obstacle (B,), -1 if none near)."""
+    distance to any obstacle over the motion (B,) m, the closest obstacle (B,), -1 if none near); a
+    trajectory with a waypoint step above CERTIFIED_STEP_RAD is certified on its subdivided polyline too."""
     batch = BatchObstacles.of(obstacles)
+    clearance = np.asarray(clearance, dtype=np.float64)
     c = evaluate(robot, arm, batch, np.arange(len(obstacles)), clearance, xi, buffer_m=buffer_m)
-    return np.where(np.isfinite(c.min_e), c.min_e + clearance, c.bound_e + clearance), c.worst
+    dist = np.where(np.isfinite(c.min_e), c.min_e + clearance, c.bound_e + clearance)
+    worst = c.worst.copy()
+    for b in range(xi.shape[0]):
+        if xi.shape[1] < 2 or np.abs(np.diff(xi[b], axis=0)).max() <= CERTIFIED_STEP_RAD:
+            continue
+        f = evaluate(robot, arm, batch, np.array([b]), clearance[b:b + 1], subdivide(xi[b])[None], buffer_m=buffer_m)
+        fine = float(f.min_e[0] if np.isfinite(f.min_e[0]) else f.bound_e[0]) + clearance[b]
+        if fine < dist[b]:
+            dist[b] = fine
+            worst[b] = f.worst[0] if f.worst[0] >= 0 else worst[b]
+    return dist, worst
 
 
 def clearance_value(min_e: float, bound_e: float, clearance: float) -> float:
     """The certified smallest distance (m): from the smallest excess clearance of the near pairs, or
     from the bounding-sphere bound when nothing came near."""
     return float((min_e if np.isfinite(min_e) else bound_e) + clearance)
+
+
+def subdivide(q: np.ndarray, step: float = FINE_STEP_RAD) -> np.ndarray:
+    """The polyline through q (N, D) with points added so that no joint moves more than step between two."""
+    pieces = [q[:1]]
+    for a, b in zip(q[:-1], q[1:]):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / step)))
+        pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
+    return np.concatenate(pieces)
+
+
+def fine_excess(robot: Robot, arm: ArmSpheres, obstacles: BatchObstacles, item: int, clearance: float,
+                xi: np.ndarray) -> float | None:
+    """The smallest excess clearance (m) of the trajectory xi (T, D) checked on its polyline subdivided to
+    FINE_STEP_RAD per joint, when a waypoint step exceeds CERTIFIED_STEP_RAD (else None: the waypoints'
+    swept margins certify it)."""
+    if np.abs(np.diff(xi, axis=0)).max() <= CERTIFIED_STEP_RAD:
+        return None
+    min_e, _, bound_e = excess(robot, arm, obstacles, np.array([item]), np.array([clearance]), subdivide(xi)[None])
+    return float(min_e[0] if np.isfinite(min_e[0]) else bound_e[0])
+

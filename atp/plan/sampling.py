@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from atp.plan.clearance import ARC_FACTOR, BatchObstacles, evaluate, excess
+from atp.plan.clearance import ARC_FACTOR, BatchObstacles, evaluate, excess, subdivide
 from atp.robot.ik import REACH_ITERATIONS, reach_batch
 from atp.robot.kinematics import Robot
 from atp.robot.orientation import HandOrientation
@@ -68,16 +68,7 @@ class SceneCheck:
 
     def motion_free(self, q: np.ndarray) -> bool:
         """trajectory_free on the polyline through q (N, D), subdivided to EDGE_STEP_RAD per joint."""
-        return self.trajectory_free(subdivide(q))
-
-
-def subdivide(q: np.ndarray, step: float = EDGE_STEP_RAD) -> np.ndarray:
-    """The polyline through q (N, D) with points added so that no joint moves more than step between two."""
-    pieces = [q[:1]]
-    for a, b in zip(q[:-1], q[1:]):
-        n = max(1, int(np.ceil(np.abs(b - a).max() / step)))
-        pieces.append(a + (np.arange(1, n + 1)[:, None] / n) * (b - a))
-    return np.concatenate(pieces)
+        return self.trajectory_free(subdivide(q, EDGE_STEP_RAD))
 
 
 def goal_configurations(robot: Robot, check: SceneCheck, goal: np.ndarray, orientation: HandOrientation | None,
