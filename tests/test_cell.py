@@ -5,7 +5,9 @@ the `atp` CLI) as users `planner` and `operator`.
 
 What it proves: who cannot connect at all (no user, wrong password, no certificate, a foreign CA,
 plain TCP); a planner plans, reads the arm and stops it, but its execute and reset never reach the
-arm (the arm does not move) and it gets the clear error; an operator executes and resets.
+arm (the arm does not move) and it gets the clear error; an operator executes and resets. The same on
+the arm keys every arm answers (atp/arm/<name>/...): the simulator's, and a ROS 2 arm's (`atp-ros2 up`
+as user "arm", its ROS 2 graph a stand-in on a router of its own).
 """
 
 from __future__ import annotations
@@ -255,3 +257,54 @@ def test_atp_plan_execute_as_planner_is_the_clear_error(cell, operator):
     assert "plan from lwr4-grasp" in out.stdout and "after projection" in out.stdout     # it planned
     assert f"no answer on atp/sim/{ROBOT}/execute: {NO_ANSWER_HINT}" in out.stderr
     np.testing.assert_allclose(sim.state(operator.session, PREFIX, ROBOT).positions, before.positions, atol=STILL_TOL_RAD)
+
+
+# --- the arm keys, atp/arm/<name>/..., on the simulator and on a ROS 2 arm -----------------------------
+def test_arm_keys_planner_reads_and_stops_but_cannot_execute(planner, operator):
+    sim.reset(operator.session, PREFIX, ROBOT)
+    time.sleep(0.2)
+    before = sim.state(planner.session, PREFIX, None, arm=ROBOT)
+    plan = planner.plan(GOAL, c=1, start=before.positions)
+    with pytest.raises(ServiceUnavailable) as info:
+        sim.execute(planner.session, PREFIX, None, plan, arm=ROBOT)
+    assert str(info.value).startswith(f"no answer on atp/arm/{ROBOT}/execute: {NO_ANSWER_HINT}")
+    assert sim.stop(planner.session, PREFIX, None, arm=ROBOT)["stopped"] is False
+    time.sleep(WATCH_S)
+    np.testing.assert_allclose(sim.state(operator.session, PREFIX, ROBOT).positions, before.positions, atol=STILL_TOL_RAD)
+    report = sim.execute(operator.session, PREFIX, None, plan, arm=ROBOT)
+    assert report.status == "completed" and report.success
+    sim.reset(operator.session, PREFIX, ROBOT)
+
+
+@pytest.fixture(scope="module")
+def ros_arm(cell, tmp_path_factory):
+    """A stand-in ROS 2 arm on a graph router of its own, and `atp-ros2 up` as user "arm" in the cell,
+    reaching that graph over its own session (--ros-connect)."""
+    from atp_ros2.cli import READY_LINE as BRIDGE_READY
+    from atp_sim.launch import Process
+    from cell_support import _bin
+    from test_ros2_bridge import standin_process
+
+    secrets, port, _ = cell
+    log = tmp_path_factory.mktemp("cell-ros2") / "controller.jsonl"
+    graph_port = free_port()
+    bridge = Process([_bin("atp-ros2"), "up", "--name", "ros_arm", "--controller", "arm_controller", "--robot", ROBOT,
+                      "--config", str(DEPLOY / "arm.json5"), "--connect", tls_endpoint(port),
+                      *cfg_args(secrets.client_overrides("arm")), "--ros-connect", f"tcp/127.0.0.1:{graph_port}"],
+                     BRIDGE_READY, "atp-ros2 in the cell")
+    with standin_process(graph_port, log), bridge:
+        yield log
+
+
+def test_a_ros2_arm_in_the_cell_moves_for_operators_only(planner, operator, ros_arm):
+    log = ros_arm
+    state = sim.wait_for_sim(planner.session, PREFIX, None, arm="ros_arm")
+    plan = planner.plan(GOAL, c=1, start=state.positions)
+    with pytest.raises(ServiceUnavailable, match="no answer on atp/arm/ros_arm/execute"):
+        sim.execute(planner.session, PREFIX, None, plan, arm="ros_arm")
+    time.sleep(WATCH_S)
+    assert not log.exists() or log.read_text() == ""                 # nothing reached the controller
+    report = sim.execute(operator.session, PREFIX, None, plan, arm="ros_arm")
+    assert report.status == "completed" and report.success and report.interface == "topic"
+    assert [json.loads(line)["kind"] for line in log.read_text().splitlines()] == ["topic"]
+    assert sim.stop(planner.session, PREFIX, None, arm="ros_arm")["stopped"] is False    # stop: for everyone

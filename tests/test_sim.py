@@ -181,6 +181,28 @@ def test_bare_positions_and_times_execute(session, home_plan):
     assert report.final_waypoint_error_m < EXECUTION_GOAL_TOLERANCE_M
 
 
+def test_the_arm_keys_answer_as_the_sim_keys(session, home_plan):
+    """<prefix>/arm/<robot>/{execute,state,stop}: what every atp arm answers (the ROS 2 bridge too)."""
+    sim.reset(session, PREFIX, ROBOT)
+    state = sim.state(session, PREFIX, None, arm=ROBOT)
+    np.testing.assert_allclose(state.positions, sim.state(session, PREFIX, ROBOT).positions, atol=STILL_TOL_RAD)
+    report = sim.execute(session, PREFIX, None, home_plan, arm=ROBOT)
+    assert report.status == "completed" and report.success
+    assert sim.stop(session, PREFIX, None, arm=ROBOT)["stopped"] is False
+    seen = []
+    sub = sim.subscribe_state(session, PREFIX, None, seen.append, arm=ROBOT)
+    try:
+        time.sleep(0.3)
+    finally:
+        sub.undeclare()
+    assert seen and seen[-1].robot == ROBOT
+    alive = [str(r.ok.key_expr) for r in session.liveliness().get(f"{PREFIX}/alive/arm/*", timeout=5) if r.ok]
+    assert alive == [f"{PREFIX}/alive/arm/{ROBOT}"]
+    with pytest.raises(InvalidArgument) as info:          # refusals are the simulator's, on either key
+        sim.execute(session, PREFIX, None, dict(home_plan, joint_names=["a"] + home_plan["joint_names"][1:]), arm=ROBOT)
+    assert info.value.field == "joint_names"
+
+
 # --- stop, reset, state stream (real time) ------------------------------------------------------
 STOP_AFTER_S = 1.0
 
@@ -267,6 +289,12 @@ def test_client_plans_from_the_arm_and_executes(session, service_port, fast_port
         again = client.execute({"positions": [plan.positions[-1].tolist()] * 2, "time_from_start": [0.0, 0.5]},
                                robot=ROBOT)
         assert again.final_goal_error_m < EXECUTION_GOAL_TOLERANCE_M
+        # the same arm through <prefix>/arm/<name>/, the keys every atp arm answers (a ROS 2 arm too)
+        plan, report = client.plan_and_execute((0.05, -0.65, 0.25), c=0, arm=ROBOT)
+        assert report.final_goal_error_m < EXECUTION_GOAL_TOLERANCE_M
+        back = client.execute({"positions": [plan.positions[-1].tolist()] * 2, "time_from_start": [0.0, 0.5]},
+                              arm=ROBOT)
+        assert back.status == "completed"
 
 
 def test_atp_cli_plan_execute_png(session, service_port, fast_port, tmp_path):

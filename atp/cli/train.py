@@ -2,6 +2,10 @@
 
     atp-train DEMOS... --store DIR --name NAME [--seed N] [--epochs N]
               [--robot lwr4 | iiwa | PATH.urdf] [--ee-link LINK] [--home Q1,...,QD] [--waypoints 50]
+    atp-train BAG.mcap | BAG_FOLDER ... --topic /joint_states [--rest-s 0.5] --store DIR --name NAME ...
+
+A rosbag2 bag (an .mcap file, or a folder with its metadata.yaml) holds one or more demonstrations: the
+JointState messages of --topic, split where the arm rests at least --rest-s seconds.
 
 The robot is a built-in name or any arm's URDF: the chain runs from the URDF's root link to --ee-link
 (left out: the URDF's one obvious tip); joints off that chain (fingers, mimic joints) are ignored.
@@ -23,6 +27,7 @@ from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, defau
 from atp.constants import (DEFAULT_NUM_SAMPLES, DEMO_START_TOLERANCE_RAD, GOAL_REGION_MARGIN_M, MAX_WAYPOINTS,
                            NUM_WAYPOINTS, PAPER_EPOCHS)
 from atp.learn.demos import common_start, load_many
+from atp.learn.rosbag import DEFAULT_REST_S, DEFAULT_TOPIC, REST_TOLERANCE_RAD, bag_files, is_bag
 from atp.errors import AtpError, InvalidArgumentError
 from atp.learn.evaluation import describe_jump
 from atp.robot.kinematics import ROBOT_NAMES, resolve_robot, with_home
@@ -35,7 +40,12 @@ GOAL_FK_STD_M = 0.003
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="atp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("demos", nargs="+", type=Path, help="demonstration files (.npz, .csv, .json)")
+    ap.add_argument("demos", nargs="+", type=Path, help="demonstration files (.npz, .csv, .json) or rosbag2 bags "
+                                                        "(.mcap, or a folder with metadata.yaml)")
+    ap.add_argument("--topic", default=DEFAULT_TOPIC, help=f"a bag's sensor_msgs/JointState topic (default {DEFAULT_TOPIC})")
+    ap.add_argument("--rest-s", type=float, default=DEFAULT_REST_S, metavar="S",
+                    help=f"in a bag, a rest of at least this long (every joint within {REST_TOLERANCE_RAD} rad) "
+                         f"separates demonstrations (default {DEFAULT_REST_S} s)")
     ap.add_argument("--store", type=Path, required=True, help="model store folder")
     ap.add_argument("--name", required=True, help="model name; a new version is added")
     ap.add_argument("--seed", type=int, default=0)
@@ -113,7 +123,9 @@ def main(argv=None) -> int:
         robot = resolve_robot(args.robot, ee_link=args.ee_link, name=args.robot_name,
                               joint_limits=_named(args.joint_limit, "joint-limit", True),
                               velocity_limits=_named(args.velocity_limit, "velocity-limit", False))
-        demos = load_many(args.demos, robot, num_waypoints=args.waypoints)
+        demos = load_many(args.demos, robot, num_waypoints=args.waypoints, topic=args.topic, rest_s=args.rest_s)
+        # The manifest records each file with its sha256: a bag folder is recorded as its MCAP files.
+        sources = [f for p in args.demos for f in (bag_files(p) if is_bag(p) else [p])]
         home = _floats(args.home, "home") if args.home else common_start(demos)
         robot = with_home(robot, home)
         goal_std = _floats(args.goal_std_rad, "goal-std-rad") if args.goal_std_rad else default_goal_std(robot.dof)
@@ -137,7 +149,7 @@ def main(argv=None) -> int:
         report = evaluate(result, robot, demos)
         pictures = None if args.no_pictures else report_to_tempdir(result, robot, demos, report)
         try:
-            version, folder = store_result(args.store, args.name, result, robot, demos, args.demos, report, pictures,
+            version, folder = store_result(args.store, args.name, result, robot, demos, sources, report, pictures,
                                            allow_missing_meshes=args.allow_missing_meshes)
         finally:
             if pictures is not None:

@@ -8,6 +8,8 @@ Formats (all hold N demonstrations of T waypoints of D joints, radians):
   Ragged sets may instead store `positions_0`, `positions_1`, ... each (T_i, D).
 - `.json`: {"robot": str, "joint_names": [D], "demonstrations": [{"label": str, "positions": [[D] x T]}]}
 - `.csv`: header `demo,waypoint,<joint names...>`, one row per waypoint; optional `#robot=<name>` first line.
+- rosbag2: an `.mcap` file or a rosbag2 folder (with `metadata.yaml`): the sensor_msgs/JointState messages
+  of one topic, split into demonstrations where the arm rests (`atp/learn/rosbag.py`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 from atp.constants import DEMO_LIMIT_SLACK_RAD, DEMO_START_TOLERANCE_RAD, MIN_DEMO_WAYPOINTS
 from atp.errors import DemonstrationFileError, InvalidArgumentError
+from atp.learn.rosbag import DEFAULT_REST_S, DEFAULT_TOPIC, is_bag
 from atp.robot.kinematics import Robot
 
 
@@ -159,24 +162,32 @@ def _select_joints(path: Path, names, demos: list[np.ndarray], robot: Robot) -> 
     return out
 
 
-def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None) -> Demonstrations:
+def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None, topic: str = DEFAULT_TOPIC,
+                        rest_s: float = DEFAULT_REST_S) -> Demonstrations:
     """Load and validate one demonstrations file for `robot`. Raises DemonstrationFileError.
 
     With num_waypoints, demonstrations of any length (each at least MIN_DEMO_WAYPOINTS) are resampled to
-    it; without, they must all have the same length. Columns are matched to the chain by joint name."""
+    it; without, they must all have the same length. Columns are matched to the chain by joint name.
+    topic, rest_s: for a rosbag2 bag, the JointState topic and the rest (s) that splits demonstrations."""
     path = Path(path)
-    if not path.is_file():
+    if not path.is_file() and not is_bag(path):
         raise DemonstrationFileError(str(path), "no such file")
     suffix = path.suffix.lower()
     try:
-        if suffix == ".npz":
+        if is_bag(path):
+            from atp.learn.rosbag import read_bag_demonstrations
+
+            demos, labels = read_bag_demonstrations(path, robot.joint_names, topic, rest_s)
+            robot_name, names = None, list(robot.joint_names)
+        elif suffix == ".npz":
             robot_name, names, demos, labels = _raw_from_npz(path)
         elif suffix == ".json":
             robot_name, names, demos, labels = _raw_from_json(path)
         elif suffix == ".csv":
             robot_name, names, demos, labels = _raw_from_csv(path)
         else:
-            raise DemonstrationFileError(str(path), f"unknown format '{suffix}', expected .npz, .csv or .json")
+            raise DemonstrationFileError(str(path), f"unknown format '{suffix}', expected .npz, .csv, .json, "
+                                         ".mcap or a rosbag2 folder")
     except (OSError, ValueError, KeyError) as e:
         if isinstance(e, DemonstrationFileError):
             raise
@@ -215,9 +226,10 @@ def load_demonstrations(path, robot: Robot, num_waypoints: int | None = None) ->
                           labels=tuple(labels), source_lengths=tuple(int(l) for l in lengths))
 
 
-def load_many(paths, robot: Robot, num_waypoints: int | None = None) -> Demonstrations:
-    """Concatenate several files, in order."""
-    sets = [load_demonstrations(p, robot, num_waypoints) for p in paths]
+def load_many(paths, robot: Robot, num_waypoints: int | None = None, topic: str = DEFAULT_TOPIC,
+              rest_s: float = DEFAULT_REST_S) -> Demonstrations:
+    """Concatenate several files, in order (topic, rest_s: for bags, see load_demonstrations)."""
+    sets = [load_demonstrations(p, robot, num_waypoints, topic, rest_s) for p in paths]
     lengths = {s.positions.shape[1] for s in sets}
     if len(lengths) > 1:
         raise DemonstrationFileError(", ".join(map(str, paths)), f"files have different lengths {sorted(lengths)}",

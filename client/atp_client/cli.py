@@ -2,6 +2,7 @@
 
     atp plan --goal 0,-0.7,0.2 --c 1 --z 0,1.2,0,0,0          a readable summary
     atp plan --goal 0,-0.7,0.2 --codes all --json              one JSON object per line
+    atp plan --goal 0,-0.7,0.2 --c 1 --execute --arm ur5e      execute on <prefix>/arm/ur5e/ (atp-sim, atp-ros2)
     atp models | atp health [--robot lwr4]      health also lists which keys this session reaches
     atp scenes [--name shelf]                   the obstacle scenes the service holds
 """
@@ -59,7 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--orientation-tolerance", type=float, metavar="RAD",
                       help="of --goal-quaternion / --goal-rpy (default 0.001) or --goal-axis (default 0.01)")
     plan.add_argument("--execute", action="store_true",
-                      help="execute on the simulated arm (atp-sim up); without --start, plan from its current joints")
+                      help="execute on the simulated arm (atp-sim up), or on --arm; without --start, plan from its "
+                           "current joints")
+    plan.add_argument("--arm", default=None, help="execute on the arm of this name, <prefix>/arm/<name>/ (a simulator "
+                                                  "or a ROS 2 arm, atp-ros2 up) instead of the simulator's keys")
     plan.add_argument("--robot", default=None, help="the simulated arm for --execute / --png (default: the model's "
                                                    "robot, as atp/models names it)")
     plan.add_argument("--png", metavar="FILE", help="draw the plan (and its execution) as a PNG, by the simulator")
@@ -160,11 +164,11 @@ def _orientation(args) -> dict:
 
 
 def _plan(client: Client, args) -> int:
-    if (args.execute or args.png) and not args.robot:
+    if (args.png or (args.execute and not args.arm)) and not args.robot:
         args.robot = client.robot_of(args.model)
     constraints = {"start": args.start} if args.start else {}
     if args.execute and not args.start:
-        constraints = {"start": sim.state(client.session, client.prefix, args.robot).positions}
+        constraints = {"start": sim.state(client.session, client.prefix, args.robot, arm=args.arm).positions}
     constraints.update(_orientation(args))
     common = dict(model=args.model, version=args.version, project=not args.no_project, duration_s=args.duration,
                   **constraints)
@@ -177,7 +181,7 @@ def _plan(client: Client, args) -> int:
     for i, p in enumerate(plans):
         print(json.dumps(p.to_dict()) if args.json else p.summary() + "\n")
         if i == 0 and (args.execute or args.png):   # a stream: only its first plan
-            report = sim.execute_and_render(client, p, args.robot, args.execute, args.png)
+            report = sim.execute_and_render(client, p, args.robot, args.execute, args.png, arm=args.arm)
             if report is not None:
                 print(report.model_dump_json() if args.json else sim.report_summary(report) + "\n")
     return 0

@@ -370,24 +370,27 @@ class Client:
         raise ProtocolError("the query 'model/file' ended without a reply")
 
     # --- the simulated arm (atp_client.sim; `atp-sim up --robot ...` must be reachable) ----------------
-    def execute(self, plan, robot: str | None = None, timeout_s: float | None = None):
-        """Execute a plan (or {"positions", "time_from_start"}) on the simulated arm -> ExecutionReport.
-        robot: the arm's name (default: the robot of the plan's model)."""
+    def execute(self, plan, robot: str | None = None, timeout_s: float | None = None, *, arm: str | None = None):
+        """Execute a plan (or {"positions", "time_from_start"}) -> ExecutionReport: on the simulated arm
+        `robot` (default: the robot of the plan's model), or on the arm `arm` (<prefix>/arm/<arm>/: a
+        simulator or a ROS 2 arm, atp-ros2 up)."""
         from atp_client import sim  # sim imports nothing of Client's; imported late to keep the modules apart
 
-        if robot is None:
+        if robot is None and arm is None:
             robot = self.robot_of(plan.model if isinstance(plan, Plan) else None)
-        return sim.execute(self.session, self.prefix, robot, plan, timeout_s)
+        return sim.execute(self.session, self.prefix, robot, plan, timeout_s, arm=arm)
 
     def plan_and_execute(self, goal: Sequence[float], c: int | Sequence[float] = 0, z: Sequence[float] | None = None,
-                         *, robot: str | None = None, timeout_s: float | None = None, **plan_options):
+                         *, robot: str | None = None, arm: str | None = None, timeout_s: float | None = None,
+                         **plan_options):
         """Plan from the arm's current joints (the start constraint) and execute -> (Plan, ExecutionReport).
-        robot: the arm's name (default: the robot of the model planned with)."""
+        robot: the simulated arm's name (default: the robot of the model planned with); arm: an arm's name
+        instead (<prefix>/arm/<arm>/)."""
         from atp_client import sim
 
-        if robot is None:
+        if robot is None and arm is None:
             robot = self.robot_of(plan_options.get("model"))
-        return sim.plan_and_execute(self, goal, c, z, robot=robot, timeout=timeout_s, **plan_options)
+        return sim.plan_and_execute(self, goal, c, z, robot=robot, arm=arm, timeout=timeout_s, **plan_options)
 
 
 def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, duration_s=None, scene=None,

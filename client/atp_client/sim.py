@@ -2,8 +2,10 @@
 render. Torch-free: zenoh, pydantic, numpy only. Every function takes an open zenoh session.
 
 Keys, under `<prefix>/sim/<robot>/`: `execute`, `state` (published and queryable), `stop`, `reset`,
-`render` (docs/sim.md). Errors come back as `reply_err` {"code", "message", "field"} and are raised
-as the client's typed errors (atp_client.errors).
+`render` (docs/sim.md). Every arm, the simulator and the ROS 2 bridge (`atp-ros2 up`) alike, also
+answers `<prefix>/arm/<name>/{execute,state,stop}` with the same payloads: pass `arm=NAME` to
+execute, state, stop, wait_for_sim and subscribe_state to use those keys. Errors come back as
+`reply_err` {"code", "message", "field"} and are raised as the client's typed errors (atp_client.errors).
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from atp_client.errors import ProtocolError, ServiceTimeout, ServiceUnavailable, no_answer_message, service_error
+from atp_client.errors import (InternalError, ProtocolError, ServiceTimeout, ServiceUnavailable, no_answer_message,
+                               service_error)
 
 JSON_ENCODING = "application/json"
 DEFAULT_TIMEOUT_S = 5.0
@@ -94,6 +97,19 @@ def sim_key(prefix: str, robot: str, leaf: str) -> str:
     return f"{prefix}/sim/{robot}/{leaf}"
 
 
+def arm_key(prefix: str, arm: str, leaf: str) -> str:
+    return f"{prefix}/arm/{arm}/{leaf}"
+
+
+def _key(prefix: str, robot: str | None, leaf: str, arm: str | None) -> str:
+    """The arm's key (`arm` given) or the simulator's."""
+    if arm is not None:
+        return arm_key(prefix, arm, leaf)
+    if robot is None:
+        raise ValueError("name the simulated robot or the arm (arm=...)")
+    return sim_key(prefix, robot, leaf)
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
@@ -140,7 +156,8 @@ def _query(session: zenoh.Session, key: str, payload: bytes | None, timeout: flo
         raise service_error(err if isinstance(err, dict) else {"message": str(err)})
     if time.monotonic() - t0 >= timeout * 0.99:
         raise ServiceTimeout(f"{key}: no answer within {timeout} s")
-    raise ServiceUnavailable(no_answer_message(key, "is `atp-sim up --robot ...` running, with matching zenoh settings?"))
+    runner = "`atp-sim up` or `atp-ros2 up --name ...`" if "/arm/" in key else "`atp-sim up --robot ...`"
+    raise ServiceUnavailable(no_answer_message(key, f"is {runner} running, with matching zenoh settings?"))
 
 
 def _json(raw: bytes, key: str) -> dict:
@@ -150,17 +167,18 @@ def _json(raw: bytes, key: str) -> dict:
         raise ProtocolError(f"{key}: reply is not JSON: {raw[:200]!r}") from None
 
 
-def execute(session: zenoh.Session, prefix: str, robot: str, plan_or_trajectory: Any,
-            timeout: float | None = None) -> ExecutionReport:
-    """Send a trajectory to the simulated arm and wait for its execution report. The sim checks it first
-    (joint names and count, joint and velocity limits, the start within tolerance of the arm) and
-    refuses an unsafe one with InvalidArgument, without moving. timeout default: the trajectory's
-    duration plus EXECUTE_TIMEOUT_MARGIN_S (enough for real time)."""
+def execute(session: zenoh.Session, prefix: str, robot: str | None, plan_or_trajectory: Any,
+            timeout: float | None = None, *, arm: str | None = None) -> ExecutionReport:
+    """Send a trajectory to the simulated arm (or, with arm=NAME, to <prefix>/arm/NAME/execute: the
+    simulator or a ROS 2 arm) and wait for its execution report. The arm checks it first (joint names
+    and count, joint and velocity limits, the start within tolerance of the arm) and refuses an unsafe
+    one with InvalidArgument, without moving. timeout default: the trajectory's duration plus
+    EXECUTE_TIMEOUT_MARGIN_S (enough for real time)."""
     doc = trajectory_payload(plan_or_trajectory)
     if timeout is None:
         times = doc["time_from_start"]
         timeout = float(times[-1] - times[0]) + EXECUTE_TIMEOUT_MARGIN_S if len(times) else DEFAULT_TIMEOUT_S
-    key = sim_key(prefix, robot, "execute")
+    key = _key(prefix, robot, "execute", arm)
     raw, _ = _query(session, key, json.dumps(doc).encode(), timeout)
     try:
         return ExecutionReport.model_validate(_json(raw, key))
@@ -168,9 +186,10 @@ def execute(session: zenoh.Session, prefix: str, robot: str, plan_or_trajectory:
         raise ProtocolError(f"{key}: reply is not an execution report: {e}") from None
 
 
-def state(session: zenoh.Session, prefix: str, robot: str, timeout: float = DEFAULT_TIMEOUT_S) -> SimState:
+def state(session: zenoh.Session, prefix: str, robot: str | None, timeout: float = DEFAULT_TIMEOUT_S, *,
+          arm: str | None = None) -> SimState:
     """The arm's latest state (asked for, not waited for on the stream)."""
-    key = sim_key(prefix, robot, "state")
+    key = _key(prefix, robot, "state", arm)
     raw, _ = _query(session, key, None, timeout)
     try:
         return SimState.model_validate(_json(raw, key))
@@ -178,21 +197,24 @@ def state(session: zenoh.Session, prefix: str, robot: str, timeout: float = DEFA
         raise ProtocolError(f"{key}: reply is not a state: {e}") from None
 
 
-def wait_for_sim(session: zenoh.Session, prefix: str, robot: str, timeout: float = 30.0) -> SimState:
-    """Poll `state` until the simulator answers (it takes a few seconds to start)."""
+def wait_for_sim(session: zenoh.Session, prefix: str, robot: str | None, timeout: float = 30.0, *,
+                 arm: str | None = None) -> SimState:
+    """Poll `state` until the simulator (or the arm) answers (it takes a few seconds to start; a ROS 2
+    arm answers an error until its first joint state: that is waited for too)."""
     deadline = time.monotonic() + timeout
     while True:
         try:
-            return state(session, prefix, robot, timeout=1.0)
-        except (ServiceUnavailable, ServiceTimeout):
+            return state(session, prefix, robot, timeout=1.0, arm=arm)
+        except (ServiceUnavailable, ServiceTimeout, InternalError):
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
 
 
-def stop(session: zenoh.Session, prefix: str, robot: str, timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+def stop(session: zenoh.Session, prefix: str, robot: str | None, timeout: float = DEFAULT_TIMEOUT_S, *,
+         arm: str | None = None) -> dict:
     """Halt a running motion at once -> {"stopped": bool (a motion was running), "positions": [D]}."""
-    key = sim_key(prefix, robot, "stop")
+    key = _key(prefix, robot, "stop", arm)
     return _json(_query(session, key, None, timeout)[0], key)
 
 
@@ -235,37 +257,41 @@ def render(session: zenoh.Session, prefix: str, robot: str, plan: Any, report: E
     return raw
 
 
-def subscribe_state(session: zenoh.Session, prefix: str, robot: str, callback: Callable[[SimState], None]):
+def subscribe_state(session: zenoh.Session, prefix: str, robot: str | None, callback: Callable[[SimState], None],
+                    *, arm: str | None = None):
     """Subscribe to the state stream; callback(SimState) per message. Undeclare (or close the session)
     to end it. Returns the zenoh Subscriber."""
     def on_sample(sample: zenoh.Sample) -> None:
         callback(SimState.model_validate_json(sample.payload.to_bytes()))
-    return session.declare_subscriber(sim_key(prefix, robot, "state"), on_sample)
+    return session.declare_subscriber(_key(prefix, robot, "state", arm), on_sample)
 
 
 # --- used by Client and the `atp` CLI ----------------------------------------------------------------
-def plan_and_execute(client, goal, c=0, z=None, *, robot: str, timeout: float | None = None,
-                     **plan_options):
+def plan_and_execute(client, goal, c=0, z=None, *, robot: str | None, timeout: float | None = None,
+                     arm: str | None = None, **plan_options):
     """Plan from where the arm is (its current joints as the start constraint) and execute it.
     client: an atp_client Client (its `session`, `prefix` and `plan`). Returns (Plan, ExecutionReport)."""
-    q_now = state(client.session, client.prefix, robot).positions
+    q_now = state(client.session, client.prefix, robot, arm=arm).positions
     plan = client.plan(goal, c, z, start=q_now, **plan_options)
-    return plan, execute(client.session, client.prefix, robot, plan, timeout)
+    return plan, execute(client.session, client.prefix, robot, plan, timeout, arm=arm)
 
 
 def report_summary(report: ExecutionReport) -> str:
-    return (f"executed on the simulated {report.robot}: {report.status}, final end-effector "
+    where = (f"arm {report.robot} ({report.interface} interface)" if getattr(report, "interface", None)
+             else f"the simulated {report.robot}")
+    return (f"executed on {where}: {report.status}, final end-effector "
             f"{(np.round(report.final_ee_position_m, 4) + 0.0).tolist()} m, {report.final_goal_error_m * 1000:.3f} mm from the "
             f"goal; tracking RMS {max(report.tracking_rms_rad):.2e} rad (max {max(report.tracking_max_rad):.2e} rad, "
             f"worst joint); {report.duration_s:.2f} s trajectory + {report.settle_s:.2f} s settle in "
             f"{report.wall_s:.2f} s wall")
 
 
-def execute_and_render(client, plan, robot: str, do_execute: bool, png_path=None,
-                       timeout: float | None = None) -> ExecutionReport | None:
-    """What `atp plan --execute --png FILE` does after planning: execute on the simulator (when asked)
-    and write a PNG of the plan and the executed motion (drawn by the simulator)."""
-    report = execute(client.session, client.prefix, robot, plan, timeout) if do_execute else None
+def execute_and_render(client, plan, robot: str | None, do_execute: bool, png_path=None,
+                       timeout: float | None = None, arm: str | None = None) -> ExecutionReport | None:
+    """What `atp plan --execute --png FILE` does after planning: execute on the simulator, or on the arm
+    `arm` (when asked), and write a PNG of the plan and the executed motion (drawn by the simulator of
+    `robot`: a picture needs one running)."""
+    report = execute(client.session, client.prefix, robot, plan, timeout, arm=arm) if do_execute else None
     if png_path is not None:
         png = render(client.session, client.prefix, robot, plan, report,
                      title=f"c={getattr(plan, 'c', '?')}" + (f", {report.status}" if report else ""))

@@ -12,6 +12,10 @@ Keys, under `<prefix>/sim/<robot>/`:
              `<prefix>/scene/<name>` with `atp-sim up --scene NAME`.
 Liveliness token `<prefix>/alive/sim/<robot>` while up.
 
+The arm's keys, as every atp arm answers them (the ROS 2 bridge too): `<prefix>/arm/<robot>/execute`,
+`state` (queryable and published) and `stop`, the same handlers and payloads; token
+`<prefix>/alive/arm/<robot>`.
+
 Every query is answered on its own thread, so state and stop answer while an execution runs.
 """
 
@@ -34,8 +38,15 @@ JSON = "application/json"
 EXECUTE_WAIT_MARGIN_S = 60.0     # wait for the motion's end this long past its duration and settle
 
 
+ARM_LEAVES = ("execute", "state", "stop")     # the keys every atp arm answers (docs/sim.md)
+
+
 def sim_key(prefix: str, robot: str, leaf: str) -> str:
     return f"{prefix}/sim/{robot}/{leaf}"
+
+
+def arm_key(prefix: str, robot: str, leaf: str) -> str:
+    return f"{prefix}/arm/{robot}/{leaf}"
 
 
 def _names(value) -> list[str]:
@@ -87,21 +98,28 @@ class SimNode:
         robot = controller.robot.name
         self.keys = {leaf: sim_key(prefix, robot, leaf)
                      for leaf in ("execute", "state", "stop", "reset", "render", "scene")}
+        self.arm_keys = {leaf: arm_key(prefix, robot, leaf) for leaf in ARM_LEAVES}
         self._publisher = session.declare_publisher(self.keys["state"], encoding=JSON)
+        self._arm_publisher = session.declare_publisher(self.arm_keys["state"], encoding=JSON)
         handlers: dict[str, Callable[[zenoh.Query], tuple[bytes, str]]] = {
             "execute": self._execute, "state": self._state, "stop": self._stop, "reset": self._reset,
             "render": self._render, "scene": self._scene,
         }
         self._queryables = [session.declare_queryable(self.keys[leaf], self._dispatcher(fn))
                             for leaf, fn in handlers.items()]
+        self._queryables += [session.declare_queryable(self.arm_keys[leaf], self._dispatcher(handlers[leaf]))
+                             for leaf in ARM_LEAVES]
         self._token = session.liveliness().declare_token(f"{prefix}/alive/sim/{robot}")
+        self._arm_token = session.liveliness().declare_token(f"{prefix}/alive/arm/{robot}")
         self._scene_sub = (session.declare_subscriber(f"{prefix}/scene/{scene}", self._on_scene_put)
                            if scene else None)
 
     def publish_state(self, state: dict) -> None:
         """Called from the physics thread at the state rate."""
         try:
-            self._publisher.put(json.dumps(state))
+            doc = json.dumps(state)
+            self._publisher.put(doc)
+            self._arm_publisher.put(doc)
         except zenoh.ZError as e:
             log.warning("state publication failed: %s", e)
 
@@ -117,9 +135,11 @@ class SimNode:
         if self._scene_sub is not None:
             self._scene_sub.undeclare()
         self._token.undeclare()
+        self._arm_token.undeclare()
         for q in self._queryables:
             q.undeclare()
         self._publisher.undeclare()
+        self._arm_publisher.undeclare()
 
     # --- query handling ---------------------------------------------------------------------------
     def _dispatcher(self, fn):
