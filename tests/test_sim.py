@@ -222,9 +222,9 @@ def test_stop_halts_a_running_motion(rt_session):
     runner.start()
     time.sleep(STOP_AFTER_S)
     assert sim.state(rt_session, prefix, ROBOT).moving
-    with pytest.raises(InvalidArgument, match="another trajectory") as busy:
-        sim.execute(rt_session, prefix, ROBOT, plan)
-    assert busy.value.field == "state"
+    with pytest.raises(InvalidArgument, match="reference of the motion it would replace") as busy:
+        sim.execute(rt_session, prefix, ROBOT, plan)     # a replacement must start at the reference: this one is home
+    assert busy.value.field == "positions"
     stopped = sim.stop(rt_session, prefix, ROBOT)
     runner.join(timeout=10)
     report = box["report"]

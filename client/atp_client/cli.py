@@ -5,6 +5,7 @@
     atp plan --goal 0,-0.7,0.2 --c 1 --execute --arm ur5e      execute on <prefix>/arm/ur5e/ (atp-sim, atp-ros2)
     atp models | atp health [--robot lwr4]      health also lists which keys this session reaches
     atp scenes [--name shelf]                   the obstacle scenes the service holds
+    atp follow --arm lwr4 --goal-key perception/goal  replan as the goals put there move (one line a replan)
 """
 
 from __future__ import annotations
@@ -69,6 +70,19 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--png", metavar="FILE", help="draw the plan (and its execution) as a PNG, by the simulator")
 
     common(sub.add_parser("models", help="the service's models"))
+    fol = sub.add_parser("follow", help="follow goals put on a key: replan from the arm's reference as they move")
+    common(fol)
+    fol.add_argument("--arm", help="the arm's name (<prefix>/arm/<name>/: atp-sim, atp-ros2)")
+    fol.add_argument("--robot", help="or the simulated robot (<prefix>/sim/<robot>/)")
+    fol.add_argument("--goal-key", required=True, help='the key the goals are put on: {"goal": [x, y, z], ...} or [x, y, z]')
+    fol.add_argument("--model")
+    fol.add_argument("--c", type=int, default=0, help="discrete code index (a goal message may give its own)")
+    fol.add_argument("--z", type=_floats, help="continuous latent, comma separated")
+    fol.add_argument("--lead-ms", type=float, default=60.0, help="plan from the arm's reference this far ahead (60)")
+    fol.add_argument("--min-interval-ms", type=float, default=20.0, help="at most one replan this often (20)")
+    fol.add_argument("--duration", type=float, metavar="S", help="each replan's duration (default: what remains)")
+    fol.add_argument("--for-s", type=float, metavar="S", help="stop after this long (default: until Ctrl-C)")
+
     scenes = sub.add_parser("scenes", help="the obstacle scenes the service holds (its --scene, and the newest "
                                            "put on <prefix>/scene/<name>)")
     common(scenes)
@@ -89,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _health(client, args)
             if args.command == "scenes":
                 return _scenes(client, args)
+            if args.command == "follow":
+                return _follow(client, args)
             reply = client.models()
             if args.json:
                 print(json.dumps(reply))
@@ -161,6 +177,29 @@ def _orientation(args) -> dict:
             raise SystemExit("atp plan: --goal-axis and --goal-direction go together")
         out["goal_axis"] = {"axis": args.goal_axis, "direction": args.goal_direction, **tol}
     return out
+
+
+def _follow(client: Client, args) -> int:
+    """atp follow: one line per replan, until Ctrl-C (or --for-s)."""
+    import time
+
+    if (args.arm is None) == (args.robot is None):
+        raise SystemExit("atp follow: give --arm NAME (or --robot NAME for the simulator's keys)")
+    on_event = (lambda e: print(json.dumps(e.__dict__), flush=True)) if args.json else (lambda e: print(e.line(), flush=True))
+    follower = client.follow(args.goal_key, arm=args.arm, robot=args.robot, c=args.c, z=args.z, model=args.model,
+                             lead_s=args.lead_ms / 1000, min_interval_s=args.min_interval_ms / 1000,
+                             duration_s=args.duration, on_event=on_event)
+    print(f"atp follow: goals on {args.goal_key} -> arm {args.arm or args.robot} (lead {args.lead_ms:.0f} ms)",
+          file=sys.stderr, flush=True)
+    try:
+        end = None if args.for_s is None else time.monotonic() + args.for_s
+        while end is None or time.monotonic() < end:
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        follower.stop()
+    return 0
 
 
 def _plan(client: Client, args) -> int:

@@ -380,6 +380,19 @@ class Client:
             robot = self.robot_of(plan.model if isinstance(plan, Plan) else None)
         return sim.execute(self.session, self.prefix, robot, plan, timeout_s, arm=arm)
 
+    def follow(self, goal_key: str, *, arm: str | None = None, robot: str | None = None, c: int = 0,
+               z: Sequence[float] | None = None, model: str | None = None, lead_s: float | None = None,
+               min_interval_s: float | None = None, duration_s: float | None = None, on_event=None, **plan_options):
+        """Follow the goals put on goal_key with the arm `arm` (or the simulated `robot`): each new goal
+        (latest wins, one plan in flight) is planned from the arm's reference state lead_s ahead and takes
+        over then (atp_client.follow). -> a started Follower; stop() it (or use it as a context manager)."""
+        from atp_client import follow
+
+        return follow.Follower(self, goal_key, arm=arm, robot=robot, c=c, z=z, model=model,
+                               lead_s=follow.DEFAULT_LEAD_S if lead_s is None else lead_s,
+                               min_interval_s=follow.DEFAULT_MIN_INTERVAL_S if min_interval_s is None else min_interval_s,
+                               duration_s=duration_s, on_event=on_event, plan_options=plan_options).start()
+
     def plan_and_execute(self, goal: Sequence[float], c: int | Sequence[float] = 0, z: Sequence[float] | None = None,
                          *, robot: str | None = None, arm: str | None = None, timeout_s: float | None = None,
                          **plan_options):

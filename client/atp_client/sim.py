@@ -24,7 +24,8 @@ from atp_client.errors import (InternalError, ProtocolError, ServiceTimeout, Ser
 JSON_ENCODING = "application/json"
 DEFAULT_TIMEOUT_S = 5.0
 EXECUTE_TIMEOUT_MARGIN_S = 30.0    # on top of the trajectory's duration (the sim replies when it ends)
-TRAJECTORY_FIELDS = ("joint_names", "positions", "velocities", "time_from_start", "goal", "goal_orientation")
+TRAJECTORY_FIELDS = ("joint_names", "positions", "velocities", "time_from_start", "goal", "goal_orientation",
+                     "start_time_unix_s")
 
 
 class ExecutedMotion(BaseModel):
@@ -52,7 +53,7 @@ class ExecutionReport(BaseModel):
 
     robot: str
     joint_names: list[str]
-    status: str                          # completed | cancelled
+    status: str                          # completed | cancelled | replaced (another trajectory took over)
     cancelled: bool
     success: bool                        # completed and final_goal_error_m <= goal_tolerance_m
     goal_tolerance_m: float
@@ -76,6 +77,7 @@ class ExecutionReport(BaseModel):
     contacts: list[Contact] = []         # arm vs scene bodies during the motion (settle included)
     scene_bodies: list[str] = []
     excluded: list[str] = []
+    motion_id: int | None = None         # the arm's id of this motion (None: replaced before it was taken)
 
 
 class SimState(BaseModel):
@@ -91,6 +93,23 @@ class SimState(BaseModel):
     ee_rotation: list[list[float]]
     moving: bool
     state_rate_hz: float
+    motion_id: int = 0                   # of the last trajectory the arm took (a new one for each, replacements too)
+    reference: dict | None = None        # {"positions", "velocities"} the arm is commanded to now
+    unix_time_s: float | None = None
+
+
+class ReferenceState(BaseModel):
+    """The arm's reference at a time (state?at=<unix s>): what a trajectory that takes over then starts
+    from. remaining_s: how long the reference moves on from then (0 at rest)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    positions: list[float]
+    velocities: list[float]
+    motion_id: int
+    moving: bool
+    remaining_s: float
+    at_unix_s: float
 
 
 def sim_key(prefix: str, robot: str, leaf: str) -> str:
@@ -195,6 +214,18 @@ def state(session: zenoh.Session, prefix: str, robot: str | None, timeout: float
         return SimState.model_validate(_json(raw, key))
     except ValidationError as e:
         raise ProtocolError(f"{key}: reply is not a state: {e}") from None
+
+
+def reference_at(session: zenoh.Session, prefix: str, robot: str | None, unix_s: float,
+                 timeout: float = DEFAULT_TIMEOUT_S, *, arm: str | None = None) -> ReferenceState:
+    """The arm's reference state at unix time unix_s (`state?at=`): where a trajectory sent with
+    start_time_unix_s = unix_s must start, position and velocity."""
+    key = _key(prefix, robot, "state", arm)
+    raw, _ = _query(session, f"{key}?at={unix_s!r}", None, timeout)
+    try:
+        return ReferenceState.model_validate(_json(raw, key))
+    except ValidationError as e:
+        raise ProtocolError(f"{key}: reply is not a reference state: {e}") from None
 
 
 def wait_for_sim(session: zenoh.Session, prefix: str, robot: str | None, timeout: float = 30.0, *,

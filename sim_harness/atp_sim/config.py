@@ -14,6 +14,9 @@ NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
 # The decoder reproduces the demonstrations' start (the home posture) to a few mrad; plans made
 # from elsewhere carry the arm's joints as their start constraint. Farther than this is refused.
 START_TOLERANCE_RAD = 0.05
+# A trajectory that replaces a running one must start at the reference state of its takeover instant:
+# its first position within START_TOLERANCE_RAD, its first velocity within this (rad/s, any joint).
+REPLACE_VELOCITY_TOLERANCE_RAD_S = 0.05
 JOINT_LIMIT_SLACK_RAD = 1e-6         # a waypoint this far past a limit still passes (float noise)
 VELOCITY_LIMIT_SLACK = 0.02          # the interpolant may exceed a velocity limit by this fraction
 LIMIT_CHECK_SAMPLES_PER_S = 500      # dense samples of the interpolant checked against the limits

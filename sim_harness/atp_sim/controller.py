@@ -21,9 +21,9 @@ import pybullet
 
 from atp.errors import AtpError, InvalidArgumentError
 from atp.robot.kinematics import ROBOT_NAMES, Robot, resolve_robot, with_home
-from atp_sim.config import (EXECUTION_GOAL_TOLERANCE_M, NAME_PATTERN, REALTIME_LAG_RESET_S, REPORT_SAMPLE_HZ,
-                            SimConfig)
-from atp_sim.trajectory import Reference, Trajectory, check_limits, check_start, parse_trajectory
+from atp_sim.config import (EXECUTION_GOAL_TOLERANCE_M, NAME_PATTERN, REALTIME_LAG_RESET_S,
+                            REPLACE_VELOCITY_TOLERANCE_RAD_S, REPORT_SAMPLE_HZ, SimConfig)
+from atp_sim.trajectory import Reference, Trajectory, check_limits, check_start, check_takeover, parse_trajectory
 from atp_sim.world import PAPER_OBJECTS, SIM_TIMESTEP_S, World
 
 log = logging.getLogger("atp_sim")
@@ -65,6 +65,34 @@ class Motion:
     # while the contact lasts; closed ones move to `contact_log`
     open_contacts: dict = field(default_factory=dict)
     contact_log: list = field(default_factory=list)
+    motion_id: int = 0                    # set when the arm takes it (every trajectory taken gets a new one)
+    unix_start: float | None = None       # the unix time of its step 0 (step k is at unix_start + k dt)
+    origin_shift: float = 0.0             # its trajectory's time at step 0 (a replacement's: its start time's
+                                          # fraction of a step before the takeover step), s
+    # the trajectory that takes over from this one at its step k (its own timeline): (k, Motion)
+    replacement: tuple[int, "Motion"] | None = None
+
+    def reference(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The reference at this motion's step k: (q (D,), qd (D,)); held at the end after it."""
+        if k < len(self.q_grid):
+            return self.q_grid[k], self.qd_grid[k]
+        return self.ref.end, np.zeros_like(self.ref.end)
+
+    def remaining_steps(self, k: int) -> int:
+        return max(0, len(self.q_grid) - 1 - k)
+
+    @property
+    def origin_unix(self) -> float | None:
+        """The unix time of its trajectory's time 0 (None until its clock is known)."""
+        return None if self.unix_start is None else self.unix_start - self.origin_shift
+
+    def reference_at_unix(self, unix_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Its reference at unix time unix_s, in continuous time (the grid's step 0 before its clock is known)."""
+        origin = self.origin_unix
+        if origin is None:
+            return self.reference(0)
+        q, qd = self.ref(unix_s - origin)
+        return np.asarray(q), np.asarray(qd)
 
 
 def sim_robot(cfg: SimConfig) -> Robot:
@@ -107,6 +135,7 @@ class Controller:
         self._failure: BaseException | None = None
         self._q = self.robot.home.copy()
         self._qd = np.zeros(self.robot.dof)
+        self._motion_id = 0                          # of the last trajectory the arm took
         self._state: dict = {}
         # What the scene holds (atp.plan.obstacles.Obstacle), for pictures: the paper's objects until set_scene.
         self.scene_obstacles: tuple = PAPER_OBJECTS if shows_objects(cfg, self.robot) else ()
@@ -144,7 +173,10 @@ class Controller:
             return dict(self._state)
 
     def submit(self, doc: dict) -> Motion:
-        """Check a trajectory payload and queue it; raises an AtpError (and nothing moves) if refused."""
+        """Check a trajectory payload and queue it; raises an AtpError (and nothing moves) if refused. During a
+        motion it replaces that motion (ros2_control's joint_trajectory_controller semantics): at its
+        start_time_unix_s (realtime only; absent or past, at once), starting from the reference state of that
+        instant (check_takeover); the replaced motion's report says `replaced`."""
         self._check_alive()
         traj = parse_trajectory(doc, self.robot)
         if traj.goal is not None:
@@ -152,18 +184,123 @@ class Controller:
         else:
             goal, source = self.robot.fk(traj.positions[-1]), "last_waypoint"
         with self._lock:
-            if self._motion is not None or self._pending is not None:
-                raise InvalidArgumentError("the arm is executing another trajectory: stop it first", field="state")
-            offset = check_start(self.robot, traj, self._q, self.cfg.start_tolerance_rad)
+            running = self._motion or self._pending
+            shift, unix_start = 0.0, None
+            if running is None:
+                offset = check_start(self.robot, traj, self._q, self.cfg.start_tolerance_rad)
+                if traj.start_time_unix_s is not None and self.cfg.realtime and traj.start_time_unix_s > time.time():
+                    unix_start = traj.start_time_unix_s            # at rest: held until its start time
+            else:
+                owner, k = self._takeover_point(running, traj.start_time_unix_s)
+                takeover_unix = None if owner.unix_start is None else owner.unix_start + k * SIM_TIMESTEP_S
+                at = traj.start_time_unix_s
+                q_new = traj.positions[0]
+                qd_new = traj.velocities[0] if traj.velocities is not None else np.zeros(self.robot.dof)
+                late, unix_start = 0.0, takeover_unix
+                if at is not None and takeover_unix is not None and at > takeover_unix - 1.5 * SIM_TIMESTEP_S:
+                    # on time: its first point is the reference at its start time, in continuous time, and its
+                    # clock keeps that origin (the takeover step comes up to one step after it)
+                    q_ref, qd_ref = owner.reference_at_unix(at)
+                    shift = max(0.0, takeover_unix - at)
+                elif at is not None and takeover_unix is not None:
+                    # late (joint_trajectory_controller's semantics): it is sampled where it would be by now, if
+                    # that is where the replaced reference is at the takeover step
+                    q_ref, qd_ref = owner.reference(k)
+                    shift = late = takeover_unix - at
+                    q_new, qd_new = Reference(traj)(min(shift, traj.duration_s))
+                else:
+                    q_ref, qd_ref = owner.reference(k)                  # at once: the takeover step's
+                offset = check_takeover(self.robot, q_new, qd_new, q_ref, qd_ref, self.cfg.start_tolerance_rad,
+                                        REPLACE_VELOCITY_TOLERANCE_RAD_S, late_s=late)
             ref = Reference(traj, offset)
             check_limits(self.robot, traj, ref)
             # The reference is evaluated once for every physics step, so the loop only indexes it.
-            n = int(round(ref.duration_s / SIM_TIMESTEP_S))
-            q_grid, qd_grid = ref(SIM_TIMESTEP_S * np.arange(0, n + 1))
+            n = max(0, int(round((ref.duration_s - shift) / SIM_TIMESTEP_S)))
+            q_grid, qd_grid = ref(shift + SIM_TIMESTEP_S * np.arange(0, n + 1))
             motion = Motion(traj=traj, ref=ref, goal_m=np.asarray(goal, dtype=np.float64), goal_source=source,
-                            start_offset_rad=offset, q_grid=q_grid, qd_grid=qd_grid)
-            self._pending = motion
+                            start_offset_rad=offset, q_grid=q_grid, qd_grid=qd_grid, origin_shift=shift,
+                            unix_start=unix_start)
+            if running is None:
+                self._pending = motion
+            else:
+                dropped, owner.replacement = owner.replacement, (k, motion)
+        if running is not None and dropped is not None:
+            self._drop_chain(dropped[1], "replaced")        # scheduled later than this one: never taken
         return motion
+
+    def _takeover_point(self, running: Motion, start_time_unix_s: float | None) -> tuple[Motion, int]:
+        """Where a replacement starting at start_time_unix_s takes over: the motion of the chain that will be
+        running then, and the step of its own timeline (at least the next physics step). Under the lock."""
+        return self._chain_at(running, self._step_of(running, start_time_unix_s, at_least=1))
+
+    def _step_of(self, running: Motion, unix_s: float | None, at_least: int) -> int:
+        """The running motion's step (its own timeline) at unix time unix_s: the first step at or after it
+        (step k is at unix_start + k dt; realtime only), at least at_least steps from now."""
+        k = running.steps + at_least
+        if unix_s is not None and self.cfg.realtime and running.unix_start is not None:
+            k = max(k, int(np.ceil((unix_s - running.unix_start) / SIM_TIMESTEP_S - 1e-6)))
+        return k
+
+    @staticmethod
+    def _chain_at(running: Motion, k: int) -> tuple[Motion, int]:
+        """The motion of the chain running..replacements at the running motion's step k, and its own step."""
+        m = running
+        while m.replacement is not None and k >= m.replacement[0]:
+            k -= m.replacement[0]
+            m = m.replacement[1]
+        return m, k
+
+    def _drop_chain(self, motion: Motion, status: str) -> None:
+        """End a motion that was never taken (and the ones scheduled after it): its waiter gets a report
+        with `status`, nothing having moved."""
+        with self._lock:
+            q = self._q.copy()
+        ee = self.robot.fk(q)
+        while motion is not None:
+            dof = self.robot.dof
+            motion.report = {
+                "robot": self.robot.name, "joint_names": list(self.robot.joint_names), "status": status,
+                "cancelled": status == "cancelled", "success": False, "never_started": True, "motion_id": None,
+                "goal_tolerance_m": EXECUTION_GOAL_TOLERANCE_M, "tracking_rms_rad": [0.0] * dof,
+                "tracking_max_rad": [0.0] * dof, "final_positions": q.tolist(), "final_ee_position_m": ee.tolist(),
+                "goal_m": motion.goal_m.tolist(), "goal_source": motion.goal_source,
+                "final_goal_error_m": float(np.linalg.norm(ee - motion.goal_m)), "final_orientation_error_rad": None,
+                "final_waypoint_error_m": float(np.linalg.norm(ee - self.robot.fk(motion.traj.positions[-1]))),
+                "start_offset_rad": float(np.abs(motion.start_offset_rad).max()), "duration_s": motion.ref.duration_s,
+                "executed_s": 0.0, "settle_s": 0.0, "wall_s": 0.0, "sim_seconds_per_wall_second": None,
+                "realtime": self.cfg.realtime, "executed": {"time_from_start": [], "positions": []}, "contacts": [],
+                "scene_bodies": [], "excluded": []}
+            motion.done.set()
+            nxt, motion.replacement = motion.replacement, None
+            motion = nxt[1] if nxt is not None else None
+
+    def reference_at(self, unix_s: float | None = None) -> dict:
+        """The arm's reference state at unix time unix_s (default now; realtime only: in fast mode, now), in
+        continuous time: what a trajectory that takes over then (start_time_unix_s = unix_s) starts from ->
+        {positions, velocities (D,), motion_id, moving, remaining_s (until the reference rests, replacements
+        included), at_unix_s}."""
+        now = time.time()
+        at = now if unix_s is None or not self.cfg.realtime else max(unix_s, now)
+        with self._lock:
+            running = self._motion or self._pending
+            if running is None:
+                q = self._state.get("positions", self._q.tolist())
+                return {"positions": list(q), "velocities": [0.0] * self.robot.dof, "motion_id": self._motion_id,
+                        "moving": False, "remaining_s": 0.0, "at_unix_s": at}
+            m = running
+            while m.replacement is not None and m.unix_start is not None:
+                k, nxt = m.replacement
+                origin = nxt.origin_unix                    # its start time: the reference switches then
+                if at < (m.unix_start + k * SIM_TIMESTEP_S if origin is None else origin):
+                    break
+                m = nxt
+            q, qd = m.reference_at_unix(at) if running.unix_start is not None else running.reference(running.steps)
+            last = m
+            while last.replacement is not None:
+                last = last.replacement[1]
+            end = None if last.origin_unix is None else last.origin_unix + last.ref.duration_s
+            return {"positions": q.tolist(), "velocities": qd.tolist(), "motion_id": running.motion_id, "moving": True,
+                    "remaining_s": max(0.0, end - at) if end is not None else running.ref.duration_s, "at_unix_s": at}
 
     def wait(self, motion: Motion, timeout: float | None = None) -> dict:
         """Block until the motion ends -> its execution report; raises its AtpError if it failed."""
@@ -241,6 +378,13 @@ class Controller:
         with self._lock:
             motions = [m for m in (self._motion, self._pending) if m is not None]
             self._motion = self._pending = None
+            chain = list(motions)
+            while chain:                       # and the replacements scheduled after them
+                m = chain.pop()
+                if m.replacement is not None:
+                    motions.append(m.replacement[1])
+                    chain.append(m.replacement[1])
+                    m.replacement = None
         for m in motions:
             m.error = err
             m.done.set()
@@ -258,46 +402,20 @@ class Controller:
         while not self._shutdown.is_set():
             with self._lock:
                 commands, self._commands = self._commands, []
-                if self._motion is None and self._pending is not None:
-                    self._motion, self._pending = self._pending, None
-                    self._motion.wall_start, self._motion.sim_start = time.perf_counter(), sim_t
+                if self._motion is None and self._pending is not None and (
+                        self._pending.unix_start is None or time.time() >= self._pending.unix_start - 0.5 * dt):
+                    self._take(self._pending, sim_t)
+                    self._pending = None
                 motion = self._motion
-            for name, arg, done, box in commands:
-                if name == "stop":
-                    q_now = world.joint_state()[0]
-                    box.update(stopped=motion is not None, positions=q_now.tolist())
-                    if motion is not None:
-                        self._finish(world, motion, sim_t, cancelled=True)
-                        motion = None
-                    hold = q_now
-                elif name == "scene":
-                    try:
-                        box.update(bodies=world.set_scene(*arg), excluded=sorted(world.excluded))
-                        self.scene_obstacles = tuple(world.scene_obstacles)
-                        with self._lock:
-                            self._scene_names, self._excluded = list(world.scene_bodies), sorted(world.excluded)
-                    except AtpError as e:
-                        box.update(error=e)
-                elif name == "reset":
-                    if motion is not None:
-                        self._finish(world, motion, sim_t, cancelled=True)
-                        motion = None
-                    world.reset(arg)
-                    hold = np.array(arg)
-                    box.update(positions=hold.tolist())
-                self._snapshot(world, sim_t)  # a state query right after the answer sees the change
-                done.set()
+            motion, hold = self._run_commands(world, commands, motion, hold, sim_t)
             in_trajectory = False
             if motion is not None:
                 # PyBullet's position motor lands one step later at q_target + dt * qd_target: so the
                 # reference of the step's start with its velocity arrives at the reference of its end.
                 t_next = (motion.steps + 1) * dt
                 in_trajectory = motion.steps < len(motion.q_grid) - 1
-                if in_trajectory:
-                    q_ref, qd_ref = motion.q_grid[motion.steps], motion.qd_grid[motion.steps]
-                    q_expected = motion.q_grid[motion.steps + 1]
-                else:
-                    q_ref, qd_ref = motion.ref.end, zeros
+                q_ref, qd_ref = motion.reference(motion.steps) if in_trajectory else (motion.ref.end, zeros)
+                q_expected = motion.reference(motion.steps + 1)[0]
                 world.track(q_ref, qd_ref)
             else:
                 world.track(hold, zeros)
@@ -307,16 +425,7 @@ class Controller:
             with self._lock:
                 self._q, self._qd = q, qd
             if motion is not None:
-                motion.steps += 1
-                motion.t = t_next
-                if in_trajectory:
-                    self._accumulate(motion, q, q_expected)
-                if world.scene_bodies:
-                    self._record_contacts(motion, world.contacts())
-                if motion.t >= motion.ref.duration_s + self.cfg.settle_s - 0.5 * dt:
-                    self._finish(world, motion, sim_t, cancelled=False)
-                    hold = motion.ref.end.copy()
-                    motion = None
+                motion, hold = self._after_step(world, motion, hold, q, q_expected, t_next, in_trajectory, sim_t)
             if sim_t >= next_pub - 0.5 * dt:
                 self._publish(world, sim_t)
                 next_pub += pub_period
@@ -328,6 +437,87 @@ class Controller:
                     anchor_wall, anchor_sim = time.monotonic(), sim_t
             else:
                 anchor_wall, anchor_sim = time.monotonic(), sim_t
+
+    def _take(self, motion: Motion, sim_t: float, unix_start: float | None = None) -> None:
+        """The arm takes motion (under the lock): its clock starts (at unix_start: a replacement's is its
+        owner's step of the takeover, so that the steps keep the unix times the plans were made for), it
+        gets a new motion_id."""
+        self._motion_id += 1
+        motion.motion_id = self._motion_id
+        motion.wall_start, motion.sim_start = time.perf_counter(), sim_t
+        if unix_start is not None:
+            motion.unix_start = unix_start
+        elif motion.unix_start is None:
+            motion.unix_start = time.time()
+        self._motion = motion
+
+    def _run_commands(self, world: World, commands: list, motion: Motion | None, hold: np.ndarray,
+                      sim_t: float) -> tuple[Motion | None, np.ndarray]:
+        """Stop, scene and reset, between two physics steps -> (the motion now, the posture held)."""
+        for name, arg, done, box in commands:
+            if name == "stop":
+                q_now = world.joint_state()[0]
+                box.update(stopped=motion is not None, positions=q_now.tolist())
+                if motion is not None:
+                    self._end(world, motion, sim_t, "cancelled")
+                    motion = None
+                hold = q_now
+            elif name == "scene":
+                try:
+                    box.update(bodies=world.set_scene(*arg), excluded=sorted(world.excluded))
+                    self.scene_obstacles = tuple(world.scene_obstacles)
+                    with self._lock:
+                        self._scene_names, self._excluded = list(world.scene_bodies), sorted(world.excluded)
+                except AtpError as e:
+                    box.update(error=e)
+            elif name == "reset":
+                if motion is not None:
+                    self._end(world, motion, sim_t, "cancelled")
+                    motion = None
+                world.reset(arg)
+                hold = np.array(arg)
+                box.update(positions=hold.tolist())
+            self._snapshot(world, sim_t)  # a state query right after the answer sees the change
+            done.set()
+        return motion, hold
+
+    def _after_step(self, world: World, motion: Motion, hold: np.ndarray, q: np.ndarray, q_expected: np.ndarray,
+                    t_next: float, in_trajectory: bool, sim_t: float) -> tuple[Motion | None, np.ndarray]:
+        """Book one physics step of the motion; its end, or its replacement taking over -> (motion, hold)."""
+        motion.steps += 1
+        motion.t = t_next
+        if in_trajectory:
+            self._accumulate(motion, q, q_expected)
+        if world.scene_bodies:
+            self._record_contacts(motion, world.contacts())
+        # A submit attaches a replacement to the current motion under the lock: the motion stops being current
+        # in the same critical section that decides it ends, so that no replacement is attached to an ending one.
+        with self._lock:
+            nxt = motion.replacement
+            replaced = nxt is not None and motion.steps >= nxt[0]
+            ended = nxt is None and motion.t >= motion.ref.duration_s + self.cfg.settle_s - 0.5 * SIM_TIMESTEP_S
+            if replaced:
+                motion.replacement = None
+                self._take(nxt[1], sim_t, motion.unix_start + nxt[0] * SIM_TIMESTEP_S)
+            elif ended:
+                self._motion = None
+        if replaced:
+            self._finish(world, motion, sim_t, cancelled=False, status="replaced")
+            return nxt[1], hold
+        if ended:
+            self._finish(world, motion, sim_t, cancelled=False)
+            return None, motion.ref.end.copy()
+        return motion, hold
+
+    def _end(self, world: World, motion: Motion, sim_t: float, status: str) -> None:
+        """Cancel the running motion (its report) and the replacements scheduled after it (never taken)."""
+        with self._lock:
+            pending, motion.replacement = motion.replacement, None
+            if self._motion is motion:
+                self._motion = None              # no replacement can be attached to it from here on
+        self._finish(world, motion, sim_t, cancelled=True)
+        if pending is not None:
+            self._drop_chain(pending[1], status)
 
     def _accumulate(self, m: Motion, q: np.ndarray, q_ref: np.ndarray) -> None:
         err = q - q_ref
@@ -364,8 +554,9 @@ class Controller:
         out.sort(key=lambda c: (c["time_s"], c["body"], c["link"]))
         return out[:MAX_CONTACTS_REPORTED]
 
-    def _finish(self, world: World, m: Motion, sim_t: float, cancelled: bool) -> None:
-        """Write the execution report and release the waiter; the motion is no longer current."""
+    def _finish(self, world: World, m: Motion, sim_t: float, cancelled: bool, status: str | None = None) -> None:
+        """Write the execution report and release the waiter; the motion is no longer current. status:
+        completed | cancelled | replaced (another trajectory took over)."""
         q, _ = world.joint_state()
         ee, ee_rot = world.ee_pose()
         dof = self.robot.dof
@@ -380,9 +571,10 @@ class Controller:
         m.report = {
             "robot": self.robot.name,
             "joint_names": list(self.robot.joint_names),
-            "status": "cancelled" if cancelled else "completed",
+            "status": status or ("cancelled" if cancelled else "completed"),
             "cancelled": cancelled,
-            "success": (not cancelled) and goal_err <= EXECUTION_GOAL_TOLERANCE_M,
+            "success": (not cancelled) and status is None and goal_err <= EXECUTION_GOAL_TOLERANCE_M,
+            "motion_id": m.motion_id,
             "goal_tolerance_m": EXECUTION_GOAL_TOLERANCE_M,
             "tracking_rms_rad": rms.tolist(),
             "tracking_max_rad": mx.tolist(),
@@ -422,6 +614,8 @@ class Controller:
         pos, rot = world.ee_pose()
         with self._lock:
             moving = self._motion is not None
+            m = self._motion
+            ref_q, ref_qd = m.reference(m.steps) if m is not None else (q, np.zeros_like(q))
             self._state = state = {
                 "robot": self.robot.name,
                 "sim_time_s": sim_t,
@@ -432,5 +626,8 @@ class Controller:
                 "ee_rotation": rot.tolist(),
                 "moving": moving,
                 "state_rate_hz": self.cfg.state_rate_hz,
+                "motion_id": self._motion_id,
+                "reference": {"positions": np.asarray(ref_q).tolist(), "velocities": np.asarray(ref_qd).tolist()},
+                "unix_time_s": time.time(),
             }
         return state

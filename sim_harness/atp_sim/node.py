@@ -26,6 +26,7 @@ import logging
 import threading
 from typing import Callable
 
+import numpy as np
 import zenoh
 
 from atp.errors import AtpError, InvalidArgumentError
@@ -105,10 +106,10 @@ class SimNode:
             "execute": self._execute, "state": self._state, "stop": self._stop, "reset": self._reset,
             "render": self._render, "scene": self._scene,
         }
-        self._queryables = [session.declare_queryable(self.keys[leaf], self._dispatcher(fn))
-                            for leaf, fn in handlers.items()]
-        self._queryables += [session.declare_queryable(self.arm_keys[leaf], self._dispatcher(handlers[leaf]))
-                             for leaf in ARM_LEAVES]
+        dispatch = {leaf: (self._execute_dispatcher() if leaf == "execute" else self._dispatcher(fn))
+                    for leaf, fn in handlers.items()}
+        self._queryables = [session.declare_queryable(self.keys[leaf], dispatch[leaf]) for leaf in handlers]
+        self._queryables += [session.declare_queryable(self.arm_keys[leaf], dispatch[leaf]) for leaf in ARM_LEAVES]
         self._token = session.liveliness().declare_token(f"{prefix}/alive/sim/{robot}")
         self._arm_token = session.liveliness().declare_token(f"{prefix}/alive/arm/{robot}")
         self._scene_sub = (session.declare_subscriber(f"{prefix}/scene/{scene}", self._on_scene_put)
@@ -147,6 +148,22 @@ class SimNode:
             threading.Thread(target=self._answer, args=(fn, query), daemon=True).start()
         return on_query
 
+    def _execute_dispatcher(self):
+        """execute: the trajectory is checked and queued in the order the queries arrive (a replacement
+        planned from the one sent before it must find it queued), then waited for on a thread of its own."""
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                motion = self.controller.submit(decode_payload(_payload(query)))
+            except (AtpError, ValueError, TypeError, KeyError) as e:
+                error = e
+
+                def refuse(_q):
+                    raise error
+                threading.Thread(target=self._answer, args=(refuse, query), daemon=True).start()
+                return
+            threading.Thread(target=self._answer, args=(lambda q: self._report(motion), query), daemon=True).start()
+        return on_query
+
     @staticmethod
     def _answer(fn, query: zenoh.Query) -> None:
         with query:
@@ -169,12 +186,26 @@ class SimNode:
                 log.warning("reply on %s not delivered: %s", query.key_expr, e)
 
     def _execute(self, query: zenoh.Query) -> tuple[bytes, str]:
-        motion = self.controller.submit(decode_payload(_payload(query)))
+        return self._report(self.controller.submit(decode_payload(_payload(query))))
+
+    def _report(self, motion) -> tuple[bytes, str]:
+        """Wait for a queued motion's end (or its replacement) -> its execution report."""
         timeout = motion.ref.duration_s + self.controller.cfg.settle_s + EXECUTE_WAIT_MARGIN_S
         return json.dumps(self.controller.wait(motion, timeout)).encode(), JSON
 
     def _state(self, query: zenoh.Query) -> tuple[bytes, str]:
-        return json.dumps(self.controller.state()).encode(), JSON
+        """The latest state; with `at=<unix s>` (selector), the reference state at that time instead (what a
+        plan that takes over then starts from: Controller.reference_at)."""
+        at = dict(query.parameters).get("at")
+        if at is None:
+            return json.dumps(self.controller.state()).encode(), JSON
+        try:
+            unix_s = float(at)
+        except ValueError:
+            raise InvalidArgumentError(f"at must be a unix time in seconds, got {at!r}", field="at") from None
+        if not np.isfinite(unix_s):
+            raise InvalidArgumentError("at must be finite", field="at")
+        return json.dumps(self.controller.reference_at(unix_s)).encode(), JSON
 
     def _stop(self, query: zenoh.Query) -> tuple[bytes, str]:
         return json.dumps(self.controller.stop()).encode(), JSON

@@ -31,6 +31,7 @@ class Trajectory:
     velocities: np.ndarray | None
     goal: np.ndarray | None
     orientation: HandOrientation | None = None       # the plan's goal_orientation (its target), if it carries one
+    start_time_unix_s: float | None = None           # when its first point applies (a replacement), unix time
 
     @property
     def duration_s(self) -> float:
@@ -117,8 +118,11 @@ def parse_trajectory(doc: dict, robot: Robot) -> Trajectory:
     orientation = None
     if doc.get("goal_orientation") is not None:
         orientation = HandOrientation.from_dict(doc["goal_orientation"])
+    start = doc.get("start_time_unix_s")
+    if start is not None and (isinstance(start, bool) or not isinstance(start, (int, float)) or not np.isfinite(start)):
+        raise InvalidArgumentError("start_time_unix_s must be a finite number (unix time, s)", field="start_time_unix_s")
     return Trajectory(times=times - times[0], positions=positions[:, order], velocities=velocities, goal=goal,
-                      orientation=orientation)
+                      orientation=orientation, start_time_unix_s=None if start is None else float(start))
 
 
 def minimum_jerk(s: np.ndarray) -> np.ndarray:
@@ -197,6 +201,31 @@ def check_limits(robot: Robot, traj: Trajectory, ref: Reference) -> None:
         raise InvalidArgumentError(
             f"t = {times[i]:.3f} s: {names[j]} would move at {qd[i, j]:.3f} rad/s, {ratio[i, j]:.2f}x its limit "
             f"{robot.velocity_limits[j]:.3f} rad/s (slow the trajectory down)", field="time_from_start")
+
+
+def check_takeover(robot: Robot, q_new: np.ndarray, qd_new: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray,
+                   tolerance_rad: float, velocity_tolerance: float, late_s: float = 0.0) -> np.ndarray:
+    """A replacement's state where it takes over (q_new, qd_new (D,): its first point, or its reference late_s
+    into it when it arrived late_s after its start time) against the replaced reference there (q_ref, qd_ref)
+    -> the offset q_ref - q_new (D,); InvalidArgumentError (field positions or velocities) when a joint is
+    farther than tolerance_rad, or its velocity farther than velocity_tolerance rad/s."""
+    late = (f" (it arrived {late_s * 1e3:.0f} ms after its start time: send it earlier, or plan from the "
+            f"reference further ahead)") if late_s > 0 else ""
+    offset = np.asarray(q_ref, dtype=np.float64) - np.asarray(q_new, dtype=np.float64)
+    j = int(np.argmax(np.abs(offset)))
+    if abs(offset[j]) > tolerance_rad:
+        raise InvalidArgumentError(
+            f"the trajectory starts {abs(offset[j]):.4f} rad from the reference of the motion it would replace, "
+            f"at {robot.joint_names[j]} (tolerance {tolerance_rad} rad): plan from the arm's reference state at "
+            f"the takeover instant (state?at=<unix s>){late}", field="positions")
+    dv = np.asarray(qd_ref, dtype=np.float64) - np.asarray(qd_new, dtype=np.float64)
+    j = int(np.argmax(np.abs(dv)))
+    if abs(dv[j]) > velocity_tolerance:
+        raise InvalidArgumentError(
+            f"the trajectory's first velocity differs by {abs(dv[j]):.4f} rad/s from the reference of the motion "
+            f"it would replace, at {robot.joint_names[j]} (tolerance {velocity_tolerance} rad/s): plan with the "
+            f"reference's velocity as constraints.start_velocity{late}", field="velocities")
+    return offset
 
 
 def check_start(robot: Robot, traj: Trajectory, q_now: np.ndarray, tolerance_rad: float) -> np.ndarray:
