@@ -589,6 +589,54 @@ def pose(p: Node) -> str:
     return "\n\n".join(parts)
 
 
+def follow(f: Node) -> str:
+    sc, fo, wh, sg, dm, bad = f["scenario"], f["follow"], f["follow_whole_motions"], f["single"], f["dmp"], f["bad_input"]
+    ck = f["checks"]
+    mm = lambda m: f"{fixed(m * 1e3, 3)} mm"
+    rows = [
+        ["hand to the final goal", mm(fo["final_error_m"]), mm(wh["final_error_m"]), mm(sg["final_error_m"]),
+         mm(dm["final_error_m"]) if dm.get("executed") else "not executed", f"< {mm(f['targets']['final_error_m'])}",
+         verdict(ck["final_error"])],
+        ["largest speed / limit (measured)", fixed(fo["max_speed_over_limit_measured"], 2),
+         fixed(wh["max_speed_over_limit_measured"], 2), fixed(sg["max_speed_over_limit_measured"], 2),
+         fixed(dm.get("max_speed_over_limit_measured", dm["own_max_speed_over_limit"]), 2), "<= 1.02",
+         verdict(ck["velocity_limits"])],
+        ["largest velocity change at 100 Hz (measured)", f"{fixed(fo['max_dv_measured_rad_s'], 3)} rad/s "
+         f"(**{fixed(f['dv_ratio_measured'], 2)}x**)", f"{fixed(wh['max_dv_measured_rad_s'], 3)} rad/s "
+         f"({fixed(f['whole_dv_ratio_measured'], 2)}x)", f"{fixed(sg['max_dv_measured_rad_s'], 3)} rad/s",
+         f"{fixed(dm.get('max_dv_measured_rad_s', dm['own_max_dv_rad_s']), 3)} rad/s",
+         f"<= {fixed(f['targets']['dv_ratio'], 0)}x the single plan's", verdict(ck["velocity_change"])],
+        ["the same, reference", f"{fixed(fo['max_dv_reference_rad_s'], 3)} rad/s",
+         f"{fixed(wh['max_dv_reference_rad_s'], 3)} rad/s", f"{fixed(sg['max_dv_reference_rad_s'], 3)} rad/s",
+         f"{fixed(dm.get('max_dv_reference_rad_s', dm['own_max_dv_rad_s']), 3)} rad/s", "", ""],
+        ["joint RMS to the plan for the final goal from the start", f"{fixed(fo['rms_to_final_goal_plan_rad'], 3)} rad",
+         f"{fixed(wh['rms_to_final_goal_plan_rad'], 3)} rad", "", f"{fixed(dm['rms_to_final_goal_plan_rad'], 3)} rad",
+         "", ""],
+        ["goal put -> arm on its trajectory, p50 / p99", f"**{fixed(fo['latency_ms_p50'], 1)}** / "
+         f"{fixed(fo['latency_ms_p99'], 1)} ms", f"{fixed(wh['latency_ms_p50'], 1)} / {fixed(wh['latency_ms_p99'], 1)} ms",
+         "", "", f"p50 <= 3 x plan {fixed(fo['plan_ms_p50'], 1)} ms + lead {fixed(fo['lead_ms'], 0)} ms = "
+         f"{fixed(fo['latency_target_ms'], 1)} ms", verdict(ck["latency"])],
+        ["replans taken / goals put", f"{fo['taken']} / {fo['puts']}", f"{wh['taken']} / {wh['puts']}", "", "", "", ""],
+    ]
+    off, sv, fl = bad["off_reference"], bad["start_velocity_past_limit"], bad["flood"]
+    return "\n\n".join([
+        f"A goal {fixed(100 * math.hypot(*sc['move_m']), 0)} cm from its start, moving over "
+        f"{fixed(sc['move_for_s'], 1)} s from {fixed(sc['move_after_s'], 1)} s into the motion, put at "
+        f"{fixed(sc['put_hz'], 0)} Hz; `atp follow`'s follower (c = {sc['c']}) against the real-time simulator, its "
+        "state stream at 100 Hz. *follow*: each replan goes on with the taught motion from its phase "
+        "(`constraints.start_phase`); *whole motions*: each replan a whole motion from the arm's state "
+        "(`Follower(phase=False)`); *single plan*: the first goal alone, no replans; *DMP*: movement_primitives' "
+        "DMP of the demonstration of that type, its goal set to the IK of each goal as it is put, executed on the "
+        "same arm.",
+        table(["", "follow", "whole motions", "single plan", "DMP", "target", ""], rows),
+        f"Bad input: a replacement {fixed(0.2, 1)} rad off the reference is refused (`{off.get('field')}`; the motion "
+        f"went on: {off.get('motion_went_on')}); a start velocity twice a joint's limit is refused "
+        f"(`{sv.get('code')}`, `{sv.get('field')}`); a goal key flooded with {fl['messages']} goals in "
+        f"{fixed(fl['seconds'], 0)} s made {fl['replans']} replans ({fl['taken']} taken), the last goal planned "
+        f"and taken {fixed(fl['last_put_to_takeover_ms'], 0)} ms after it was put, the hand "
+        f"{mm(fl['final_error_m'])} from it — {verdict(ck['bad_input'])}."])
+
+
 def ui(u: Node) -> str:
     page, bench, b = u["round_trip_ms_page_client"], u["round_trip_ms_bench_client"], u["breakdown_p50_ms"]
     target = 2 * page["p50"] + u["frame_ms"]["median"]
@@ -751,6 +799,7 @@ SECTIONS = (  # (title, render function, files it reads, experiment?)
     ("Refused obstacle scenes", refused_scenes, ("obstacles_feasibility.json",
                                                  "experiments/obstacles_feasibility_first_version.json", "obstacles.json"), False),
     ("Pose goals", pose, ("pose.json",), False),
+    ("Moving goals", follow, ("follow.json",), False),
     ("Tuning page latency", ui, ("ui.json",), False),
     ("Obstacle benchmark repeats", repeats, ("experiments/obstacles_repeats.json",), True),
     ("Avoidance variants: bent motions after one iteration, and the hold", partial(avoidance_variants,

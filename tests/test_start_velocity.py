@@ -1,6 +1,7 @@
 """Plans from a moving state: constraints.start_velocity (needs start). The plan begins at the start with
 that velocity, the decoded motion taken up from it; the executed Hermite curve keeps within the velocity
-and joint limits; a start velocity past a limit is refused by field."""
+and joint limits; a start velocity past a limit is refused by field. constraints.start_phase: a replan
+mid-motion goes on with the taught motion from that phase."""
 
 from __future__ import annotations
 
@@ -107,3 +108,65 @@ def test_bad_start_velocities_are_refused_by_field(planner, moving, make, field)
     assert isinstance(res, InvalidArgumentError) and res.field == field, res
     if "3.0" in repr(cons.start_velocity):
         assert "past its limit" in res.message
+
+
+# --- start_phase: going on with the taught motion mid-way -------------------------------------------------
+PHASE_REMAINDER_RMS_RAD = 0.01     # the replan of an unchanged goal against the rest of the plan it replaces
+PHASE_GOAL_MOVE_M = np.array([0.03, 0.0, 0.0])
+
+
+def curve_at(plan, times: np.ndarray) -> np.ndarray:
+    """The plan's Hermite curve at times (N,) s, held at its end after it -> (N, D)."""
+    spline = CubicHermiteSpline(plan.time_from_start, plan.positions, plan.velocities)
+    return spline(np.clip(times, 0.0, plan.time_from_start[-1]))
+
+
+@pytest.mark.parametrize("t0", [1.0, 2.0, 3.0])
+def test_a_replan_from_its_phase_goes_on_with_the_motion(planner, t0):
+    """The same goal replanned at time t0 from the plan's own state, at phase t0 / duration, in the time that
+    remains: it is the rest of that plan (within 0.01 rad RMS); replanned as a whole motion from there it is not."""
+    first = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=1)])[0]
+    spline = CubicHermiteSpline(first.time_from_start, first.positions, first.velocities)
+    q, qd = spline(t0), spline(t0, 1)
+    rest = first.duration_s - t0
+    cons = dict(start=tuple(q), start_velocity=tuple(qd))
+    phased, whole = planner.plan_batch([
+        PlanRequest(goal=PAPER_GOAL_M, c=1, duration_s=rest,
+                    constraints=Constraints(**cons, start_phase=t0 / first.duration_s)),
+        PlanRequest(goal=PAPER_GOAL_M, c=1, duration_s=rest, constraints=Constraints(**cons))])
+    for plan in (phased, whole):
+        assert not isinstance(plan, Exception), plan
+        assert plan.goal_error_m < GOAL_TOLERANCE_M
+        assert np.abs(plan.velocities[0] - qd).max() < FIRST_VELOCITY_TOL
+    assert phased.duration_s == pytest.approx(rest)
+    times = np.linspace(0.0, rest, 200)
+    rest_of_first = curve_at(first, t0 + times)
+    rms = [float(np.sqrt(np.mean((curve_at(p, times) - rest_of_first) ** 2))) for p in (phased, whole)]
+    assert rms[0] < PHASE_REMAINDER_RMS_RAD < rms[1], rms
+
+
+def test_a_moved_goal_from_its_phase_stays_within_the_limits(planner):
+    first = planner.plan_batch([PlanRequest(goal=PAPER_GOAL_M, c=1)])[0]
+    spline = CubicHermiteSpline(first.time_from_start, first.positions, first.velocities)
+    t0 = 1.5
+    plan = planner.plan_batch([PlanRequest(
+        goal=tuple(np.asarray(PAPER_GOAL_M) + PHASE_GOAL_MOVE_M), c=1, duration_s=first.duration_s - t0,
+        constraints=Constraints(start=tuple(spline(t0)), start_velocity=tuple(spline(t0, 1)),
+                                start_phase=t0 / first.duration_s))])[0]
+    assert not isinstance(plan, Exception), plan
+    assert plan.goal_error_m < GOAL_TOLERANCE_M
+    q, qd = curve(plan)
+    assert np.all(np.abs(qd) <= planner.robot.velocity_limits * (1 + 1e-6))
+    assert planner.robot.within_limits(q).all()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(start_phase=0.5), "needs constraints.start"),
+    (dict(start=(0.0,) * 7, start_phase=1.0), r"in \[0, 0.98\]"),
+    (dict(start=(0.0,) * 7, start_phase=-0.1), r"in \[0, 0.98\]"),
+    (dict(start=(0.0,) * 7, start_phase=float("nan")), r"in \[0, 0.98\]"),
+])
+def test_bad_start_phases_are_refused_by_field(kwargs, match):
+    with pytest.raises(InvalidArgumentError, match=match) as e:
+        Constraints(**kwargs)
+    assert e.value.field == "constraints.start_phase"

@@ -46,6 +46,7 @@ def test_selector_parameters():
     assert q.code_index() == 1 and q.stream.z_sweep.channel == 1
     assert codec.parse_plan_parameters({"c": "0,1,0,0"})["c"] == [0, 1, 0, 0]
     assert codec.parse_plan_parameters({"model": "my%20model"})["model"] == "my model"
+    assert codec.parse_plan_parameters({"start_phase": "0.25"})["constraints"] == {"start_phase": 0.25}
 
 
 @pytest.mark.parametrize("params,field", [({"goal": "0,a,1"}, "goal"), ({"c": "x"}, "c"),
@@ -79,6 +80,7 @@ def test_payload_formats():
     ({"goal": [0, 0, 0], "constraints": {"via_points": [{"index": 3, "joints": [0] * 7, "position": [0, 0, 0]}]}},
      "constraints.via_points.0"),
     ({"goal": [0, 0, 0], "constraints": {"goal_tolerance_m": -1}}, "constraints.goal_tolerance_m"),
+    ({"goal": [0, 0, 0], "constraints": {"start": [0] * 7, "start_phase": 1.0}}, "constraints.start_phase"),
     ({"c": 1}, None),
 ])
 def test_validation_errors_name_the_field(obj, field):

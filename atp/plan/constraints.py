@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from atp.constants import (GOAL_TOLERANCE_M, JOINT_LIMIT_MARGIN_RAD, VIA_JOINT_TOLERANCE_RAD,
                            VIA_POINT_TOLERANCE_M)
@@ -27,6 +28,7 @@ ORIENTATION_TOLERANCE_RAD = 1e-3    # hold_orientation, and goal_orientation by 
 AXIS_TOLERANCE_RAD = 1e-2           # goal_axis by default: the angle between the hand's axis and the direction
 MAX_ORIENTATION_TOLERANCE_RAD = 0.5
 START_VELOCITY_REACH = 0.3          # a start velocity bends the first 30 % of the trajectory
+MAX_START_PHASE = 0.98              # the last part of a motion a plan may go on from (its last 2 %)
 DEFAULT_MAX_ITERATIONS = 30
 
 # A via point resolved against a trajectory of T waypoints: (waypoint t, "joints" | "position",
@@ -139,11 +141,20 @@ class Constraints:
     goal_orientation: GoalOrientation | None = None
     goal_axis: GoalAxis | None = None
     start_velocity: tuple[float, ...] | None = None     # (D,) rad/s at the start; needs start
+    start_phase: float | None = None    # in [0, 1): the plan goes on with the taught motion from there; needs start
 
     def __post_init__(self):
         if self.start_velocity is not None and self.start is None:
             raise InvalidArgumentError("start_velocity needs constraints.start: the moving state's position",
                                        field="constraints.start_velocity")
+        if self.start_phase is not None:
+            if self.start is None:
+                raise InvalidArgumentError("start_phase needs constraints.start: where the motion is at that phase",
+                                           field="constraints.start_phase")
+            if not (isinstance(self.start_phase, (int, float)) and np.isfinite(self.start_phase)
+                    and 0.0 <= self.start_phase <= MAX_START_PHASE):
+                raise InvalidArgumentError(f"start_phase must be in [0, {MAX_START_PHASE}], got {self.start_phase!r}",
+                                           field="constraints.start_phase")
         if self.goal_orientation is not None and self.goal_axis is not None:
             raise InvalidArgumentError("goal_orientation and goal_axis cannot both be given: the axis is part of the "
                                        "orientation", field="constraints.goal_axis")
@@ -196,6 +207,18 @@ def apply_start(xi: np.ndarray, start: np.ndarray) -> np.ndarray:
     """Move the start of xi (B, T, D) to start (B, D), spreading the change smoothly; the goal stays."""
     shape = start_shape(xi.shape[1])
     return xi + shape[None, :, None] * (start - xi[:, 0])[:, None, :]
+
+def from_phase(xi: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """The part of each trajectory from its phase (B,) in [0, 1) to its end, resampled to the same T waypoints
+    by a cubic spline over phase (T equally spaced phases); phase 0 leaves it as it is. xi (B, T, D)."""
+    t = xi.shape[1]
+    grid = np.linspace(0.0, 1.0, t)
+    out = xi.copy()
+    for b, s in enumerate(np.asarray(phase, dtype=np.float64)):
+        if s > 0.0:
+            out[b] = CubicSpline(grid, xi[b], axis=0)(s + (1.0 - s) * grid)
+    return out
+
 
 def start_velocity_shape(num_waypoints: int) -> np.ndarray:
     """How a start velocity bends the start of a trajectory, per segment of it: s_t = t (1 - t/K)^2 up to

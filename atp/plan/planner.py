@@ -22,7 +22,7 @@ from atp.errors import AtpError, InfeasibleConstraintsError, InvalidArgumentErro
 from atp.learn.region import GoalRegion
 from atp.plan import avoidance
 from atp.plan.clearance import certified_clearance
-from atp.plan.constraints import (Constraints, ProjectionConfig, apply_start, apply_start_velocity,
+from atp.plan.constraints import (Constraints, ProjectionConfig, apply_start, apply_start_velocity, from_phase,
                                   hand_orientation)
 from atp.plan.decode import NumpyDecoder
 from atp.plan.projection import project
@@ -202,13 +202,20 @@ class Planner:
         to_home = [j for j, r in enumerate(batch) if r.project and r.constraints.start is None]
         if to_home:
             xi[to_home] = apply_start(xi[to_home], np.broadcast_to(self.home, (len(to_home), self.robot.dof)))
+        phased = [j for j, r in enumerate(batch) if r.constraints.start_phase]
+        if phased:
+            # going on with the taught motion from a phase of it: its part from there on, the start moved below
+            xi[phased] = from_phase(xi[phased], np.array([batch[j].constraints.start_phase for j in phased]))
         for j, r in enumerate(batch):
             if r.constraints.start_velocity is not None:
                 # from a moving state: the start is the request's (projection), the start leaves at its velocity
                 start = np.asarray(r.constraints.start, dtype=np.float64)
                 moved = apply_start(xi[j:j + 1], start[None])
                 segment = (r.duration_s or DEFAULT_DURATION_S) / (xi.shape[1] - 1)
-                xi[j] = apply_start_velocity(moved, np.asarray(r.constraints.start_velocity)[None], segment)[0]
+                v = np.asarray(r.constraints.start_velocity)[None]
+                if r.constraints.start_phase:
+                    v = v - (moved[:, 1] - moved[:, 0]) / segment   # mid-motion it moves already: bend the rest
+                xi[j] = apply_start_velocity(moved, v, segment)[0]
         return xi
 
     def _unprojected(self, xi: np.ndarray, goals: np.ndarray, batch: list[PlanRequest]) -> dict[int, "_Stage"]:

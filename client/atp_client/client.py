@@ -265,7 +265,9 @@ class Client:
              model: str | None = None, version: int | None = None, project: bool = True,
              duration_s: float | None = None, timeout_s: float | None = None, **constraints) -> Plan:
         """One plan to goal (3,) m with discrete code c and continuous latent z (Z,).
-        constraints: start (D,) rad, start_velocity (D,) rad/s (a moving start; needs start), via_points [{index|phase, joints|position, tolerance}], joint_limits,
+        constraints: start (D,) rad, start_velocity (D,) rad/s (a moving start; needs start), start_phase
+        (go on with the taught motion from that phase, [0, 0.98]; needs start), via_points [{index|phase,
+        joints|position, tolerance}], joint_limits,
         hold_orientation, goal_orientation {quaternion [x, y, z, w] | rpy, tolerance_rad}, goal_axis {axis,
         direction, tolerance_rad}, goal_tolerance_m, obstacles [{shape, center, radius|half_extents|height, rpy, name}],
         clearance_m, scene (a name published on <prefix>/scene/<name>). Raises the ServiceError subclass of
@@ -382,16 +384,18 @@ class Client:
 
     def follow(self, goal_key: str, *, arm: str | None = None, robot: str | None = None, c: int = 0,
                z: Sequence[float] | None = None, model: str | None = None, lead_s: float | None = None,
-               min_interval_s: float | None = None, duration_s: float | None = None, on_event=None, **plan_options):
+               min_interval_s: float | None = None, duration_s: float | None = None, phase: bool = True, on_event=None,
+               **plan_options):
         """Follow the goals put on goal_key with the arm `arm` (or the simulated `robot`): each new goal
         (latest wins, one plan in flight) is planned from the arm's reference state lead_s ahead and takes
-        over then (atp_client.follow). -> a started Follower; stop() it (or use it as a context manager)."""
+        over then, going on with the taught motion from its phase there (phase=False: a whole motion each time)
+        (atp_client.follow). -> a started Follower; stop() it (or use it as a context manager)."""
         from atp_client import follow
 
         return follow.Follower(self, goal_key, arm=arm, robot=robot, c=c, z=z, model=model,
                                lead_s=follow.DEFAULT_LEAD_S if lead_s is None else lead_s,
                                min_interval_s=follow.DEFAULT_MIN_INTERVAL_S if min_interval_s is None else min_interval_s,
-                               duration_s=duration_s, on_event=on_event, plan_options=plan_options).start()
+                               duration_s=duration_s, phase=phase, on_event=on_event, plan_options=plan_options).start()
 
     def plan_and_execute(self, goal: Sequence[float], c: int | Sequence[float] = 0, z: Sequence[float] | None = None,
                          *, robot: str | None = None, arm: str | None = None, timeout_s: float | None = None,
@@ -410,7 +414,7 @@ def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, dura
               **constraints) -> dict:
     """The wire request object (wire.PlanQuery's fields) of a plan call."""
     known = {"start", "via_points", "joint_limits", "hold_orientation", "goal_tolerance_m", "obstacles", "clearance_m",
-             "goal_orientation", "goal_axis", "start_velocity"}
+             "goal_orientation", "goal_axis", "start_velocity", "start_phase"}
     unknown = set(constraints) - known
     if unknown:
         raise TypeError(f"unknown constraint(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -440,6 +444,8 @@ def plan_body(goal, c=0, z=None, *, model=None, version=None, project=True, dura
             cons[k] = [_plain_obstacle(o) for o in v]
         elif k in ("goal_orientation", "goal_axis") and v is not None:
             cons[k] = _plain_obstacle(v)          # {"quaternion" | "rpy", "tolerance_rad"}, {"axis", "direction", ...}
+        elif k == "start_phase" and v is not None:
+            cons[k] = float(v)
         elif v is not None:
             cons[k] = v
     if cons:

@@ -134,6 +134,7 @@ _PLAN_PARAMS = {
     "format": ("str", ("format",)),
     "start": ("numbers", ("constraints", "start")),
     "start_velocity": ("numbers", ("constraints", "start_velocity")),
+    "start_phase": ("number", ("constraints", "start_phase")),
     "joint_limits": ("bool", ("constraints", "joint_limits")),
     "hold_orientation": ("bool", ("constraints", "hold_orientation")),
     "goal_tolerance_m": ("number", ("constraints", "goal_tolerance_m")),

@@ -1,6 +1,8 @@
 """Following a moving goal: every new goal put on a key is planned from the arm's reference state a lead
 time ahead (its position and velocity: constraints.start and start_velocity) and sent to the arm to take
 over at that instant (start_time_unix_s), so the arm changes course without stopping and without a jolt.
+A replan goes on with the taught motion from where the arm is in it (constraints.start_phase: the share of
+the motion done, which the follower keeps for the motions it sent) in the time that remains of it.
 
 Latest wins: the subscriber only keeps the newest goal, and one plan is in flight at a time, so a goal key
 flooded faster than plans take stays a single slot, never a queue. A message equal to the one before it is a
@@ -34,6 +36,7 @@ DEFAULT_LEAD_S = 0.06           # plan from the reference this far ahead: the pl
 DEFAULT_MIN_INTERVAL_S = 0.02   # at most one replan this often
 MIN_DURATION_S = 0.3            # a replan takes at least this long (the remaining time of a motion ending now)
 REFUSAL_WAIT_S = 0.03           # an arm's refusal comes back at once; after this without one, the plan is taken
+MAX_START_PHASE = 0.98          # the service's bound on constraints.start_phase
 
 
 @dataclass
@@ -61,12 +64,19 @@ class FollowEvent:
 class SentPlan:
     """A trajectory sent to take over at start_unix_s: times (T,) s from its start, positions and
     velocities (T, D). Its reference is the cubic Hermite curve through them, as the arm follows it (it
-    starts exactly at the reference it was planned from, so the arm adds no start offset)."""
+    starts exactly at the reference it was planned from, so the arm adds no start offset). start_phase: the
+    phase of the taught motion it goes on from (0: a whole motion)."""
 
     times: np.ndarray
     positions: np.ndarray
     velocities: np.ndarray
     start_unix_s: float
+    start_phase: float = 0.0
+
+    def phase_at(self, unix_s: float) -> float:
+        """The phase of the taught motion at unix time unix_s: start_phase at its start, 1 at its end."""
+        done = np.clip((unix_s - self.start_unix_s) / self.times[-1], 0.0, 1.0)
+        return float(self.start_phase + (1.0 - self.start_phase) * done)
 
     def at(self, unix_s: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(position (D,) rad, velocity (D,) rad/s, seconds left) of the reference at unix time unix_s; held
@@ -107,7 +117,9 @@ class Follower:
     """Follows the goals put on goal_key with the arm `arm` (<prefix>/arm/<arm>/), or the simulated
     `robot` (<prefix>/sim/<robot>/). c, z, model, and the plan options are the defaults a goal message
     may override. duration_s: each replan's duration (default: what remains of the arm's motion, at
-    least MIN_DURATION_S; at rest, the service's default). on_event: called with each FollowEvent."""
+    least MIN_DURATION_S; at rest, the service's default). phase: a replan of a motion this follower sent
+    goes on with the taught motion from its phase there (False: each replan is a whole motion from the
+    arm's state). on_event: called with each FollowEvent."""
 
     client: object
     goal_key: str
@@ -119,6 +131,7 @@ class Follower:
     lead_s: float = DEFAULT_LEAD_S
     min_interval_s: float = DEFAULT_MIN_INTERVAL_S
     duration_s: float | None = None
+    phase: bool = True
     on_event: Callable[[FollowEvent], None] | None = None
     plan_options: dict = field(default_factory=dict)
 
@@ -216,14 +229,18 @@ class Follower:
             return FollowEvent(msg["goal"], received, None, "error", message=f"arm state: {e}", seq=seq)
         q, qd, moving, remaining = ref.positions, ref.velocities, ref.moving, ref.remaining_s
         sent = self._sent
-        if sent is not None and takeover >= sent.start_unix_s and takeover < sent.start_unix_s + sent.times[-1]:
+        ours = sent is not None and sent.start_unix_s <= takeover < sent.start_unix_s + sent.times[-1]
+        if ours:
             # the last replacement sent takes over before then: its reference, which the arm may not have
             # registered yet (its queries are answered on threads of their own)
             q, qd, remaining = sent.at(takeover)
             moving = True
         constraints = {"start": list(q)}
+        phase = sent.phase_at(takeover) if ours and self.phase else 0.0
         if moving:
             constraints["start_velocity"] = list(qd)
+            if phase > 0.0:
+                constraints["start_phase"] = min(phase, MAX_START_PHASE)
         duration = self.duration_s
         if duration is None and moving:
             duration = max(remaining, MIN_DURATION_S)
@@ -239,7 +256,8 @@ class Follower:
         doc = sim.trajectory_payload(plan)
         doc["start_time_unix_s"] = takeover          # at rest too: the arm holds until then (as a JTC does)
         late = FollowEvent(msg["goal"], received, plan_ms, "refused", seq=seq)
-        sent = SentPlan(plan.time_from_start, plan.positions, plan.velocities, takeover)
+        sent = SentPlan(plan.time_from_start, plan.positions, plan.velocities, takeover,
+                        constraints.get("start_phase", 0.0))
         refusal = self._send(doc, late, sent)
         if refusal is not None:
             return FollowEvent(msg["goal"], received, plan_ms, "refused", message=f"arm: {refusal}", seq=seq)

@@ -177,6 +177,9 @@ class ConstraintsSpec(_Strict):
 
     start: FloatList | None = None
     start_velocity: FloatList | None = None     # (D,) rad/s at the start, a moving state; needs start
+    # go on with the taught motion from this phase of it (a replan mid-motion); needs start. The planner's
+    # bound (atp.plan.constraints.MAX_START_PHASE)
+    start_phase: Annotated[Finite, Field(ge=0.0, le=0.98)] | None = None
     via_points: Annotated[list[ViaPointSpec], Field(max_length=64)] = Field(default_factory=list)
     joint_limits: bool = True
     hold_orientation: bool = False

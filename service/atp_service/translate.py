@@ -117,7 +117,8 @@ def expand(query: PlanQuery, entry: Entry, scenes: list[Scene] = ()) -> list[Pla
     for code, zz, goal in itertools.product(codes, zs, goals):
         if goal not in vias_by_goal:
             vias_by_goal[goal] = _via_points(cons.via_points, entry, goal)
-        constraints = Constraints(start=start, start_velocity=start_velocity, via_points=vias_by_goal[goal],
+        constraints = Constraints(start=start, start_velocity=start_velocity, start_phase=cons.start_phase,
+                                  via_points=vias_by_goal[goal],
                                   joint_limits=cons.joint_limits,
                                   hold_orientation=cons.hold_orientation, obstacles=obstacles, clearance_m=clearance,
                                   goal_orientation=orientation, goal_axis=axis)
