@@ -23,19 +23,24 @@ from atp.robot.kinematics import get_robot
 from atp.learn.pipeline import evaluate, fit
 from atp.learn.region import legacy_region
 from atp.cli.train import GOAL_FK_STD_M
+from atp.learn.kinds import find_kinds
 from atp.learn.training import TrainConfig, motion_types_overrides
 
 DEFAULT_DEMOS = Path(__file__).resolve().parent.parent / "model_store" / "demos" / "paper_grasps_lwr4.npz"
 
 
 def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1,
-        goal_perturbation: str = "ramp") -> dict:
+        goal_perturbation: str = "ramp", auto: bool = False) -> dict:
+    """auto: --motion-types auto (the kinds found from the demonstrations; `overrides` come on top)."""
     robot = get_robot("lwr4")
     demos = load_demonstrations(demos_path, robot)
+    kinds = find_kinds(robot, demos.positions) if auto else None
+    if kinds is not None:
+        overrides = {**motion_types_overrides(kinds.count, kinds_found=True), **overrides}
     rows = []
     for seed in seeds:
         result = fit(robot, demos, AugmentationConfig(seed=seed, goal_perturbation=goal_perturbation),
-                     TrainConfig(epochs=epochs, seed=seed, **overrides), restarts=restarts)
+                     TrainConfig(epochs=epochs, seed=seed, **overrides), restarts=restarts, kinds=kinds)
         # Over the paper's workspace box, as the figures before goal regions were measured; and over the
         # model's own goal region (what its report now says).
         rep = evaluate(result, robot, demos, region=legacy_region())
@@ -52,6 +57,8 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1
         rows.append(row)
     return {
         "demos": str(demos_path), "epochs": epochs, "overrides": overrides, "restarts": restarts,
+        "motion_types_auto": auto,
+        "kinds_found": None if kinds is None else kinds.to_dict(),
         "goal_perturbation": goal_perturbation, "runs": rows,
         "paired_grouping": f"{sum(r['paired_grouping'] for r in rows)} of {len(rows)}",
         "bottles_share_code": f"{sum(r['demo_codes'][0] == r['demo_codes'][1] for r in rows)} of {len(rows)}",
@@ -69,19 +76,20 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=250)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                     help="override a TrainConfig field, e.g. --set recon_std=0.05")
-    ap.add_argument("--motion-types", type=int, default=None, metavar="N",
-                    help="as atp-train --motion-types: a capacity of ln N on I(xi; c), c learnt first")
+    ap.add_argument("--motion-types", default=None, metavar="auto|N",
+                    help="as atp-train --motion-types: auto, or a capacity of ln N on I(xi; c), c learnt first")
     ap.add_argument("--goal-fk", action="store_true", help="as atp-train --goal-fk")
     ap.add_argument("--restarts", type=int, default=1, help="as atp-train --restarts")
     ap.add_argument("--goal-perturbation", choices=GOAL_PERTURBATIONS, default="ramp",
                     help="as atp-train --goal-perturbation")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    overrides = motion_types_overrides(args.motion_types) if args.motion_types is not None else {}
+    auto = args.motion_types == "auto"
+    overrides = motion_types_overrides(int(args.motion_types)) if args.motion_types not in (None, "auto") else {}
     if args.goal_fk:
         overrides.update(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True)
     overrides.update({k: json.loads(v) for k, v in (s.split("=", 1) for s in args.set)})
-    summary = run(args.demos, args.seeds, args.epochs, overrides, args.restarts, args.goal_perturbation)
+    summary = run(args.demos, args.seeds, args.epochs, overrides, args.restarts, args.goal_perturbation, auto)
     emit(summary, args.out)
     return 0
 

@@ -33,6 +33,7 @@ from atp.learn.evaluation import describe_jump
 from atp.robot.kinematics import ROBOT_NAMES, resolve_robot, with_home
 from atp.learn.pipeline import evaluate, fit, report_to_tempdir
 from atp.store import store_result
+from atp.learn.kinds import find_kinds
 from atp.learn.training import TrainConfig, motion_types_overrides
 
 GOAL_FK_STD_M = 0.003
@@ -71,9 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--allow-missing-meshes", action="store_true",
                     help="store the model even if meshes the URDF names cannot be found (the simulator then "
                          "lacks them)")
-    ap.add_argument("--motion-types", type=int, default=None, metavar="N",
-                    help="how many kinds of motion the demonstrations show (not in the paper): a capacity of "
-                         "ln N on the mutual information of c, with c learnt first; default: the paper's objective")
+    ap.add_argument("--motion-types", type=_motion_types, default=None, metavar="auto|N",
+                    help="how many kinds of motion the demonstrations show (not in the paper): auto finds them "
+                         "from the demonstrations (atp/learn/kinds.py) and teaches the codes them; N: a capacity "
+                         "of ln N on the mutual information of c, with c learnt first; default: the paper's objective")
     ap.add_argument("--restarts", type=int, default=1, metavar="N",
                     help="train N times on the same data (seeds SEED..SEED+N-1), keep the lowest final loss")
     ap.add_argument("--goal-fk", action="store_true",
@@ -86,6 +88,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-pictures", action="store_true", help="skip the report's PNGs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
+
+
+def _motion_types(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is neither auto nor a number of kinds") from None
 
 
 def _floats(text: str, what: str) -> list[float]:
@@ -133,7 +144,10 @@ def main(argv=None) -> int:
                                  goal_std_rad=goal_std[0] if len(goal_std) == 1 else tuple(goal_std),
                                  goal_perturbation=args.goal_perturbation)
         extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
-        if args.motion_types is not None:
+        kinds = find_kinds(robot, demos.positions) if args.motion_types == "auto" else None
+        if kinds is not None:
+            extra.update(motion_types_overrides(kinds.count, kinds_found=True))
+        elif args.motion_types is not None:
             extra.update(motion_types_overrides(args.motion_types))
         cfg = TrainConfig(epochs=args.epochs, seed=args.seed, **extra)
         bar = tqdm(total=args.epochs * args.restarts, unit="epoch", disable=args.quiet, file=sys.stderr)
@@ -144,7 +158,7 @@ def main(argv=None) -> int:
                                 + " ".join(f"{v:.2f}" for v in stats["kl_z"]))
 
         result = fit(robot, demos, aug, cfg, progress=progress, restarts=args.restarts,
-                     goal_margin_m=args.goal_margin_m)
+                     goal_margin_m=args.goal_margin_m, kinds=kinds)
         bar.close()
         report = evaluate(result, robot, demos)
         pictures = None if args.no_pictures else report_to_tempdir(result, robot, demos, report)
@@ -166,6 +180,7 @@ def main(argv=None) -> int:
                       "home": [round(float(v), 4) for v in robot.home],
                       "goal_region_box_m": report["raw_goal_error_m"]["region_box_m"],
                       "demo_codes": report["demo_codes"], "kl_per_channel": report["kl_per_channel"],
+                      "kinds_found": None if kinds is None else {"count": kinds.count, "kind_of_demo": list(kinds.kind)},
                       "informative_channels": report["informative_channels"],
                       "raw_goal_error_m": {k: report["raw_goal_error_m"][k] for k in ("median", "max")},
                       "decoded_max_step_over_z_rad": shape["max_rad"],

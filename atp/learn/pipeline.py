@@ -13,10 +13,11 @@ import torch
 from atp.learn.augmentation import AugmentationConfig, augment
 from atp.learn.demos import Demonstrations
 from atp.errors import InvalidArgumentError
-from atp.constants import GOAL_REGION_MARGIN_M
+from atp.constants import GOAL_REGION_MARGIN_M, LATENT_DISCRETE
 from atp.learn.evaluation import (SHAPE_CHECK_Z, decode_along_channels, decode_per_code, demo_latents, informative_channels,
                             largest_step, paired_grouping, raw_goal_errors)
 from atp.robot.kinematics import Robot
+from atp.learn.kinds import Kinds
 from atp.learn.model import JointVAE, ModelConfig, Normalizer
 from atp.learn.region import GoalRegion, region_from_goals
 from atp.learn.training import TrainConfig, TrainHistory, train
@@ -30,32 +31,38 @@ class FitResult:
     training: TrainConfig
     region: GoalRegion                      # where the augmented training goals went
     restarts: list[dict] | None = None      # with fit(restarts > 1): seed and final loss of each
+    kinds: Kinds | None = None              # with --motion-types auto: the kinds found, and the evidence
 
 
-def build_model(robot: Robot, num_waypoints: int, goals: np.ndarray, seed: int) -> JointVAE:
+def build_model(robot: Robot, num_waypoints: int, goals: np.ndarray, seed: int, codes: int = LATENT_DISCRETE) -> JointVAE:
     torch.manual_seed(seed)
     norm = Normalizer((robot.lower + robot.upper) / 2, (robot.upper - robot.lower) / 2, goals.mean(0), goals.std(0))
-    return JointVAE(ModelConfig(num_waypoints=num_waypoints, dof=robot.dof), norm)
+    return JointVAE(ModelConfig(num_waypoints=num_waypoints, dof=robot.dof, latent_discrete=codes), norm)
 
 
 def fit(robot: Robot, demos: Demonstrations, augmentation: AugmentationConfig, training: TrainConfig,
-        progress=None, restarts: int = 1, goal_margin_m: float = GOAL_REGION_MARGIN_M) -> FitResult:
+        progress=None, restarts: int = 1, goal_margin_m: float = GOAL_REGION_MARGIN_M,
+        kinds: Kinds | None = None) -> FitResult:
     """Augment once, then train `restarts` times on the same data with training seeds seed, seed+1, ...
     and keep the run with the lowest final loss (the training objective: no labels involved). Measured
     in bench/grouping_seeds: runs that miss the paper's grouping end with a higher loss. The goal region
-    is read off the augmented goals."""
+    is read off the augmented goals. kinds (atp.learn.kinds.find_kinds, with training.kind_weight): each
+    sample's demonstration's kind is the kind term's target; the model gets at least as many codes."""
     if restarts < 1:
         raise InvalidArgumentError("restarts must be at least 1", field="restarts")
-    samples, goals, _ = augment(robot, demos.positions, augmentation)
+    samples, goals, which = augment(robot, demos.positions, augmentation)
+    sample_kinds = None if kinds is None else np.asarray(kinds.kind)[which]
+    codes = LATENT_DISCRETE if kinds is None else max(LATENT_DISCRETE, kinds.count)
     region = region_from_goals(goals, margin_m=goal_margin_m, seed=augmentation.seed)
     best, record = None, []
     for i in range(restarts):
         cfg = replace(training, seed=training.seed + i)
-        model = build_model(robot, demos.positions.shape[1], goals, cfg.seed)
-        history = train(model, samples, goals, cfg, progress=progress, robot=robot)
+        model = build_model(robot, demos.positions.shape[1], goals, cfg.seed, codes)
+        history = train(model, samples, goals, cfg, progress=progress, robot=robot, kinds=sample_kinds)
         record.append({"seed": cfg.seed, "final_loss": round(history.loss[-1], 4)})
         if best is None or history.loss[-1] < best.history.loss[-1]:
-            best = FitResult(model=model, history=history, augmentation=augmentation, training=cfg, region=region)
+            best = FitResult(model=model, history=history, augmentation=augmentation, training=cfg, region=region,
+                             kinds=kinds)
     if restarts > 1:
         best.restarts = record
     return best
@@ -98,6 +105,7 @@ def evaluate(result: FitResult, robot: Robot, demos: Demonstrations, region: Goa
         "decoded_max_step_over_z": _shape_check(result.model, grid),
         "training_seconds": round(result.history.seconds, 2),
         "restarts": result.restarts,
+        "kinds_found": None if result.kinds is None else result.kinds.to_dict(),
     }
 
 

@@ -8,10 +8,11 @@ capacity-controlled KL terms.
 
 C(t) rises linearly from 0 to its maximum (Dupont's schedule), each capacity on its own ramp.
 
-Two optional terms, off by default (the paper's objective), each measured in bench/grouping_seeds:
+Optional terms, off by default (the paper's objective), each measured in bench/grouping_seeds:
     + gamma |I_batch(xi; c) - C_I(t)|        capacity_discrete_mi_max_nats
     + |FK(q_T) - x_g|^2 / (2 s^2)           goal_fk_std_m (reconstructions; and, with goal_fk_prior,
                                              decodes of z ~ N(0, I), c ~ U(K) at the batch's goals)
+    - w log q(c = k(xi) | xi)                kind_weight, with the kinds found from the demonstrations
 recon_std = 0.03 (not 0.01) is what lets the capacities bind at gamma = 30: with 0.01 the KL sits
 above C all along, and an L1 term above its target has the same gradient whatever C is.
 Shapes: samples (S, T, D) rad, goals (S, 3) m.
@@ -58,6 +59,10 @@ class TrainConfig:
     # learnt to jump the last waypoint to another IK branch (j1 by 2.9 rad in one step). A Gaussian
     # on their second differences (normalised units) keeps them smooth.
     goal_fk_prior_smooth_std: float = 0.01
+    # Optional (not in the paper): with the kinds of the demonstrations found from the data
+    # (atp.learn.kinds, --motion-types auto), a cross-entropy -log q(c = kind | xi) on every augmented sample
+    # (its demonstration's kind), times this weight, so that the codes line up with the kinds. None: off.
+    kind_weight: float | None = None
     recon_std: float = 0.03            # normalised joint units (1 = half the joint range)
     goal_regression_weight: float = 1.0
     seed: int = 0
@@ -79,16 +84,21 @@ class TrainConfig:
 # codes settle on the split that explains the most; then z opens for the variation within a type.
 MOTION_TYPES_DISCRETE_RAMP_FRACTION = 0.1
 MOTION_TYPES_CONTINUOUS_DELAY_FRACTION = 0.3
+KIND_WEIGHT = 30.0          # the kind term's weight: as the capacities' gamma (measured: docs/decisions.md)
 
 
-def motion_types_overrides(motion_types: int) -> dict:
+def motion_types_overrides(motion_types: int, kinds_found: bool = False) -> dict:
     """TrainConfig fields for a known number of motion types: a capacity of ln(motion_types) on the
-    mutual information I(xi; c), with the schedule above."""
+    mutual information I(xi; c), with the schedule above; kinds_found (--motion-types auto: the kinds found
+    from the demonstrations, atp.learn.kinds): the kind term too."""
     if motion_types < 2:
         raise InvalidArgumentError("motion_types must be at least 2", field="motion_types")
-    return {"capacity_discrete_mi_max_nats": math.log(motion_types),
-            "capacity_discrete_ramp_fraction": MOTION_TYPES_DISCRETE_RAMP_FRACTION,
-            "capacity_continuous_delay_fraction": MOTION_TYPES_CONTINUOUS_DELAY_FRACTION}
+    out = {"capacity_discrete_mi_max_nats": math.log(motion_types),
+           "capacity_discrete_ramp_fraction": MOTION_TYPES_DISCRETE_RAMP_FRACTION,
+           "capacity_continuous_delay_fraction": MOTION_TYPES_CONTINUOUS_DELAY_FRACTION}
+    if kinds_found:
+        out["kind_weight"] = KIND_WEIGHT
+    return out
 
 
 @dataclass
@@ -129,9 +139,12 @@ def kl_discrete(log_probs: torch.Tensor) -> torch.Tensor:
 
 
 def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: TrainConfig, progress=None,
-          robot=None) -> TrainHistory:
+          robot=None, kinds: np.ndarray | None = None) -> TrainHistory:
     """Train `model` in place. progress(epoch, epochs, stats dict) is called once per epoch. `robot`
-    (atp.robot.kinematics.Robot) is needed by the goal term only (config.goal_fk_std_m)."""
+    (atp.robot.kinematics.Robot) is needed by the goal term only (config.goal_fk_std_m); kinds (S,) int, the
+    kind of each sample, by the kind term only (config.kind_weight)."""
+    if (config.kind_weight is not None) != (kinds is not None):
+        raise InvalidArgumentError("the kind term needs both kind_weight and the samples' kinds", field="kinds")
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     prev_threads = torch.get_num_threads()
@@ -140,7 +153,7 @@ def train(model: JointVAE, samples: np.ndarray, goals: np.ndarray, config: Train
     # nothing measurable in the result.
     torch.set_flush_denormal(True)
     try:
-        return _train(model, samples, goals, config, progress, gen, robot)
+        return _train(model, samples, goals, config, progress, gen, robot, kinds)
     finally:
         torch.set_flush_denormal(False)
         torch.set_num_threads(prev_threads)
@@ -189,11 +202,12 @@ class _GoalTerm:
         return out + [weight * (self.fk(q_last) - target).pow(2).sum(dim=1).mean()]
 
 
-def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
+def _train(model, samples, goals, config, progress, gen, robot, kinds) -> TrainHistory:
     norm = model.normalizer
     with torch.no_grad():
         x_all = norm.joints(torch.as_tensor(samples, dtype=torch.float32)).reshape(len(samples), -1)
         g_all = norm.goal(torch.as_tensor(goals, dtype=torch.float32))
+    k_all = None if kinds is None else torch.as_tensor(np.asarray(kinds), dtype=torch.long)
     n = x_all.shape[0]
     steps_per_epoch = math.ceil(n / config.batch_size)
     total_steps = steps_per_epoch * config.epochs
@@ -218,6 +232,7 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
         # (per-op overhead, not arithmetic, dominates a step of these small layers).
         perm = torch.randperm(n, generator=gen)
         x_ep, g_ep = x_all[perm], g_all[perm]
+        k_ep = None if k_all is None else k_all[perm]
         eps_ep = torch.randn((n, z_dim), generator=gen)
         u = torch.rand((n, k_dim), generator=gen)
         gumbel_ep = -torch.log(-torch.log(u + EPS) + EPS)
@@ -248,6 +263,8 @@ def _train(model, samples, goals, config, progress, gen, robot) -> TrainHistory:
             if fk is not None:
                 for term in fk.terms(model, x_hat, g, sl, config.goal_fk_prior):
                     loss = loss + term
+            if k_ep is not None:
+                loss = loss + config.kind_weight * F.nll_loss(log_probs, k_ep[sl])
             if mi_max is not None:
                 marginal = probs.mean(dim=0)
                 mutual_info = -(marginal * torch.log(marginal + EPS)).sum() + neg_entropy

@@ -1,0 +1,98 @@
+"""--motion-types auto: the kinds of motion found from the demonstrations alone (atp/learn/kinds.py), and the
+kind term that lines the discrete codes up with them (atp/learn/training.py)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from atp.errors import InvalidArgumentError
+from atp.learn.augmentation import AugmentationConfig
+from atp.learn.demos import load_demonstrations
+from atp.learn.kinds import demo_distances, find_kinds
+from atp.learn.pipeline import evaluate, fit
+from atp.learn.training import KIND_WEIGHT, TrainConfig, motion_types_overrides
+from atp.plan.planner import Planner
+from atp.store import load_model
+
+from conftest import PAPER_DEMOS
+
+def test_the_papers_demonstrations_are_two_kinds(lwr4):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    kinds = find_kinds(lwr4, demos)
+    assert kinds.count == 2 and kinds.kind == (0, 0, 1, 1)
+    doc = kinds.to_dict()
+    assert doc["gap_by_count_m"]["2"] > doc["gap_by_count_m"]["3"]      # the evidence that chose 2
+    d = kinds.distances
+    assert np.allclose(d, d.T) and np.all(np.diag(d) == 0)
+    assert max(d[0, 1], d[2, 3]) < min(d[0, 2], d[0, 3], d[1, 2], d[1, 3])
+
+
+def test_the_distance_ignores_where_the_goal_is(lwr4):
+    """A demonstration and its copy projected 10 cm away are one kind (the distance is taken after moving
+    one onto the other's goal); a demonstration of another kind is far."""
+    from atp.plan.projection import project
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    goal = lwr4.fk(demos[0, -1]) + np.array([0.1, 0.0, 0.0])
+    moved = project(lwr4, demos[:1], goal[None])[0].positions
+    d = demo_distances(lwr4, np.stack([demos[0], moved, demos[2]]))
+    assert d[0, 1] < 0.1 * d[0, 2]
+
+
+def test_kinds_taught_at_several_goals(lwr4):
+    """Three of the paper's demonstrations (two bottle grasps, a bag grasp), each copied onto two more goals:
+    the copies keep their demonstration's kind, and the two bottle grasps stay one kind."""
+    from atp.plan.projection import project
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions[[0, 2, 1]]
+    out, kind_of = [], []
+    for k, demo in enumerate(demos):
+        for shift in ([0, 0, 0], [0.06, 0, 0], [-0.05, 0.03, 0]):
+            goal = lwr4.fk(demo[-1]) + np.asarray(shift)
+            out.append(project(lwr4, demo[None], goal[None])[0].positions)
+            kind_of.append(k)
+    found = find_kinds(lwr4, np.stack(out))
+    assert found.count == 2 and found.kind == tuple([0, 0, 0, 1, 1, 1, 0, 0, 0])
+
+
+def test_auto_needs_three_demonstrations(lwr4):
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions[:2]
+    with pytest.raises(InvalidArgumentError, match="at least 3 demonstrations") as e:
+        find_kinds(lwr4, demos)
+    assert e.value.field == "motion_types"
+
+
+def test_the_kind_term_lines_the_codes_up_with_the_kinds(lwr4):
+    """A short training with the kind term: every demonstration encodes to its kind's code; without the
+    kinds the term is refused."""
+    demos = load_demonstrations(PAPER_DEMOS, lwr4)
+    kinds = find_kinds(lwr4, demos.positions)
+    cfg = TrainConfig(seed=3, epochs=12, **motion_types_overrides(kinds.count, kinds_found=True))
+    assert cfg.kind_weight == KIND_WEIGHT
+    result = fit(lwr4, demos, AugmentationConfig(num_samples=1000, seed=3), cfg, kinds=kinds)
+    report = evaluate(result, lwr4, demos)
+    codes = report["demo_codes"]
+    assert codes[0] == codes[1] != codes[2] == codes[3]
+    assert report["kinds_found"]["count"] == 2
+    with pytest.raises(InvalidArgumentError, match="kind term"):
+        fit(lwr4, demos, AugmentationConfig(num_samples=200, seed=3), cfg)
+
+
+def test_atp_train_motion_types_auto(tmp_path):
+    store = tmp_path / "store"
+    cmd = [sys.executable, "-m", "atp.cli.train", PAPER_DEMOS, "--store", str(store), "--name", "auto",
+           "--epochs", "8", "--samples", "600", "--motion-types", "auto", "--no-pictures", "--quiet"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["kinds_found"] == {"count": 2, "kind_of_demo": [0, 0, 1, 1]}
+    report = json.loads((store / "auto" / "v1" / "report.json").read_text())
+    assert report["kinds_found"]["rule"].startswith("single linkage")
+    Planner(load_model(store, "auto"))                              # the stored model loads and plans
+    bad = subprocess.run([*cmd[:-4], "--motion-types", "some"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "neither auto nor a number" in bad.stderr
