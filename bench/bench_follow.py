@@ -5,9 +5,9 @@ this process as the client, the follower (atp_client.follow) in it:
   follow    the goal starts at GOAL_M; 1 s into the motion it moves 10 cm along x over 1.5 s, put at
             20 Hz on a key the follower subscribes to (c = 1, lead 60 ms). From the arm's state stream
             (100 Hz): the hand's final error to the last goal, the joint velocities against their limits,
-            the largest sample-to-sample velocity change (measured and reference), and for every goal
-            put the time until the arm is on its trajectory (the state's motion_id), p50 and p99, against
-            3x the replans' plan round trip (p50) + the lead.
+            the largest sample-to-sample velocity change (per 10 ms of simulated time, measured and
+            reference), and for every goal put the time until the arm is on its trajectory (the state's
+            motion_id), p50 and p99, against 3x the replans' plan round trip (p50) + the lead.
   single    the same arm executing one plan for the first goal, no replans: its largest velocity change
             (the follow's target is at most 2x it).
   whole     the follow again with every replan a whole motion from the arm's state (Follower(phase=False)):
@@ -110,13 +110,23 @@ def motion_states(states: list[sim.SimState]) -> list[sim.SimState]:
     return states[moving[0]:moving[-1] + 1] if moving else []
 
 
+def largest_change(t: np.ndarray, v: np.ndarray) -> float:
+    """The largest sample-to-sample change of v (N, D), any joint, per 1 / STATE_HZ of the samples' own time
+    t (N,) s: the stream's samples are not exactly 1 / STATE_HZ apart (a late one spans more motion)."""
+    dt = np.diff(t)
+    keep = dt > 0
+    return float((np.abs(np.diff(v, axis=0))[keep] / dt[keep, None]).max() / STATE_HZ)
+
+
 def velocity_figures(states: list[sim.SimState], limits: np.ndarray) -> dict:
-    """The largest sample-to-sample joint velocity change (rad/s, any joint) of the measured and the reference
-    velocities, and the largest |velocity| / limit."""
+    """The largest sample-to-sample joint velocity change (rad/s per 1 / STATE_HZ of simulated time, any joint)
+    of the measured and the reference velocities, and the largest |velocity| / limit."""
+    t = np.array([s.sim_time_s for s in states])
     measured = np.array([s.velocities for s in states])
-    reference = np.array([s.reference["velocities"] for s in states if s.reference is not None])
-    return {"max_dv_measured_rad_s": float(np.abs(np.diff(measured, axis=0)).max()),
-            "max_dv_reference_rad_s": float(np.abs(np.diff(reference, axis=0)).max()),
+    with_ref = [i for i, s in enumerate(states) if s.reference is not None]
+    reference = np.array([states[i].reference["velocities"] for i in with_ref])
+    return {"max_dv_measured_rad_s": largest_change(t, measured),
+            "max_dv_reference_rad_s": largest_change(t[with_ref], reference),
             "max_speed_over_limit_measured": float((np.abs(measured) / limits).max()),
             "max_speed_over_limit_reference": float((np.abs(reference) / limits).max()),
             "samples": len(states)}
@@ -247,7 +257,7 @@ def run_dmp(client: Client, log: StateLog, robot, planner: Planner, limits: np.n
     start = np.asarray(sim.state(client.session, PREFIX, None, arm=ROBOT).positions)
     demos = load_demonstrations(DEMOS, robot).positions
     traj = dmp_trajectory(robot, demonstration_of_type(planner, demos, robot), start, duration_s)
-    out = {"own_max_dv_rad_s": float(np.abs(np.diff(traj["qd"], axis=0)).max()),
+    out = {"own_max_dv_rad_s": largest_change(traj["t"], traj["qd"]),
            "own_max_speed_over_limit": float((np.abs(traj["qd"]) / limits).max()),
            "own_final_error_m": float(np.linalg.norm(robot.fk(traj["q"][-1]) - (GOAL_M + MOVE_M)))}
     t0 = time.time()

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
+
+from bench.common import run_meta
 import zenoh
 
 from atp_client import Client
@@ -246,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
           f"JSON {lat['json_selector']['added_p50_ms']:.3f}, client {lat['client_plan']['added_p50_ms']:.3f} "
           f"(best {best_added:.3f}); >= {TARGET_PLANS_PER_S:.0f} plans/s: {thr_svc['plans_per_s']:.0f}")
     if args.out:
+        result.setdefault("meta", run_meta())
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2))
     return 0

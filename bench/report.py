@@ -601,7 +601,7 @@ def follow(f: Node) -> str:
          fixed(wh["max_speed_over_limit_measured"], 2), fixed(sg["max_speed_over_limit_measured"], 2),
          fixed(dm.get("max_speed_over_limit_measured", dm["own_max_speed_over_limit"]), 2), "<= 1.02",
          verdict(ck["velocity_limits"])],
-        ["largest velocity change at 100 Hz (measured)", f"{fixed(fo['max_dv_measured_rad_s'], 3)} rad/s "
+        ["largest velocity change per 10 ms of the 100 Hz state stream (measured)", f"{fixed(fo['max_dv_measured_rad_s'], 3)} rad/s "
          f"(**{fixed(f['dv_ratio_measured'], 2)}x**)", f"{fixed(wh['max_dv_measured_rad_s'], 3)} rad/s "
          f"({fixed(f['whole_dv_ratio_measured'], 2)}x)", f"{fixed(sg['max_dv_measured_rad_s'], 3)} rad/s",
          f"{fixed(dm.get('max_dv_measured_rad_s', dm['own_max_dv_rad_s']), 3)} rad/s",
