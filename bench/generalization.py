@@ -80,6 +80,8 @@ VARIANTS = {
     "motion_types_2": ["--motion-types", "2"],
     "goal_fk": ["--goal-fk"],
     "hand_path": ["--goal-perturbation", "hand_path", "--motion-types", "2", "--restarts", "2"],
+    "auto": ["--motion-types", "auto", "--goal-fk"],
+    "auto_hand_path": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk"],
 }
 DEFAULT_VARIANTS = ("bundled",) + tuple(VARIANTS)
 # The baselines, and references beyond it: two that are also told the demonstration's final

@@ -252,6 +252,32 @@ def grouping_ten_seeds(*docs: Node) -> str:
         table(["training", "paper's grouping, seeds 0-4", "seeds 5-9", "ten seeds", "seeds that miss"], rows)])
 
 
+def kinds_found(auto: Node) -> str:
+    runs, kinds = auto["runs"], auto["kinds_found"]
+    n = len(runs)
+    paired = sum(bool(r["paired_grouping"]) for r in runs)
+    own = [r["raw_goal_error_own_region_median_m"] for r in runs]
+    gaps = ", ".join(f"{k} kinds {fixed(100 * v, 1)} cm" for k, v in kinds["gap_by_count_m"].items())
+    dist = kinds["distances_m"]
+    rows = [[f"demonstration {i}", *[fixed(100 * v, 1) for v in row], str(kinds["kind_of_demo"][i])]
+            for i, row in enumerate(dist)]
+    missed = [str(r["seed"]) for r in runs if not r["paired_grouping"]]
+    return "\n\n".join([
+        "`--motion-types auto`: the number of kinds and which demonstration is of which are found from the "
+        "demonstrations alone (`atp/learn/kinds.py`): the hand-path distance between two demonstrations after "
+        "moving one onto the other's goal, single-linkage clustering, cut at the widest gap between merge "
+        "distances; the codes are then taught those kinds (the kind term). On the paper's four demonstrations "
+        "(cm):",
+        table(["", *[f"{i}" for i in range(len(dist))], "kind"], rows),
+        f"Gaps between merges: {gaps}: **{kinds['count']} kinds**, ({', '.join(str(k) for k in kinds['kind_of_demo'])}). Trained with "
+        f"`--motion-types auto --goal-fk`, seeds {seeds_text(runs)}: the paper's grouping in **{of(paired, n)}** "
+        f"(target at least 9 of 10 — {verdict(paired >= 9 and kinds['count'] == 2)}; missed: "
+        f"{', '.join(missed) or 'none'}); the decoder's raw goal error over each model's own goal region, z = 0: "
+        f"median over seeds **{fixed(100 * statistics.median(own), 2)} cm** ({span([100 * v for v in own], partial(fixed, digits=2))} cm; "
+        f"target under 1 cm — {verdict(statistics.median(own) < 0.01)}); training "
+        f"{span([r['seconds'] for r in runs], partial(fixed, digits=0))} s per seed."])
+
+
 def training(base: Node, goal_fk: Node) -> str:
     rows, notes = [], []
     for label, doc in (("the paper's objective", base), ("`--goal-fk` (goal term on reconstructions and prior decodes)",
@@ -788,6 +814,7 @@ def avoidance_files(stem: str, extra: tuple[str, ...] = ()) -> tuple[str, ...]:
 SECTIONS = (  # (title, render function, files it reads, experiment?)
     ("Grouping of the demonstrations", grouping, tuple(f for _, f in GROUPING_ROWS), False),
     ("Grouping over ten seeds", grouping_ten_seeds, tuple(f for row in TEN_SEED_ROWS for f in row[1:]), False),
+    ("Kinds of motion, found", kinds_found, ("grouping_auto.json",), False),
     ("Generalization to new goals", generalization, ("generalization.json",), False),
     ("Training time", training, ("training.json", "experiments/training_goal_fk.json"), False),
     ("Arms the project does not ship", own_arms, ("own_arms.json",), False),
