@@ -82,8 +82,13 @@ VARIANTS = {
     "hand_path": ["--goal-perturbation", "hand_path", "--motion-types", "2", "--restarts", "2"],
     "auto": ["--motion-types", "auto", "--goal-fk"],
     "auto_hand_path": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk"],
+    # decoder fidelity: the reconstruction's std (normalised joint units; 0.03 is about 0.09 rad)
+    "auto_hand_path_recon01": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
+                               "--set", "recon_std=0.01"],
+    "auto_hand_path_recon005": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
+                                "--set", "recon_std=0.005"],
 }
-DEFAULT_VARIANTS = ("bundled",) + tuple(VARIANTS)
+DEFAULT_VARIANTS = ("bundled", "paper", "motion_types_2", "goal_fk", "hand_path", "auto", "auto_hand_path")
 # The baselines, and references beyond it: two that are also told the demonstration's final
 # hand orientation (its goal configuration by IK of position and orientation; the projection holding
 # the orientation): how much of a difference is the orientation alone; and the hand_path

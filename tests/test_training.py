@@ -194,3 +194,14 @@ def test_a_jumping_decoder_is_described_and_a_smooth_one_is_not():
     text = describe_jump(shape, names)
     assert "j1" in text and "2.95 rad" in text and "48 and 49" in text and "z1 = +3" in text
     assert describe_jump(dict(shape, max_rad=DECODE_JUMP_RAD * 0.5), names) is None
+
+
+def test_the_step_hinge_is_zero_for_small_steps_and_grows_with_a_jump():
+    from atp.learn.training import step_hinge
+
+    half = torch.full((7,), 2.0)                          # rad per normalised unit
+    smooth = torch.linspace(0, 0.5, 50)[None, :, None].repeat(1, 1, 7)     # 0.02 rad a step
+    assert step_hinge(smooth, half, 0.2).item() == 0.0
+    jump = smooth.clone()
+    jump[0, -1, 3] += 1.5                                 # 3 rad at the last step of one joint
+    assert step_hinge(jump, half, 0.2).item() == pytest.approx(((3.0 + 0.0204 - 0.2) / 0.2) ** 2, rel=1e-2)

@@ -85,9 +85,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="how augmentation moves a demonstration to other goals: ramp (the paper's M^-1 [0..dq_T]) or "
                          "hand_path (not in the paper: the hand's path shifted along the demonstration's own "
                          "progress, its orientation kept, postures by IK; see atp/learn/augmentation.py)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
+                    help="advanced: set a training field (atp.learn.training.TrainConfig), e.g. --set recon_std=0.01")
     ap.add_argument("--no-pictures", action="store_true", help="skip the report's PNGs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
+
+
+def _settings(entries: list[str]) -> dict:
+    """["FIELD=JSON", ...] -> {field: value}, fields of TrainConfig only."""
+    known = set(TrainConfig.__dataclass_fields__) - {"epochs", "seed"}
+    out = {}
+    for e in entries:
+        name, sep, value = e.partition("=")
+        if not sep or name not in known:
+            raise InvalidArgumentError(f"--set {e!r}: FIELD=JSON with FIELD one of {sorted(known)}", field="set")
+        try:
+            out[name] = json.loads(value)
+        except json.JSONDecodeError:
+            raise InvalidArgumentError(f"--set {e!r}: {value!r} is not JSON", field="set") from None
+    return out
 
 
 def _motion_types(text: str) -> int | str:
@@ -149,6 +166,7 @@ def main(argv=None) -> int:
             extra.update(motion_types_overrides(kinds.count, kinds_found=True))
         elif args.motion_types is not None:
             extra.update(motion_types_overrides(args.motion_types))
+        extra.update(_settings(args.set))
         cfg = TrainConfig(epochs=args.epochs, seed=args.seed, **extra)
         bar = tqdm(total=args.epochs * args.restarts, unit="epoch", disable=args.quiet, file=sys.stderr)
 

@@ -59,6 +59,10 @@ class TrainConfig:
     # learnt to jump the last waypoint to another IK branch (j1 by 2.9 rad in one step). A Gaussian
     # on their second differences (normalised units) keeps them smooth.
     goal_fk_prior_smooth_std: float = 0.01
+    # ... and a hinge on their waypoint steps beyond this (rad, any joint): the second differences alone let
+    # a decoder with the goal term jump its last waypoints to another IK branch (3 rad in one step, planned
+    # trajectories with it; bench.generalization's goal_fk variant). None: off.
+    goal_fk_prior_max_step_rad: float | None = 0.2
     # Optional (not in the paper): with the kinds of the demonstrations found from the data
     # (atp.learn.kinds, --motion-types auto), a cross-entropy -log q(c = kind | xi) on every augmented sample
     # (its demonstration's kind), times this weight, so that the codes line up with the kinds. None: off.
@@ -172,6 +176,8 @@ class _GoalTerm:
         self.fk = TorchChainFK(robot.chain)
         self.fk_scale = 0.5 / config.goal_fk_std_m**2
         self.smooth_scale = 0.5 / config.goal_fk_prior_smooth_std**2
+        self.max_step = config.goal_fk_prior_max_step_rad
+        self.half_range = model.normalizer.joint_half_range
         self.g_phys_all = torch.as_tensor(goals, dtype=torch.float32)
         self.t_wp, self.dof = model.config.num_waypoints, model.config.dof
 
@@ -195,11 +201,20 @@ class _GoalTerm:
             pv = prior.view(-1, self.t_wp, dof)
             acc = pv[:, 2:] - 2 * pv[:, 1:-1] + pv[:, :-2]
             out.append(self.smooth_scale * acc.pow(2).sum(dim=(1, 2)).mean())
+            if self.max_step is not None:
+                out.append(self.smooth_scale * step_hinge(pv, self.half_range, self.max_step).mean())
             parts.append(prior[:, -dof:])
         q_last = model.normalizer.joints_inv(torch.cat(parts) if len(parts) > 1 else parts[0])
         target = self.gp_ep[sl].repeat(len(parts), 1)
         weight = self.fk_scale * len(parts)
         return out + [weight * (self.fk(q_last) - target).pow(2).sum(dim=1).mean()]
+
+
+def step_hinge(xi: torch.Tensor, half_range: torch.Tensor, max_step_rad: float) -> torch.Tensor:
+    """sum over waypoints and joints of ((|step| - max_step_rad)_+ / max_step_rad)^2 for trajectories xi
+    (B, T, D) in normalised joint units (half_range (D,) rad per unit) -> (B,): 0 for steps within max_step."""
+    step = (xi[:, 1:] - xi[:, :-1]).abs() * half_range
+    return (F.relu(step - max_step_rad) / max_step_rad).pow(2).sum(dim=(1, 2))
 
 
 def _train(model, samples, goals, config, progress, gen, robot, kinds) -> TrainHistory:
