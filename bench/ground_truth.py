@@ -28,8 +28,8 @@ from atp.robot.kinematics import Robot
 ROOT = Path(__file__).resolve().parent.parent
 TEACHER_SCRIPT = ROOT / "model_store" / "demos" / "make_paper_demos.py"
 # The sources whose behaviour the ground truth depends on (a change in any invalidates the cache).
-TEACHER_SOURCES = (TEACHER_SCRIPT, ROOT / "sim_harness" / "atp_sim" / "teach.py", ROOT / "atp" / "ik.py",
-                   ROOT / "atp" / "kinematics.py")
+TEACHER_SOURCES = (TEACHER_SCRIPT, ROOT / "sim_harness" / "atp_sim" / "teach.py", ROOT / "atp" / "robot" / "ik.py",
+                   ROOT / "atp" / "robot" / "kinematics.py")
 # The stored demonstrations' largest joint step between waypoints is 0.13 rad; a wrist flip is ~3.
 TEACHER_MAX_STEP_RAD = 0.5
 STATUS_OK, STATUS_UNREACHABLE, STATUS_FLIP = "ok", "unreachable", "flip"

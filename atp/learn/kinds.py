@@ -4,9 +4,9 @@ the demonstrations alone (no labels, no count from the user): `--motion-types au
 Demonstrations of one kind at different goals differ by how the kind bends with the goal; demonstrations
 of different kinds differ in the way the hand comes. The distance between two demonstrations is therefore
 taken between hand paths, after moving one onto the other's goal: d(i, j) = the RMS over waypoints of the
-distance between demonstration i's hand and that of demonstration j projected onto i's final hand position
-(the covariant goal projection the planner uses, atp.plan.projection), made symmetric by the mean of both
-ways. Hand paths, not joints: a turn of the hand about its approach (the paper's two bag grasps, 90 degrees
+distance between demonstration i's hand and that of demonstration j moved onto i's final hand position
+(its last waypoint solved by IK from its own, the change spread over the motion by M^+ as the planner's
+goal projection spreads it), made symmetric by the mean of both ways. Hand paths, not joints: a turn of the hand about its approach (the paper's two bag grasps, 90 degrees
 of wrist apart) is the same way of coming. The kinds are the clusters of single-linkage clustering on d (a
 kind taught at several goals is a chain of near neighbours, not a ball), cut at the widest gap between
 merge distances: N kinds maximizes h(N) - h(N + 1), h(N) being the distance at which N clusters merge into
@@ -25,7 +25,8 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
 from atp.errors import InvalidArgumentError
-from atp.plan.projection import project
+from atp.metric import metric
+from atp.robot.ik import solve_ik_batch
 from atp.robot.kinematics import Robot
 
 MIN_KINDS = 2                 # the model has at least two codes
@@ -52,6 +53,17 @@ class Kinds:
                 "rule": "single linkage on the goal-aligned hand-path RMS, cut at the widest gap between merges"}
 
 
+def moved_onto(robot: Robot, demos: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Each demonstration (B, T, D) rad moved so that its hand ends at goals (B, 3) m: the last waypoint
+    by IK seeded (and held in the null space) at its own, the change dq_T spread as (M^+ e_T) dq_T, the
+    start kept. -> (B, T, D) rad."""
+    last = demos[:, -1]
+    q_goal, _, _ = solve_ik_batch(robot, goals, None, last)
+    ramp = metric(demos.shape[1]).goal_ramp()
+    ramp = ramp / ramp[-1]
+    return demos + ramp[None, :, None] * (q_goal - last)[:, None, :]
+
+
 def demo_distances(robot: Robot, demos: np.ndarray) -> np.ndarray:
     """d (N, N) m: the mean of the hand-path RMS between demonstration i and demonstration j projected onto
     i's final hand position, and the same the other way; 0 on the diagonal."""
@@ -60,7 +72,7 @@ def demo_distances(robot: Robot, demos: np.ndarray) -> np.ndarray:
     goals = hands[:, -1]
     ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     ii, jj = ii.ravel(), jj.ravel()
-    moved = np.stack([r.positions for r in project(robot, demos[jj], goals[ii])])
+    moved = moved_onto(robot, demos[jj], goals[ii])
     gap = np.linalg.norm(robot.fk(moved) - hands[ii], axis=-1)          # (N N, T)
     rms = np.sqrt(np.mean(gap**2, axis=1)).reshape(n, n)
     d = 0.5 * (rms + rms.T)
