@@ -257,19 +257,19 @@ def kinds_found(auto: Node) -> str:
     n = len(runs)
     paired = sum(bool(r["paired_grouping"]) for r in runs)
     own = [r["raw_goal_error_own_region_median_m"] for r in runs]
-    gaps = ", ".join(f"{k} kinds {fixed(100 * v, 1)} cm" for k, v in kinds["gap_by_count_m"].items())
+    scores = ", ".join(f"{k} kinds {fixed(v, 3)}" for k, v in kinds["silhouette_by_count"].items())
     dist = kinds["distances_m"]
     rows = [[f"demonstration {i}", *[fixed(100 * v, 1) for v in row], str(kinds["kind_of_demo"][i])]
             for i, row in enumerate(dist)]
     missed = [str(r["seed"]) for r in runs if not r["paired_grouping"]]
     return "\n\n".join([
         "`--motion-types auto`: the number of kinds and which demonstration is of which are found from the "
-        "demonstrations alone (`atp/learn/kinds.py`): the hand-path distance between two demonstrations after "
-        "moving one onto the other's goal, single-linkage clustering, cut at the widest gap between merge "
-        "distances; the codes are then taught those kinds (the kind term). On the paper's four demonstrations "
-        "(cm):",
+        "demonstrations alone (`atp/learn/kinds.py`): the distance between two demonstrations' hand paths and "
+        "approach axes after moving one onto the other's goal, single-linkage clustering, the count whose "
+        "clusters have the largest mean silhouette; the codes are then taught those kinds (the kind term). On "
+        "the paper's four demonstrations (cm):",
         table(["", *[f"{i}" for i in range(len(dist))], "kind"], rows),
-        f"Gaps between merges: {gaps}: **{kinds['count']} kinds**, ({', '.join(str(k) for k in kinds['kind_of_demo'])}). Trained with "
+        f"Mean silhouette: {scores}: **{kinds['count']} kinds**, ({', '.join(str(k) for k in kinds['kind_of_demo'])}). Trained with "
         f"`--motion-types auto --goal-fk`, seeds {seeds_text(runs)}: the paper's grouping in **{of(paired, n)}** "
         f"(target at least 9 of 10 — {verdict(paired >= 9 and kinds['count'] == 2)}; missed: "
         f"{', '.join(missed) or 'none'}); the decoder's raw goal error over each model's own goal region, z = 0: "

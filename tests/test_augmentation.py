@@ -192,3 +192,34 @@ def test_hand_path_augmentation_start_fixed_goals_exact_and_limits(lwr4):
 def test_unknown_goal_perturbation_is_refused():
     with pytest.raises(InvalidArgumentError, match="goal_perturbation"):
         AugmentationConfig(goal_perturbation="warp")
+
+
+def test_neighbour_fraction_shrinks_the_goal_spread_to_the_nearest_goal_of_the_kind(lwr4):
+    """A demonstration and its copy 4 cm away, one kind: each one's samples spread their goals about
+    half-way to the other (not the paper's ~10 cm); a demonstration alone in its kind keeps Sigma_g."""
+    from atp.learn.augmentation import neighbour_goal_scales
+    from atp.plan.projection import project
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    near = project(lwr4, demos[:1], (lwr4.fk(demos[0, -1]) + np.array([0.04, 0.0, 0.0]))[None])[0].positions
+    several = np.stack([demos[0], near, demos[2]])
+    kind = np.array([0, 0, 1])
+    goal_std = np.asarray(AugmentationConfig().goal_std_rad)
+    scales = neighbour_goal_scales(lwr4, several, kind, goal_std, fraction=0.5)
+    assert scales[2] == 1.0 and np.all(scales[:2] < 1.0)
+    cfg = AugmentationConfig(num_samples=3000, seed=2, neighbour_fraction=0.5)
+    _, goals, which = augment(lwr4, several, cfg, kind=kind)
+    _, paper_goals, paper_which = augment(lwr4, several, AugmentationConfig(num_samples=3000, seed=2))
+    for i, centre in enumerate(lwr4.fk(several[:, -1])):
+        spread = np.sqrt(np.mean(np.sum((goals[which == i] - centre) ** 2, axis=1)))
+        paper = np.sqrt(np.mean(np.sum((paper_goals[paper_which == i] - centre) ** 2, axis=1)))
+        if i < 2:
+            assert 0.01 <= spread <= 0.03 < paper      # about half of the 4 cm (m), rms over samples
+        else:
+            assert spread == pytest.approx(paper, rel=0.1)
+
+
+def test_neighbour_fraction_out_of_range_is_refused():
+    with pytest.raises(InvalidArgumentError, match="neighbour_fraction") as e:
+        AugmentationConfig(neighbour_fraction=0.0)
+    assert e.value.field == "neighbour_fraction"

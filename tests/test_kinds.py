@@ -26,7 +26,8 @@ def test_the_papers_demonstrations_are_two_kinds(lwr4):
     kinds = find_kinds(lwr4, demos)
     assert kinds.count == 2 and kinds.kind == (0, 0, 1, 1)
     doc = kinds.to_dict()
-    assert doc["gap_by_count_m"]["2"] > doc["gap_by_count_m"]["3"]      # the evidence that chose 2
+    assert doc["silhouette_by_count"]["2"] > doc["silhouette_by_count"]["3"]      # the evidence that chose 2
+    assert doc["approach_axis"] == [0.0, 0.0, 1.0]
     d = kinds.distances
     assert np.allclose(d, d.T) and np.all(np.diag(d) == 0)
     assert max(d[0, 1], d[2, 3]) < min(d[0, 2], d[0, 3], d[1, 2], d[1, 3])
@@ -45,11 +46,12 @@ def test_the_distance_ignores_where_the_goal_is(lwr4):
 
 
 def test_kinds_taught_at_several_goals(lwr4):
-    """Three of the paper's demonstrations (two bottle grasps, a bag grasp), each copied onto two more goals:
-    the copies keep their demonstration's kind, and the two bottle grasps stay one kind."""
+    """Two of the paper's demonstrations (a bottle grasp, a bag grasp), each copied onto two more goals: two
+    kinds, the copies with their demonstration. (Copies of both bottle grasps would be two tight groups
+    0.2 m apart, which the silhouette splits: docs/decisions.md.)"""
     from atp.plan.projection import project
 
-    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions[[0, 2, 1]]
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions[[0, 2]]
     out, kind_of = [], []
     for k, demo in enumerate(demos):
         for shift in ([0, 0, 0], [0.06, 0, 0], [-0.05, 0.03, 0]):
@@ -57,7 +59,31 @@ def test_kinds_taught_at_several_goals(lwr4):
             out.append(project(lwr4, demo[None], goal[None])[0].positions)
             kind_of.append(k)
     found = find_kinds(lwr4, np.stack(out))
-    assert found.count == 2 and found.kind == tuple([0, 0, 0, 1, 1, 1, 0, 0, 0])
+    assert found.count == 2 and found.kind == (0, 0, 0, 1, 1, 1)
+
+
+def test_a_hand_that_comes_tilted_another_way_is_another_kind(lwr4):
+    """The benchmark family (bench/family.py): three kinds each taught at six goals, two of them (top, sweep)
+    with hand paths as close as two goals of one kind but approach axes 45 degrees apart: three kinds,
+    each demonstration in its own; with every third demonstration only (two goals a kind), the same."""
+    from bench import family
+
+    demos = family.demonstrations(lwr4)
+    truth = tuple(family.kinds().index(label.rsplit("_", 1)[0]) for label in demos.labels)
+    found = find_kinds(lwr4, demos.positions)
+    assert found.count == 3 and found.kind == truth
+    assert max(found.silhouette_by_count, key=found.silhouette_by_count.get) == 3
+    few = find_kinds(lwr4, demos.positions[::3])
+    assert few.count == 3 and few.kind == truth[::3]
+
+
+def test_the_silhouette_of_a_clean_split_is_high_and_of_a_wrong_one_low():
+    from atp.learn.kinds import mean_silhouette
+
+    d = np.array([[0, 1, 9, 9], [1, 0, 9, 9], [9, 9, 0, 1], [9, 9, 1, 0]], dtype=float)
+    assert mean_silhouette(d, np.array([0, 0, 1, 1])) == pytest.approx(8 / 9)
+    assert mean_silhouette(d, np.array([0, 1, 0, 1])) < 0
+    assert mean_silhouette(d, np.array([0, 1, 2, 2])) == pytest.approx(0.5 * 8 / 9)   # two alone: 0 each
 
 
 def test_auto_needs_three_demonstrations(lwr4):

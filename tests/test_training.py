@@ -205,3 +205,15 @@ def test_the_step_hinge_is_zero_for_small_steps_and_grows_with_a_jump():
     jump = smooth.clone()
     jump[0, -1, 3] += 1.5                                 # 3 rad at the last step of one joint
     assert step_hinge(jump, half, 0.2).item() == pytest.approx(((3.0 + 0.0204 - 0.2) / 0.2) ** 2, rel=1e-2)
+
+
+def test_atp_train_set_reaches_training_and_augmentation_fields():
+    from atp.cli.train import _settings
+    from atp.errors import InvalidArgumentError
+
+    train, aug = _settings(["recon_std=0.01", "augmentation.neighbour_fraction=0.5"])
+    assert train == {"recon_std": 0.01} and aug == {"neighbour_fraction": 0.5}
+    for bad in ["augmentation.seed=1", "no_such_field=1", "recon_std", "recon_std=not-json"]:
+        with pytest.raises(InvalidArgumentError) as e:
+            _settings([bad])
+        assert e.value.field == "set"

@@ -86,25 +86,33 @@ def build_parser() -> argparse.ArgumentParser:
                          "hand_path (not in the paper: the hand's path shifted along the demonstration's own "
                          "progress, its orientation kept, postures by IK; see atp/learn/augmentation.py)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
-                    help="advanced: set a training field (atp.learn.training.TrainConfig), e.g. --set recon_std=0.01")
+                    help="advanced: set a training field (atp.learn.training.TrainConfig), e.g. --set recon_std=0.01, "
+                         "or an augmentation field (atp.learn.augmentation.AugmentationConfig) as augmentation.FIELD, "
+                         "e.g. --set augmentation.neighbour_fraction=0.5")
     ap.add_argument("--no-pictures", action="store_true", help="skip the report's PNGs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
 
 
-def _settings(entries: list[str]) -> dict:
-    """["FIELD=JSON", ...] -> {field: value}, fields of TrainConfig only."""
-    known = set(TrainConfig.__dataclass_fields__) - {"epochs", "seed"}
-    out = {}
+AUGMENTATION_PREFIX = "augmentation."
+
+
+def _settings(entries: list[str]) -> tuple[dict, dict]:
+    """["FIELD=JSON", ...] -> ({TrainConfig field: value}, {AugmentationConfig field: value}); an
+    augmentation field is written augmentation.FIELD. The seeds and the epochs have their own flags."""
+    known = {name: "train" for name in set(TrainConfig.__dataclass_fields__) - {"epochs", "seed"}}
+    known.update({AUGMENTATION_PREFIX + name: "augmentation"
+                  for name in set(AugmentationConfig.__dataclass_fields__) - {"seed"}})
+    out = {"train": {}, "augmentation": {}}
     for e in entries:
         name, sep, value = e.partition("=")
         if not sep or name not in known:
             raise InvalidArgumentError(f"--set {e!r}: FIELD=JSON with FIELD one of {sorted(known)}", field="set")
         try:
-            out[name] = json.loads(value)
+            out[known[name]][name.removeprefix(AUGMENTATION_PREFIX)] = json.loads(value)
         except json.JSONDecodeError:
             raise InvalidArgumentError(f"--set {e!r}: {value!r} is not JSON", field="set") from None
-    return out
+    return out["train"], out["augmentation"]
 
 
 def _motion_types(text: str) -> int | str:
@@ -157,16 +165,17 @@ def main(argv=None) -> int:
         home = _floats(args.home, "home") if args.home else common_start(demos)
         robot = with_home(robot, home)
         goal_std = _floats(args.goal_std_rad, "goal-std-rad") if args.goal_std_rad else default_goal_std(robot.dof)
-        aug = AugmentationConfig(num_samples=args.samples, seed=args.seed,
-                                 goal_std_rad=goal_std[0] if len(goal_std) == 1 else tuple(goal_std),
-                                 goal_perturbation=args.goal_perturbation)
+        train_set, augmentation_set = _settings(args.set)
+        aug = AugmentationConfig(**{"num_samples": args.samples, "seed": args.seed,
+                                    "goal_std_rad": goal_std[0] if len(goal_std) == 1 else tuple(goal_std),
+                                    "goal_perturbation": args.goal_perturbation, **augmentation_set})
         extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
         kinds = find_kinds(robot, demos.positions) if args.motion_types == "auto" else None
         if kinds is not None:
             extra.update(motion_types_overrides(kinds.count, kinds_found=True))
         elif args.motion_types is not None:
             extra.update(motion_types_overrides(args.motion_types))
-        extra.update(_settings(args.set))
+        extra.update(train_set)
         cfg = TrainConfig(epochs=args.epochs, seed=args.seed, **extra)
         bar = tqdm(total=args.epochs * args.restarts, unit="epoch", disable=args.quiet, file=sys.stderr)
 

@@ -66,12 +66,19 @@ class AugmentationConfig:
     seed: int = 0
     goal_perturbation: str = "ramp"
     noise_fixed_goal: bool | None = None
+    # Not in the paper: with a kind demonstrated at several goals, each demonstration's goal perturbation is
+    # scaled down so that its samples' goals spread about `neighbour_fraction` of the way to the nearest
+    # demonstrated goal of its kind (never up; a kind shown at one goal keeps Sigma_g): between
+    # demonstrations the decoder is taught by both neighbours, not by one warped over the other. None: off.
+    neighbour_fraction: float | None = None
 
     def __post_init__(self):
         if self.num_samples < 1:
             raise InvalidArgumentError("num_samples must be at least 1", field="num_samples")
         if np.any(np.asarray(self.goal_std_rad) < 0) or self.stomp_variance_rad2 < 0:
             raise InvalidArgumentError("goal_std_rad and stomp_variance_rad2 must be >= 0", field="augmentation")
+        if self.neighbour_fraction is not None and not 0 < self.neighbour_fraction <= 2:
+            raise InvalidArgumentError("neighbour_fraction must be in (0, 2]", field="neighbour_fraction")
         if self.goal_perturbation not in GOAL_PERTURBATIONS:
             raise InvalidArgumentError(f"goal_perturbation must be one of {GOAL_PERTURBATIONS}, got "
                                        f"{self.goal_perturbation!r}", field="goal_perturbation")
@@ -183,8 +190,31 @@ def hand_path_perturbations(robot: Robot, demos: np.ndarray, which: np.ndarray, 
     return dxi, reached.all(axis=1) & (steps <= HAND_PATH_MAX_STEP_RAD)
 
 
-def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample the augmented dataset around demos (N, T, D).
+def neighbour_goal_scales(robot: Robot, demos: np.ndarray, kind: np.ndarray, goal_std: np.ndarray,
+                          fraction: float) -> np.ndarray:
+    """Per demonstration (N,), the factor on its goal perturbation (<= 1) that makes its goals spread
+    (the hand's expected shift under dq_T ~ N(0, diag(goal_std^2)), sqrt(trace(J Sigma_g J^T)) at its last
+    waypoint) `fraction` of the distance to the nearest demonstrated goal of the same kind (kind (N,));
+    1 for a demonstration alone in its kind or at the same goal as its nearest neighbour."""
+    goals = robot.fk(demos[:, -1])
+    scales = np.ones(len(demos))
+    for i in range(len(demos)):
+        same = [j for j in range(len(demos)) if j != i and kind[j] == kind[i]]
+        dist = [float(np.linalg.norm(goals[j] - goals[i])) for j in same]
+        dist = [x for x in dist if x > 1e-3]
+        if not dist:
+            continue
+        jac = robot.jacobian(demos[i, -1])[:3]
+        spread = float(np.sqrt(np.trace(jac @ np.diag(goal_std**2) @ jac.T)))
+        if spread > 0:
+            scales[i] = min(1.0, fraction * min(dist) / spread)
+    return scales
+
+
+def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
+            kind: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sample the augmented dataset around demos (N, T, D); kind (N,): the demonstrations' kinds (with
+    config.neighbour_fraction: the goal spread per demonstration, neighbour_goal_scales).
 
     Returns (samples (S, T, D) rad, goals (S, 3) m = FK of each sample's last waypoint,
     demo_index (S,) which demonstration each sample was drawn around).
@@ -198,6 +228,9 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tupl
         raise InvalidArgumentError(f"goal_std_rad: one value or one per joint ({d}) expected, got {goal_std.size}",
                                    field="goal_std_rad")
     goal_std = np.broadcast_to(goal_std.reshape(-1), (d,))
+    scale = np.ones(n)
+    if config.neighbour_fraction is not None and kind is not None:
+        scale = neighbour_goal_scales(robot, demos, np.asarray(kind), goal_std, config.neighbour_fraction)
     out = np.empty((config.num_samples, t, d))
     # The demonstration of each sample is drawn once (U(m)); a sample outside the limits redraws
     # only its noise, so the mixture weights stay uniform.
@@ -214,11 +247,12 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig) -> tupl
         k = len(todo)
         eps = noise(rng, k, t, d, config.stomp_variance_rad2)
         if hand_path:
-            dq = rng.standard_normal((k, d)) * hand_goal_std
+            dq = rng.standard_normal((k, d)) * hand_goal_std * scale[which[todo], None]
             pert, reached = hand_path_perturbations(robot, demos, which[todo],
                                                     goal_shifts(robot, demos[which[todo], -1], dq), profiles)
         else:
-            pert, reached = goal_perturbations(rng, k, t, goal_std), np.ones(k, dtype=bool)
+            pert = goal_perturbations(rng, k, t, goal_std) * scale[which[todo], None, None]
+            reached = np.ones(k, dtype=bool)
         cand = demos[which[todo]] + eps + pert
         ok = np.all(robot.within_limits(cand), axis=1) & reached
         out[todo[ok]] = cand[ok]

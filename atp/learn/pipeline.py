@@ -50,7 +50,7 @@ def fit(robot: Robot, demos: Demonstrations, augmentation: AugmentationConfig, t
     sample's demonstration's kind is the kind term's target; the model gets at least as many codes."""
     if restarts < 1:
         raise InvalidArgumentError("restarts must be at least 1", field="restarts")
-    samples, goals, which = augment(robot, demos.positions, augmentation)
+    samples, goals, which = augment(robot, demos.positions, augmentation, None if kinds is None else kinds.kind)
     sample_kinds = None if kinds is None else np.asarray(kinds.kind)[which]
     codes = LATENT_DISCRETE if kinds is None else max(LATENT_DISCRETE, kinds.count)
     region = region_from_goals(goals, margin_m=goal_margin_m, seed=augmentation.seed)
