@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import emit
-from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig
+from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, kinds_augmentation
 from atp.learn.demos import load_demonstrations
 from atp.robot.kinematics import get_robot
 from atp.learn.pipeline import evaluate, fit
@@ -37,9 +37,10 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1
     kinds = find_kinds(robot, demos.positions) if auto else None
     if kinds is not None:
         overrides = {**motion_types_overrides(kinds.count, kinds_found=True), **overrides}
+    several_goals = kinds_augmentation() if kinds is not None and goal_perturbation == "ramp" else {}
     rows = []
     for seed in seeds:
-        result = fit(robot, demos, AugmentationConfig(seed=seed, goal_perturbation=goal_perturbation),
+        result = fit(robot, demos, AugmentationConfig(seed=seed, goal_perturbation=goal_perturbation, **several_goals),
                      TrainConfig(epochs=epochs, seed=seed, **overrides), restarts=restarts, kinds=kinds)
         # Over the paper's workspace box, as the figures before goal regions were measured; and over the
         # model's own goal region (what its report now says).

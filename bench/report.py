@@ -278,6 +278,53 @@ def kinds_found(auto: Node) -> str:
         f"{span([r['seconds'] for r in runs], partial(fixed, digits=0))} s per seed."])
 
 
+FAMILY_METHODS = (("atp", "ATP (unlabelled, the nearest demonstration's c and z)"),
+                  ("warp_nearest", "the nearest demonstration of the kind warped onto the goal"),
+                  ("dmp", "a DMP of it"), ("promp", "a ProMP per kind, given the labels"),
+                  ("blend_rule", "the blend rule with no model (3 nearest of the kind, projected)"))
+
+
+def family(f: Node) -> str:
+    runs = f["runs"]
+    n = len(runs)
+    exact = sum(bool(r["grouping"]["exact"]) for r in runs)
+    counts = [r["atp_train_output"]["kinds_found"]["count"] for r in runs]
+    rows = []
+    for key, label in FAMILY_METHODS:
+        if key == "atp":
+            med = [r["atp"]["joint_rms_rad"]["median"] for r in runs]
+            p90 = [r["atp"]["joint_rms_rad"]["p90"] for r in runs]
+            per_kind = {k: statistics.median([r["atp"]["joint_rms_rad_median_per_kind"][k] for r in runs])
+                        for k in f["kinds"]}
+            rows.append([label, f"**{fixed(statistics.median(med), 4)}** ({span(med, partial(fixed, digits=4))})",
+                         fixed(statistics.median(p90), 4), *[fixed(per_kind[k], 4) for k in f["kinds"]]])
+            continue
+        b = f["baselines"][key]
+        rows.append([label, fixed(b["joint_rms_rad"]["median"], 4), fixed(b["joint_rms_rad"]["p90"], 4),
+                     *[fixed(b["joint_rms_rad_median_per_kind"][k], 4) for k in f["kinds"]]])
+    ratio_rows = []
+    for key, target in f["targets"].items():
+        values = [r["ratios"][key]["ratio"] for r in runs]
+        med = statistics.median(values)
+        met = sum(bool(r["ratios"][key]["met"]) for r in runs)
+        ratio_rows.append([f"ATP / {key.split('/', 1)[1]}", f"**{fixed(med, 3)}**", span(values, partial(fixed, digits=3)),
+                           target, f"{of(met, n)} seeds; median {verdict(meets(med, target))}"])
+    raw = [r["grouping"]["raw_goal_error_median_m"] for r in runs]
+    goals = len(f["demonstrations"]["goals_m"][f["kinds"][0]])
+    return "\n\n".join([
+        f"Our own family (`bench/family.py`): {len(f['kinds'])} kinds ({', '.join(f['kinds'])}) each taught at {goals} "
+        "goals, whose detours depend non-linearly on the goal (sin^2 of its place in the box), "
+        f"{f['demonstrations']['count']} unlabelled demonstrations; ATP trained with `atp-train {f['train_args']}`, "
+        f"seeds {seeds_text(runs)}; {f['pairs']} (kind, held-out goal) pairs inside the demonstrated goals, each method "
+        "given the kind's demonstration nearest the goal and compared with the teacher there (joint RMS, rad).",
+        f"Kinds found: {', '.join(str(c) for c in sorted(set(counts)))} (of {len(f['kinds'])}); the demonstrations' "
+        f"codes partition them exactly by kind in **{of(exact, n)}** seeds (target at least 9 of 10 with the number of "
+        f"kinds right — {verdict(exact >= 9 and all(c == len(f['kinds']) for c in counts))}). The decoder's raw goal "
+        f"error over the held-out plans: median {fixed(100 * statistics.median(raw), 2)} cm.",
+        table(["method", "joint RMS, median (over seeds for ATP)", "p90", *[f"median, {k}" for k in f["kinds"]]], rows),
+        table(["ratio of medians", "median over seeds", "range", "target", "met"], ratio_rows)])
+
+
 def training(base: Node, goal_fk: Node) -> str:
     rows, notes = [], []
     for label, doc in (("the paper's objective", base), ("`--goal-fk` (goal term on reconstructions and prior decodes)",
@@ -816,6 +863,7 @@ SECTIONS = (  # (title, render function, files it reads, experiment?)
     ("Grouping over ten seeds", grouping_ten_seeds, tuple(f for row in TEN_SEED_ROWS for f in row[1:]), False),
     ("Kinds of motion, found", kinds_found, ("grouping_auto.json",), False),
     ("Generalization to new goals", generalization, ("generalization.json",), False),
+    ("A family taught at several goals", family, ("family.json",), False),
     ("Training time", training, ("training.json", "experiments/training_goal_fk.json"), False),
     ("Arms the project does not ship", own_arms, ("own_arms.json",), False),
     ("Projection", projection, ("projection.json",), False),

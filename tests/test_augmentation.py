@@ -223,3 +223,39 @@ def test_neighbour_fraction_out_of_range_is_refused():
     with pytest.raises(InvalidArgumentError, match="neighbour_fraction") as e:
         AugmentationConfig(neighbour_fraction=0.0)
     assert e.value.field == "neighbour_fraction"
+
+
+def test_kind_blend_samples_lie_between_a_kinds_demonstrations(lwr4):
+    """Three copies of a bottle grasp at goals 4 cm apart (one kind) and a bag grasp (another): each
+    sample's base is a convex combination of its demonstration and its two nearest of its kind, so without
+    noise or goal spread the samples start at home and end between their kind's goals; the bag grasp,
+    alone in its kind, is reproduced as it is."""
+    from atp.learn.augmentation import blended_bases, kind_neighbours
+    from atp.plan.projection import project
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    start = lwr4.fk(demos[0, -1])
+    copies = [project(lwr4, demos[:1], (start + np.array([dx, 0.0, 0.0]))[None])[0].positions
+              for dx in (0.0, 0.04, 0.08)]
+    several = np.stack([*copies, demos[2]])
+    kind = np.array([0, 0, 0, 1])
+    near = kind_neighbours(lwr4, several, kind, 2)
+    assert near[0].tolist() == [1, 2] and sorted(near[1].tolist()) == [0, 2] and near[3].tolist() == []
+    rng = np.random.default_rng(0)
+    which = np.array([0] * 50 + [3] * 5)
+    bases = blended_bases(rng, several, which, near)
+    np.testing.assert_array_equal(bases[:, 0], np.broadcast_to(several[0, 0], bases[:, 0].shape))
+    np.testing.assert_array_equal(bases[50:], several[[3] * 5])
+    x_end = lwr4.fk(bases[:50, -1])[:, 0] - start[0]
+    assert x_end.min() > -0.005 and x_end.max() < 0.085 and x_end.std() > 0.01     # between 0 and 8 cm
+    cfg = AugmentationConfig(num_samples=200, seed=4, kind_blend=2, goal_std_rad=0.0, stomp_variance_rad2=0.0)
+    samples, _, which = augment(lwr4, several, cfg, kind=kind)
+    assert np.all(lwr4.within_limits(samples))
+    np.testing.assert_allclose(samples[which == 3], several[[3] * int(np.sum(which == 3))], atol=1e-12)
+
+
+def test_kind_blend_refuses_what_it_cannot_do():
+    for bad, match in [(dict(kind_blend=0), "kind_blend"), (dict(kind_blend=1.5), "kind_blend"),
+                       (dict(kind_blend=2, goal_perturbation="hand_path"), "ramp goal perturbation")]:
+        with pytest.raises(InvalidArgumentError, match=match):
+            AugmentationConfig(**bad)

@@ -122,3 +122,36 @@ def test_atp_train_motion_types_auto(tmp_path):
     Planner(load_model(store, "auto"))                              # the stored model loads and plans
     bad = subprocess.run([*cmd[:-4], "--motion-types", "some"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "neither auto nor a number" in bad.stderr
+
+
+def test_atp_train_auto_augments_a_kind_between_its_goals(tmp_path):
+    """`atp-train --motion-types auto` on a kind shown at several goals (a bottle grasp copied onto two more
+    goals, and a bag grasp): the manifest records the kinds' augmentation (atp.learn.augmentation's
+    kinds_augmentation), and `--set augmentation.kind_blend=null` turns the blend off."""
+    import json
+    import subprocess
+    import sys
+
+    from atp.learn.augmentation import kinds_augmentation
+    from atp.learn.demos import Demonstrations, save_demonstrations
+    from atp.plan.projection import project
+    from atp.robot.kinematics import get_robot
+
+    lwr4 = get_robot("lwr4")
+    demos = load_demonstrations(PAPER_DEMOS, lwr4)
+    pos = demos.positions
+    copies = [project(lwr4, pos[:1], (lwr4.fk(pos[0, -1]) + np.array(s))[None])[0].positions
+              for s in ([0.05, 0, 0], [-0.04, 0.03, 0])]
+    path = tmp_path / "several.npz"
+    save_demonstrations(path, Demonstrations(robot="lwr4", joint_names=demos.joint_names,
+                                             positions=np.stack([pos[0], *copies, pos[2]]),
+                                             labels=("a", "a2", "a3", "c")))
+    for extra, expected in (([], kinds_augmentation()), (["--set", "augmentation.kind_blend=null"],
+                                                         {**kinds_augmentation(), "kind_blend": None})):
+        store = tmp_path / f"store{len(extra)}"
+        out = subprocess.run([sys.executable, "-m", "atp.cli.train", str(path), "--store", str(store), "--name", "k",
+                              "--motion-types", "auto", "--epochs", "2", "--samples", "300", "--quiet",
+                              "--no-pictures", *extra], capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        manifest = json.loads((store / "k" / "v1" / "manifest.json").read_text())
+        assert {k: manifest["augmentation"][k] for k in expected} == expected

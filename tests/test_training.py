@@ -217,3 +217,12 @@ def test_atp_train_set_reaches_training_and_augmentation_fields():
         with pytest.raises(InvalidArgumentError) as e:
             _settings([bad])
         assert e.value.field == "set"
+
+
+def test_the_goal_terms_ramp_is_a_fraction_of_training():
+    from atp.errors import InvalidArgumentError
+
+    for bad in (-0.1, 1.5):
+        with pytest.raises(InvalidArgumentError) as e:
+            TrainConfig(goal_fk_ramp_fraction=bad)
+        assert e.value.field == "goal_fk_ramp_fraction"

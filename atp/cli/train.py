@@ -23,7 +23,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, default_goal_std
+from atp.learn.augmentation import GOAL_PERTURBATIONS, AugmentationConfig, default_goal_std, kinds_augmentation
 from atp.constants import (DEFAULT_NUM_SAMPLES, DEMO_START_TOLERANCE_RAD, GOAL_REGION_MARGIN_M, MAX_WAYPOINTS,
                            NUM_WAYPOINTS, PAPER_EPOCHS)
 from atp.learn.demos import common_start, load_many
@@ -166,11 +166,14 @@ def main(argv=None) -> int:
         robot = with_home(robot, home)
         goal_std = _floats(args.goal_std_rad, "goal-std-rad") if args.goal_std_rad else default_goal_std(robot.dof)
         train_set, augmentation_set = _settings(args.set)
+        kinds = find_kinds(robot, demos.positions) if args.motion_types == "auto" else None
+        # with the kinds found, the kinds taught at several goals are augmented between their goals
+        several_goals = kinds_augmentation() if kinds is not None and args.goal_perturbation == "ramp" else {}
         aug = AugmentationConfig(**{"num_samples": args.samples, "seed": args.seed,
                                     "goal_std_rad": goal_std[0] if len(goal_std) == 1 else tuple(goal_std),
-                                    "goal_perturbation": args.goal_perturbation, **augmentation_set})
+                                    "goal_perturbation": args.goal_perturbation, **several_goals,
+                                    **augmentation_set})
         extra = dict(goal_fk_std_m=GOAL_FK_STD_M, goal_fk_prior=True) if args.goal_fk else {}
-        kinds = find_kinds(robot, demos.positions) if args.motion_types == "auto" else None
         if kinds is not None:
             extra.update(motion_types_overrides(kinds.count, kinds_found=True))
         elif args.motion_types is not None:

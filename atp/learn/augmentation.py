@@ -71,6 +71,11 @@ class AugmentationConfig:
     # demonstrated goal of its kind (never up; a kind shown at one goal keeps Sigma_g): between
     # demonstrations the decoder is taught by both neighbours, not by one warped over the other. None: off.
     neighbour_fraction: float | None = None
+    # Not in the paper: each sample's base trajectory is a convex combination (weights ~ Dirichlet(1)) of
+    # its demonstration and the `kind_blend` demonstrations of its kind nearest to it by goal, so that the
+    # samples fill the space between a kind's demonstrated goals with motions between theirs (a kind shown
+    # at fewer goals blends what it has; alone, none). Needs the kinds (--motion-types auto). None: off.
+    kind_blend: int | None = None
 
     def __post_init__(self):
         if self.num_samples < 1:
@@ -79,6 +84,10 @@ class AugmentationConfig:
             raise InvalidArgumentError("goal_std_rad and stomp_variance_rad2 must be >= 0", field="augmentation")
         if self.neighbour_fraction is not None and not 0 < self.neighbour_fraction <= 2:
             raise InvalidArgumentError("neighbour_fraction must be in (0, 2]", field="neighbour_fraction")
+        if self.kind_blend is not None and not (isinstance(self.kind_blend, int) and self.kind_blend >= 1):
+            raise InvalidArgumentError("kind_blend must be a whole number >= 1", field="kind_blend")
+        if self.kind_blend is not None and self.goal_perturbation == "hand_path":
+            raise InvalidArgumentError("kind_blend works with the ramp goal perturbation only", field="kind_blend")
         if self.goal_perturbation not in GOAL_PERTURBATIONS:
             raise InvalidArgumentError(f"goal_perturbation must be one of {GOAL_PERTURBATIONS}, got "
                                        f"{self.goal_perturbation!r}", field="goal_perturbation")
@@ -190,6 +199,12 @@ def hand_path_perturbations(robot: Robot, demos: np.ndarray, which: np.ndarray, 
     return dxi, reached.all(axis=1) & (steps <= HAND_PATH_MAX_STEP_RAD)
 
 
+AUTO_NEIGHBOUR_FRACTION = 0.5
+AUTO_KIND_BLEND = 2
+SAME_GOAL_M = 0.01     # demonstrations whose goals are closer than this (m) are at one goal (neighbour_fraction,
+                        # kind_blend)
+
+
 def neighbour_goal_scales(robot: Robot, demos: np.ndarray, kind: np.ndarray, goal_std: np.ndarray,
                           fraction: float) -> np.ndarray:
     """Per demonstration (N,), the factor on its goal perturbation (<= 1) that makes its goals spread
@@ -201,7 +216,7 @@ def neighbour_goal_scales(robot: Robot, demos: np.ndarray, kind: np.ndarray, goa
     for i in range(len(demos)):
         same = [j for j in range(len(demos)) if j != i and kind[j] == kind[i]]
         dist = [float(np.linalg.norm(goals[j] - goals[i])) for j in same]
-        dist = [x for x in dist if x > 1e-3]
+        dist = [x for x in dist if x >= SAME_GOAL_M]
         if not dist:
             continue
         jac = robot.jacobian(demos[i, -1])[:3]
@@ -211,10 +226,51 @@ def neighbour_goal_scales(robot: Robot, demos: np.ndarray, kind: np.ndarray, goa
     return scales
 
 
+def kinds_augmentation() -> dict:
+    """The AugmentationConfig fields `--motion-types auto` sets (with the ramp goal perturbation): a kind
+    shown at several goals spreads each demonstration's goals AUTO_NEIGHBOUR_FRACTION of the way to its
+    nearest and blends AUTO_KIND_BLEND neighbours; a kind shown at one goal is augmented as the paper does,
+    bit for bit. Measured on bench/bench_family.py (docs/results.md, docs/decisions.md)."""
+    return {"neighbour_fraction": AUTO_NEIGHBOUR_FRACTION, "kind_blend": AUTO_KIND_BLEND}
+
+
+def kind_neighbours(robot: Robot, demos: np.ndarray, kind: np.ndarray, count: int) -> list[np.ndarray]:
+    """Per demonstration i of demos (N, T, D): the indices of up to `count` others of its kind (kind (N,))
+    whose goals are at least SAME_GOAL_M from its own, nearest first by the distance between
+    their final hand positions (demonstrations at one goal are not blended: the blend teaches how a kind
+    bends with the goal, and a kind shown at one goal is augmented as the paper does)."""
+    goals = robot.fk(demos[:, -1])
+    out = []
+    for i in range(len(demos)):
+        dist = np.linalg.norm(goals - goals[i], axis=1)
+        same = np.flatnonzero((kind == kind[i]) & (dist >= SAME_GOAL_M))
+        order = np.argsort(dist[same], kind="stable")
+        out.append(same[order[:count]])
+    return out
+
+
+def blended_bases(rng: np.random.Generator, demos: np.ndarray, which: np.ndarray,
+                  neighbours: list[np.ndarray]) -> np.ndarray:
+    """Per sample (S,) of demonstration which[s]: the convex combination of it and its neighbours
+    (Dirichlet(1) weights), demos (N, T, D) -> (S, T, D). All demonstrations start at home, so the
+    combinations do too (their first waypoint is demonstration which[s]'s own)."""
+    out = np.empty((len(which), *demos.shape[1:]))
+    for s, i in enumerate(which):
+        if not len(neighbours[i]):
+            out[s] = demos[i]
+            continue
+        members = np.concatenate([[i], neighbours[i]])
+        w = rng.dirichlet(np.ones(len(members)))
+        out[s] = np.tensordot(w, demos[members], axes=1)
+        out[s, 0] = demos[i, 0]                 # equal up to rounding: kept bit for bit
+    return out
+
+
 def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
             kind: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sample the augmented dataset around demos (N, T, D); kind (N,): the demonstrations' kinds (with
-    config.neighbour_fraction: the goal spread per demonstration, neighbour_goal_scales).
+    config.neighbour_fraction: the goal spread per demonstration, neighbour_goal_scales; with
+    config.kind_blend: each sample's base blended with its kind's neighbours, blended_bases).
 
     Returns (samples (S, T, D) rad, goals (S, 3) m = FK of each sample's last waypoint,
     demo_index (S,) which demonstration each sample was drawn around).
@@ -235,6 +291,9 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
     # The demonstration of each sample is drawn once (U(m)); a sample outside the limits redraws
     # only its noise, so the mixture weights stay uniform.
     which = rng.integers(0, n, size=config.num_samples)
+    bases = demos[which]
+    if config.kind_blend is not None and kind is not None:
+        bases = blended_bases(rng, demos, which, kind_neighbours(robot, demos, np.asarray(kind), config.kind_blend))
     todo = np.arange(config.num_samples)
     noise = pinned_smooth_noise if config.pinned_noise else smooth_noise
     hand_path = config.goal_perturbation == "hand_path"
@@ -253,7 +312,7 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
         else:
             pert = goal_perturbations(rng, k, t, goal_std) * scale[which[todo], None, None]
             reached = np.ones(k, dtype=bool)
-        cand = demos[which[todo]] + eps + pert
+        cand = bases[todo] + eps + pert
         ok = np.all(robot.within_limits(cand), axis=1) & reached
         out[todo[ok]] = cand[ok]
         todo = todo[~ok]

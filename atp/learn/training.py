@@ -61,8 +61,14 @@ class TrainConfig:
     goal_fk_prior_smooth_std: float = 0.01
     # ... and a hinge on their waypoint steps beyond this (rad, any joint): the second differences alone let
     # a decoder with the goal term jump its last waypoints to another IK branch (3 rad in one step, planned
-    # trajectories with it; bench.generalization's goal_fk variant). None: off.
+    # trajectories with it; bench.generalization's goal_fk variant); on the reconstructions as well, whose
+    # last waypoint the FK term pulled onto another branch too (the benchmark family, seed 1). None: off.
     goal_fk_prior_max_step_rad: float | None = 0.2
+    # The goal term (and its smoothing and hinge) weighted from 0 to 1 over this fraction of training: at
+    # full weight from the start it fixed the arm's mirrored IK branch before the reconstruction had taken
+    # the demonstrations' (the benchmark family, seed 1: reconstruction loss 8180 against 200, raw goal
+    # error 5.9 cm); the FK term is a barrier between branches, so it comes once the branch is set. 0: off.
+    goal_fk_ramp_fraction: float = 0.2
     # Optional (not in the paper): with the kinds of the demonstrations found from the data
     # (atp.learn.kinds, --motion-types auto), a cross-entropy -log q(c = kind | xi) on every augmented sample
     # (its demonstration's kind), times this weight, so that the codes line up with the kinds. None: off.
@@ -77,6 +83,8 @@ class TrainConfig:
             raise InvalidArgumentError("epochs and batch_size must be at least 1", field="train")
         if not 0 < self.capacity_ramp_fraction <= 1:
             raise InvalidArgumentError("capacity_ramp_fraction must be in (0, 1]", field="capacity_ramp_fraction")
+        if not 0 <= self.goal_fk_ramp_fraction <= 1:
+            raise InvalidArgumentError("goal_fk_ramp_fraction must be in [0, 1]", field="goal_fk_ramp_fraction")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -196,6 +204,11 @@ class _GoalTerm:
         normalised goals."""
         dof, out = self.dof, []
         parts = [x_hat[:, -dof:]]
+        if self.max_step is not None:
+            # the reconstructions too: the goal term alone can pull an encoded demonstration's last
+            # waypoint onto another IK branch (a 2.9 rad step on the benchmark family, seed 1)
+            out.append(self.smooth_scale * step_hinge(x_hat.view(-1, self.t_wp, dof), self.half_range,
+                                                      self.max_step).mean())
         if with_prior:
             prior = model.decode_normalized(self.prior_z[sl], self.prior_c[sl], g)
             pv = prior.view(-1, self.t_wp, dof)
@@ -228,6 +241,7 @@ def _train(model, samples, goals, config, progress, gen, robot, kinds) -> TrainH
     total_steps = steps_per_epoch * config.epochs
     ramp_z = max(1, int(config.capacity_ramp_fraction * total_steps))
     delay_z = int(config.capacity_continuous_delay_fraction * total_steps)
+    ramp_fk = int(config.goal_fk_ramp_fraction * total_steps)
     ramp_c_frac = config.capacity_discrete_ramp_fraction
     ramp_c = max(1, int((config.capacity_ramp_fraction if ramp_c_frac is None else ramp_c_frac) * total_steps))
     recon_scale = 0.5 / config.recon_std**2
@@ -276,8 +290,9 @@ def _train(model, samples, goals, config, progress, gen, robot, kinds) -> TrainH
             loss = (recon + config.gamma * (kl_z.sum() - cap_z).abs() + config.gamma * (kl_c - cap_c).abs()
                     + config.goal_regression_weight * goal_nll)
             if fk is not None:
+                fk_weight = min(1.0, step / ramp_fk) if ramp_fk else 1.0
                 for term in fk.terms(model, x_hat, g, sl, config.goal_fk_prior):
-                    loss = loss + term
+                    loss = loss + fk_weight * term
             if k_ep is not None:
                 loss = loss + config.kind_weight * F.nll_loss(log_probs, k_ep[sl])
             if mi_max is not None:
