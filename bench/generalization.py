@@ -87,6 +87,15 @@ VARIANTS = {
                                "--set", "recon_std=0.01"],
     "auto_hand_path_recon005": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
                                 "--set", "recon_std=0.005"],
+    # ... and the augmentation's smooth noise a tenth of the paper's (a = 0.001 rad^2)
+    "auto_hand_path_quiet": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
+                             "--set", "augmentation.stomp_variance_rad2=0.001"],
+    "auto_hand_path_quiet_recon01": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
+                                     "--set", "augmentation.stomp_variance_rad2=0.001", "--set", "recon_std=0.01"],
+    "auto_hand_path_quiet_recon005": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
+                                      "--set", "augmentation.stomp_variance_rad2=0.001", "--set", "recon_std=0.005"],
+    "auto_hand_path_quieter_recon01": ["--goal-perturbation", "hand_path", "--motion-types", "auto", "--goal-fk",
+                                       "--set", "augmentation.stomp_variance_rad2=0.0003", "--set", "recon_std=0.01"],
 }
 DEFAULT_VARIANTS = ("bundled", "paper", "motion_types_2", "goal_fk", "hand_path", "auto", "auto_hand_path")
 # The baselines, and references beyond it: two that are also told the demonstration's final

@@ -311,6 +311,11 @@ def family(f: Node) -> str:
                            target, f"{of(met, n)} seeds; median {verdict(meets(med, target))}"])
     raw = [r["grouping"]["raw_goal_error_median_m"] for r in runs]
     goals = len(f["demonstrations"]["goals_m"][f["kinds"][0]])
+    between = [r["atp_z_between"]["joint_rms_rad"]["median"] for r in runs]
+    between_ratios = ", ".join(
+        f"{key.split('/', 1)[1]} {fixed(statistics.median([r['atp_z_between']['ratios'][key]['ratio'] for r in runs]), 3)}"
+        for key in runs[0]["atp_z_between"]["ratios"].keys() if key != "over")
+    blend = statistics.median([r["ratios"]["atp/blend_rule"]["ratio"] for r in runs])
     return "\n\n".join([
         f"Our own family (`bench/family.py`): {len(f['kinds'])} kinds ({', '.join(f['kinds'])}) each taught at {goals} "
         "goals, whose detours depend non-linearly on the goal (sin^2 of its place in the box), "
@@ -322,7 +327,11 @@ def family(f: Node) -> str:
         f"kinds right — {verdict(exact >= 9 and all(c == len(f['kinds']) for c in counts))}). The decoder's raw goal "
         f"error over the held-out plans: median {fixed(100 * statistics.median(raw), 2)} cm.",
         table(["method", "joint RMS, median (over seeds for ATP)", "p90", *[f"median, {k}" for k in f["kinds"]]], rows),
-        table(["ratio of medians", "median over seeds", "range", "target", "met"], ratio_rows)])
+        table(["ratio of medians", "median over seeds", "range", "target", "met"], ratio_rows),
+        f"ATP over the blend rule that made its data: {fixed(blend, 3)}. Beside the targets' protocol, with no target: "
+        "the same c with z interpolated between the codes of the demonstrations on it by the inverse squared "
+        f"distance of their goals: joint RMS median {fixed(statistics.median(between), 4)} rad "
+        f"({span(between, partial(fixed, digits=4))}); ratios of medians over seeds: {between_ratios}."])
 
 
 def training(base: Node, goal_fk: Node) -> str:
@@ -343,20 +352,27 @@ def training(base: Node, goal_fk: Node) -> str:
         "Targets — " + "; ".join(notes) + "."])
 
 
-def generalization_labels() -> tuple[tuple[str, str], ...]:
-    return (
-        ("atp:bundled", "ATP, bundled `lwr4-grasp/v1`"),
-        ("atp:paper", "ATP, `atp-train` (the paper's objective)"),
-        ("atp:motion_types_2", "ATP, `--motion-types 2`"),
-        ("atp:goal_fk", "ATP, `--goal-fk`"),
-        ("atp:hand_path", "ATP, `--goal-perturbation hand_path --motion-types 2 --restarts 2`"),
-        ("dmp", "DMP (joint space, goal by IK)"),
-        ("promp", "ProMP (two demonstrations, conditioned on the IK goal)"),
-        ("projected_demo", "the demonstration projected onto the goal"),
-        ("dmp+orientation", "reference: DMP, goal by IK holding the demonstration's hand orientation"),
-        ("projected_demo+orientation", "reference: the projected demonstration holding the hand orientation"),
-        ("hand_path_warp", "reference: the hand-path rule applied to the demonstration (no model)"),
-    )
+GENERALIZATION_REFERENCES = (
+    ("dmp", "DMP (joint space, goal by IK)"),
+    ("promp", "ProMP (two demonstrations, conditioned on the IK goal)"),
+    ("projected_demo", "the demonstration projected onto the goal"),
+    ("dmp+orientation", "reference: DMP, goal by IK holding the demonstration's hand orientation"),
+    ("projected_demo+orientation", "reference: the projected demonstration holding the hand orientation"),
+    ("hand_path_warp", "reference: the hand-path rule applied to the demonstration (no model)"),
+)
+
+
+def generalization_labels(g: Node) -> tuple[tuple[str, str], ...]:
+    """The rows: each ATP variant the run trained (by its atp-train flags), then the baselines."""
+    atp = []
+    for name, flags in g["variants"].items():
+        if name == "bundled":
+            atp.append(("atp:bundled", f"ATP, bundled `{g['bundled_model']}`"))
+        elif not len(flags):
+            atp.append((f"atp:{name}", "ATP, `atp-train` (the paper's objective)"))
+        else:
+            atp.append((f"atp:{name}", f"ATP, `{' '.join(flags)}`"))
+    return (*atp, *GENERALIZATION_REFERENCES)
 
 
 BASELINES = ("dmp", "promp", "projected_demo")
@@ -365,7 +381,7 @@ BASELINES = ("dmp", "promp", "projected_demo")
 def generalization(g: Node) -> str:
     summary, rows, failures = g["summary"], [], []
     common = None
-    for key, label in generalization_labels():
+    for key, label in generalization_labels(g):
         s = summary[key]
         common = s["joint_rms_rad_common_pairs"]["pairs"]
         rows.append([label, f"{fixed(s['joint_rms_rad']['median'], 3)} / {fixed(s['joint_rms_rad']['p90'], 3)}",
@@ -378,14 +394,14 @@ def generalization(g: Node) -> str:
         for message in sorted(set(messages)):
             failures.append(f"{label}: {messages.count(message)} not planned: {message}.")
     atp = {k: summary[k]["joint_rms_rad_common_pairs"]["median"]
-           for k, _ in generalization_labels() if k.startswith("atp:")}
+           for k, _ in generalization_labels(g) if k.startswith("atp:")}
     best_atp = min(atp, key=atp.get)
     others = {k: summary[k]["joint_rms_rad_common_pairs"]["median"] for k in BASELINES}
     best_other = min(others, key=others.get)
     gain = 1 - atp[best_atp] / others[best_other]
     target = g["verdict"]["target"]
     skipped = sum(n for style in g["skipped_per_style"].values() for n in style.values())
-    labels = dict(generalization_labels())
+    labels = dict(generalization_labels(g))
     head = ["method", "joint RMS to the teacher (rad), median / p90", "hand path RMS (cm)", "goal error (m), median",
             "largest step (rad)", "within limits", "ms a plan (x projection)", "not planned",
             f"joint RMS, the {common} common pairs"]
