@@ -416,7 +416,25 @@ def generalization(g: Node) -> str:
         f"Target: the best ATP model's joint RMS on the common pairs at least {fixed(100 * target, 0)} % below the best of "
         f"DMP, ProMP and the projected demonstration — {verdict(gain >= target)}: {labels[best_atp]} "
         f"{fixed(atp[best_atp], 3)} rad against {labels[best_other]} {fixed(others[best_other], 3)} rad, "
-        f"**{fixed(100 * gain, 0)} % below**."])
+        f"**{fixed(100 * gain, 0)} % below**.", *auto_against_rules(summary, others, labels)])
+
+
+def auto_against_rules(summary: Node, others: dict, labels: dict) -> list[str]:
+    """The recommended recipe with one goal per kind, on the common pairs: `auto` against the best baseline
+    (target at most 1.1x), `auto_hand_path` against the hand-path rule that made its data (at most 1.5x)."""
+    out = []
+    common = {k: summary[k]["joint_rms_rad_common_pairs"]["median"] for k in summary.keys()}
+    if "atp:auto" in common:
+        best = min(others, key=others.get)
+        ratio = common["atp:auto"] / others[best]
+        out.append(f"One goal per kind, `--motion-types auto --goal-fk`: {fixed(common['atp:auto'], 3)} rad, "
+                   f"**{fixed(ratio, 3)}x** {labels[best]} (target at most 1.1x — {verdict(ratio <= 1.1)}).")
+    if "atp:auto_hand_path" in common and "hand_path_warp" in common:
+        ratio = common["atp:auto_hand_path"] / common["hand_path_warp"]
+        out.append(f"With `--goal-perturbation hand_path`: {fixed(common['atp:auto_hand_path'], 3)} rad, **{fixed(ratio, 2)}x** "
+                   f"the hand-path rule applied with no model ({fixed(common['hand_path_warp'], 3)} rad; target at most "
+                   f"1.5x — {verdict(ratio <= 1.5)}).")
+    return out
 
 
 def own_arms(doc: Node) -> str:
