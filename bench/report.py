@@ -609,8 +609,10 @@ def obstacles(o: Node, repeats: Node) -> str:
         f"({c['check_samples_per_interval']} samples per waypoint interval). Targets as in the table.",
         table(["", "measured", "target", ""], obstacles_main(o)),
         obstacles_by_outcome(o),
-        f"The benchmark run {len(runs)} more times with the code at {REPEAT_REVISIONS['bend_ahead_round.runs']}, right "
-        f"after that code's stored run (`{repeats.file}`, group `bend_ahead_round.runs`): p50 ratio "
+        f"The stored run above is of the code at {o['meta']['git_revision'] if 'git_revision' in o['meta'] else 'its date'}. "
+        f"On 2026-12-15 the benchmark ran {len(runs)} more times with the code at "
+        f"{REPEAT_REVISIONS['bend_ahead_round.runs']}, right after that code's stored run (`{repeats.file}`, group "
+        "`bend_ahead_round.runs`): p50 ratio "
         f"{', '.join(times(x) for x in ratios)}; "
         f"within the {fixed(o['targets']['time_ratio_p50'], 0)}x target in {of(within, len(runs))}. The machine's "
         "slow spells move this ratio by more than most changes of the planner; "
