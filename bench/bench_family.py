@@ -56,6 +56,7 @@ DEFAULT_TRAIN_ARGS = "--motion-types auto --goal-fk"
 # ATP's median joint RMS over each baseline's, at most (the issue's targets).
 ATP_TARGET_RATIOS = {"warp_nearest": 0.7, "dmp": 0.7, "promp": 1.0}
 BLEND_NEIGHBOURS = 3                 # the blend rule's demonstrations per plan (reported, no target)
+MIN_GOAL_DISTANCE_M = 1e-6           # inverse-square weights: closer goals count as this far
 
 
 # --- the baselines ---------------------------------------------------------------------------------
@@ -83,6 +84,13 @@ class KindPromp(PrompMethod):
         return cond.mean_trajectory(self.phase)
 
 
+def inverse_square_weights(goals: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Weights (N,) summing to 1 of goals (N, 3) m by the inverse squared distance to goal (3,) m (a goal on
+    one of them counts as MIN_GOAL_DISTANCE_M away)."""
+    w = 1.0 / np.maximum(np.linalg.norm(goals - goal, axis=1), MIN_GOAL_DISTANCE_M) ** 2
+    return w / w.sum()
+
+
 class BlendRule:
     """The kind_blend augmentation's rule with no model, given the labels: the BLEND_NEIGHBOURS
     demonstrations of demo i's kind nearest the goal blended with inverse-distance-squared weights of
@@ -95,9 +103,8 @@ class BlendRule:
     def __call__(self, i: int, goal: np.ndarray) -> np.ndarray:
         same = np.flatnonzero(self.kind_of == self.kind_of[i])
         dist = np.linalg.norm(self.goals[same] - goal, axis=1)
-        near = np.argsort(dist)[:BLEND_NEIGHBOURS]
-        w = 1.0 / np.maximum(dist[near], 1e-6) ** 2
-        blend = np.tensordot(w / w.sum(), self.demos[same[near]], axes=1)
+        near = same[np.argsort(dist)[:BLEND_NEIGHBOURS]]
+        blend = np.tensordot(inverse_square_weights(self.goals[near], goal), self.demos[near], axes=1)
         res = project(self.robot, blend[None], goal[None])[0]
         if res.error is not None:
             raise RuntimeError(res.error.message)
@@ -150,9 +157,9 @@ def z_between(codes: list[dict], demo_goals: np.ndarray, demo: int, goal: np.nda
     the inverse squared distance of their goals (demo_goals (N, 3) m) to the goal (3,) m."""
     c = codes[demo]["c"]
     same = [i for i, code in enumerate(codes) if code["c"] == c]
-    w = 1.0 / np.maximum(np.linalg.norm(demo_goals[same] - goal, axis=1), 1e-6) ** 2
+    w = inverse_square_weights(demo_goals[same], goal)
     z = np.array([codes[i]["z"] for i in same])
-    return tuple(float(v) for v in (w[:, None] * z).sum(axis=0) / w.sum())
+    return tuple(float(v) for v in w @ z)
 
 
 def run_atp(loaded, demos: np.ndarray, robot: Robot, gt: dict, todo: list[dict],

@@ -37,7 +37,7 @@ def run(demos_path: Path, seeds, epochs: int, overrides: dict, restarts: int = 1
     kinds = find_kinds(robot, demos.positions) if auto else None
     if kinds is not None:
         overrides = {**motion_types_overrides(kinds.count, kinds_found=True), **overrides}
-    several_goals = kinds_augmentation() if kinds is not None and goal_perturbation == "ramp" else {}
+    several_goals = kinds_augmentation(goal_perturbation) if kinds is not None else {}
     rows = []
     for seed in seeds:
         result = fit(robot, demos, AugmentationConfig(seed=seed, goal_perturbation=goal_perturbation, **several_goals),

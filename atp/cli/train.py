@@ -168,7 +168,7 @@ def main(argv=None) -> int:
         train_set, augmentation_set = _settings(args.set)
         kinds = find_kinds(robot, demos.positions) if args.motion_types == "auto" else None
         # with the kinds found, the kinds taught at several goals are augmented between their goals
-        several_goals = kinds_augmentation() if kinds is not None and args.goal_perturbation == "ramp" else {}
+        several_goals = kinds_augmentation(args.goal_perturbation) if kinds is not None else {}
         aug = AugmentationConfig(**{"num_samples": args.samples, "seed": args.seed,
                                     "goal_std_rad": goal_std[0] if len(goal_std) == 1 else tuple(goal_std),
                                     "goal_perturbation": args.goal_perturbation, **several_goals,

@@ -209,28 +209,28 @@ def neighbour_goal_scales(robot: Robot, demos: np.ndarray, kind: np.ndarray, goa
                           fraction: float) -> np.ndarray:
     """Per demonstration (N,), the factor on its goal perturbation (<= 1) that makes its goals spread
     (the hand's expected shift under dq_T ~ N(0, diag(goal_std^2)), sqrt(trace(J Sigma_g J^T)) at its last
-    waypoint) `fraction` of the distance to the nearest demonstrated goal of the same kind (kind (N,));
-    1 for a demonstration alone in its kind or at the same goal as its nearest neighbour."""
+    waypoint) `fraction` of the distance to the nearest demonstrated goal of the same kind (kind (N,),
+    kind_neighbours); 1 for a demonstration alone in its kind or at the same goal as the others of it."""
     goals = robot.fk(demos[:, -1])
     scales = np.ones(len(demos))
-    for i in range(len(demos)):
-        same = [j for j in range(len(demos)) if j != i and kind[j] == kind[i]]
-        dist = [float(np.linalg.norm(goals[j] - goals[i])) for j in same]
-        dist = [x for x in dist if x >= SAME_GOAL_M]
-        if not dist:
+    for i, nearest in enumerate(kind_neighbours(robot, demos, kind, 1)):
+        if not len(nearest):
             continue
         jac = robot.jacobian(demos[i, -1])[:3]
         spread = float(np.sqrt(np.trace(jac @ np.diag(goal_std**2) @ jac.T)))
         if spread > 0:
-            scales[i] = min(1.0, fraction * min(dist) / spread)
+            scales[i] = min(1.0, fraction * float(np.linalg.norm(goals[nearest[0]] - goals[i])) / spread)
     return scales
 
 
-def kinds_augmentation() -> dict:
-    """The AugmentationConfig fields `--motion-types auto` sets (with the ramp goal perturbation): a kind
+def kinds_augmentation(goal_perturbation: str = "ramp") -> dict:
+    """The AugmentationConfig fields `--motion-types auto` sets: with the ramp goal perturbation, a kind
     shown at several goals spreads each demonstration's goals AUTO_NEIGHBOUR_FRACTION of the way to its
     nearest and blends AUTO_KIND_BLEND neighbours; a kind shown at one goal is augmented as the paper does,
-    bit for bit. Measured on bench/bench_family.py (docs/results.md, docs/decisions.md)."""
+    bit for bit. None with hand_path (kind_blend is the ramp's only). Measured on bench/bench_family.py
+    (docs/results.md, docs/decisions.md)."""
+    if goal_perturbation != "ramp":
+        return {}
     return {"neighbour_fraction": AUTO_NEIGHBOUR_FRACTION, "kind_blend": AUTO_KIND_BLEND}
 
 
