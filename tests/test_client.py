@@ -116,6 +116,39 @@ def test_no_service_is_a_clear_error(tmp_path):
         assert time.monotonic() - t0 < 5.0
 
 
+def test_no_arm_is_a_clear_error_and_a_late_route_is_waited_for():
+    """An arm query on a session that just opened: with nothing there, ServiceUnavailable naming the key
+    after about DISCOVERY_WAIT_S; with an arm whose queryable the session learns of only after the first
+    get (declared 0.3 s in), its answer."""
+    from atp_client import sim
+    from atp_client.wire import DISCOVERY_WAIT_S
+
+    with Client(connect=[endpoint(free_port())], multicast_scouting=False, timeout_s=1.0) as c:
+        t0 = time.monotonic()
+        with pytest.raises(ServiceUnavailable, match="no answer on atp/arm/none/state: no instance is reachable"):
+            sim.state(c.session, "atp", None, timeout=3.0, arm="none")
+        assert DISCOVERY_WAIT_S * 0.9 <= time.monotonic() - t0 < 3.0
+    port = free_port()
+    state = {"robot": "a", "sim_time_s": 0.0, "joint_names": [f"j{i}" for i in range(7)], "positions": [0.0] * 7,
+             "velocities": [0.0] * 7, "ee_position_m": [0.0, 0.0, 0.0], "ee_rotation": np.eye(3).tolist(),
+             "moving": False, "state_rate_hz": 100.0}
+    with zenoh.open(zenoh_config(listen=[endpoint(port)])) as arm:
+        def answer(query):
+            with query:
+                query.reply(query.key_expr, json.dumps(state).encode())
+
+        def declare_late():
+            time.sleep(0.3)
+            holder.append(arm.declare_queryable("late/arm/a/state", answer))
+        holder = []
+        with zenoh.open(zenoh_config(connect=[endpoint(port)])) as s:
+            threading.Thread(target=declare_late, daemon=True).start()
+            got = sim.state(s, "late", None, timeout=3.0, arm="a")
+            assert got.positions == state["positions"]
+        for q in holder:
+            q.undeclare()
+
+
 def test_timeout_is_a_clear_error():
     # A queryable that never answers on the plan key, announced by a liveliness token like a service.
     port = free_port()

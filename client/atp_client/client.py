@@ -25,11 +25,10 @@ from atp_client import reach
 from atp_client.errors import (CONNECT_HINT, ConnectError, ProtocolError, ServiceError, ServiceTimeout, ServiceUnavailable,
                                UnknownModel, no_answer_message, service_error)
 from atp_client.plan import Encoding, Plan
-from atp_client.wire import DEFAULT_PREFIX, alive_key, instance_key, key
+from atp_client.wire import DEFAULT_PREFIX, DISCOVERY_WAIT_S, alive_key, instance_key, key
 from atp_client.zconfig import ZenohSettings
 
 DEFAULT_TIMEOUT_S = 10.0
-DISCOVERY_WAIT_S = 1.0        # first query: how long to wait for a liveliness token before asking the shared key
 SUSPECT_S = 2.0               # an instance that gave no answer is skipped this long (liveliness usually drops it)
 ZENOH_TIMEOUT_PAYLOAD = b"Timeout"
 

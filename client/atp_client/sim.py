@@ -20,8 +20,10 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from atp_client.errors import (InternalError, ProtocolError, ServiceTimeout, ServiceUnavailable, no_answer_message,
                                service_error)
+from atp_client.wire import DISCOVERY_WAIT_S
 
 JSON_ENCODING = "application/json"
+DISCOVERY_RETRY_S = 0.02           # between the repeats of a query that found no route (see _query)
 DEFAULT_TIMEOUT_S = 5.0
 EXECUTE_TIMEOUT_MARGIN_S = 30.0    # on top of the trajectory's duration (the sim replies when it ends)
 TRAJECTORY_FIELDS = ("joint_names", "positions", "velocities", "time_from_start", "goal", "goal_orientation",
@@ -159,22 +161,30 @@ def trajectory_payload(plan: Any) -> dict:
 
 
 def _query(session: zenoh.Session, key: str, payload: bytes | None, timeout: float) -> tuple[bytes, str]:
-    """One query, one answer -> (bytes, encoding); raises the typed error of a reply_err."""
+    """One query, one answer -> (bytes, encoding); raises the typed error of a reply_err. A query that
+    ends at once with no reply (no route to the key yet: a session just opened) is asked again for up to
+    DISCOVERY_WAIT_S before ServiceUnavailable (an arm answers, so nothing reached it and a repeat is safe)."""
     kwargs = {"timeout": timeout}
     if payload is not None:
         kwargs.update(payload=payload, encoding=JSON_ENCODING)
     t0 = time.monotonic()
-    for reply in session.get(key, **kwargs):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes(), str(reply.ok.encoding)
-        raw = reply.err.payload.to_bytes()
-        try:
-            err = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise ProtocolError(f"{key}: error reply is not JSON: {raw[:200]!r}") from None
-        raise service_error(err if isinstance(err, dict) else {"message": str(err)})
-    if time.monotonic() - t0 >= timeout * 0.99:
-        raise ServiceTimeout(f"{key}: no answer within {timeout} s")
+    while True:
+        for reply in session.get(key, **kwargs):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes(), str(reply.ok.encoding)
+            raw = reply.err.payload.to_bytes()
+            try:
+                err = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                raise ProtocolError(f"{key}: error reply is not JSON: {raw[:200]!r}") from None
+            raise service_error(err if isinstance(err, dict) else {"message": str(err)})
+        elapsed = time.monotonic() - t0
+        if elapsed >= timeout * 0.99:
+            raise ServiceTimeout(f"{key}: no answer within {timeout} s")
+        if elapsed >= min(DISCOVERY_WAIT_S, timeout):
+            break
+        time.sleep(DISCOVERY_RETRY_S)
+        kwargs["timeout"] = max(timeout - (time.monotonic() - t0), 0.01)
     runner = "`atp-sim up` or `atp-ros2 up --name ...`" if "/arm/" in key else "`atp-sim up --robot ...`"
     raise ServiceUnavailable(no_answer_message(key, f"is {runner} running, with matching zenoh settings?"))
 

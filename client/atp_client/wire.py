@@ -59,6 +59,11 @@ def scene_key(prefix: str, name: str = "*") -> str:
     return f"{prefix}/scene/{name}"
 
 
+# A fresh session learns the others' queryables and tokens over its first moments: a query sent before
+# then finds nothing. First queries wait up to this long (s) for a route before saying nothing answers.
+DISCOVERY_WAIT_S = 1.0
+
+
 def alive_key(prefix: str, instance_id: str = "*") -> str:
     """`<prefix>/alive/<id>`: the liveliness token of one service instance."""
     return f"{prefix}/alive/{instance_id}"
