@@ -16,8 +16,8 @@ pick it; the methods are told the kind, ATP only through that demonstration):
   dmp           a DMP of that demonstration, goal configuration by position IK from its last one
   promp         a ProMP per kind fit to all that kind's demonstrations, conditioned on the IK goal
                 configuration at the end and the start at the beginning
-  blend_rule    the kind_blend augmentation's rule with no model: the 3 demonstrations of the kind
-                nearest the goal, blended by inverse squared goal distance, projected onto the goal
+  blend_rule    the kind_blend augmentation's rule with no model: the 1 + AUTO_KIND_BLEND demonstrations of
+                the kind nearest the goal, blended by inverse squared goal distance, projected onto the goal
                 (reported beside ATP, no target: how much the model adds to the rule that made its data)
 (bench/generalization.py's AtpMethod, ProjectedDemoMethod, DmpMethod and, for the per-kind fit, a
 subclass of PrompMethod). Each is scored by its joint RMS (rad, over all waypoints and joints) to the
@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from atp.learn.augmentation import AUTO_KIND_BLEND
 from atp.plan.planner import PlanRequest
 from atp.plan.projection import project
 from atp.robot.kinematics import Robot, get_robot
@@ -55,7 +56,7 @@ MODEL_NAME = "family"
 DEFAULT_TRAIN_ARGS = "--motion-types auto --goal-fk"
 # ATP's median joint RMS over each baseline's, at most (the targets).
 ATP_TARGET_RATIOS = {"warp_nearest": 0.7, "dmp": 0.7, "promp": 1.0}
-BLEND_NEIGHBOURS = 3                 # the blend rule's demonstrations per plan (reported, no target)
+BLEND_NEIGHBOURS = 1 + AUTO_KIND_BLEND   # the blend rule's demonstrations per plan (reported, no target)
 MIN_GOAL_DISTANCE_M = 1e-6           # inverse-square weights: closer goals count as this far
 
 

@@ -281,7 +281,7 @@ def kinds_found(auto: Node) -> str:
 FAMILY_METHODS = (("atp", "ATP (unlabelled, the nearest demonstration's c and z)"),
                   ("warp_nearest", "the nearest demonstration of the kind warped onto the goal"),
                   ("dmp", "a DMP of it"), ("promp", "a ProMP per kind, given the labels"),
-                  ("blend_rule", "the blend rule with no model (3 nearest of the kind, projected)"))
+                  ("blend_rule", "the blend rule with no model (the kind's nearest by inverse squared goal distance, projected)"))
 
 
 def family(f: Node) -> str:

@@ -254,8 +254,60 @@ def test_kind_blend_samples_lie_between_a_kinds_demonstrations(lwr4):
     np.testing.assert_allclose(samples[which == 3], several[[3] * int(np.sum(which == 3))], atol=1e-12)
 
 
+def test_goal_weighted_blend_makes_one_motion_per_goal(lwr4):
+    """kind_blend_weights="goal" on three copies of a bottle grasp 4 cm apart (one kind) and a bag grasp:
+    without smooth noise every sample ends at its goal within the IK's tolerance and starts at home; two
+    samples whose goals are within 5 mm of each other are the same motion to 0.01 rad (the weights follow
+    the goal), where Dirichlet weights give different motions at one goal."""
+    from atp.learn.augmentation import HAND_PATH_POSITION_TOL_M, goal_blends, kind_neighbours
+    from atp.plan.projection import project
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    start = lwr4.fk(demos[0, -1])
+    copies = [project(lwr4, demos[:1], (start + np.array([dx, 0.0, 0.0]))[None])[0].positions
+              for dx in (0.0, 0.04, 0.08)]
+    several = np.stack([*copies, demos[2]])
+    kind = np.array([0, 0, 0, 1])
+    goals = start + np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    moved, reached = goal_blends(lwr4, several, np.array([0, 1]), kind_neighbours(lwr4, several, kind, 2), goals)
+    assert reached.all()
+    np.testing.assert_allclose(lwr4.fk(moved[:, -1]), goals, atol=HAND_PATH_POSITION_TOL_M)
+    # at demonstration 0's own goal the blend is (to 1e-3 rad) demonstration 0, even drawn around demo 1
+    assert np.abs(moved[1] - several[0]).max() < 1e-3
+
+    def spread_at_one_goal(weights):
+        cfg = AugmentationConfig(num_samples=400, seed=5, kind_blend=2, kind_blend_weights=weights,
+                                 neighbour_fraction=1.0, stomp_variance_rad2=0.0)
+        samples, sample_goals, which = augment(lwr4, several, cfg, kind=kind)
+        mine = np.flatnonzero(which < 3)
+        d_goal = np.linalg.norm(sample_goals[mine, None] - sample_goals[None, mine], axis=-1)
+        a, b = np.nonzero(np.triu(d_goal < 0.005, k=1))
+        rms = np.sqrt(np.mean((samples[mine[a]] - samples[mine[b]]) ** 2, axis=(1, 2)))
+        return samples, which, len(a), float(np.percentile(rms, 90))
+
+    samples, which, close_pairs, by_goal = spread_at_one_goal("goal")
+    _, _, _, by_dirichlet = spread_at_one_goal("dirichlet")
+    assert close_pairs > 20
+    assert by_goal < 0.01 < by_dirichlet
+    np.testing.assert_array_equal(samples[:, 0], several[which, 0])
+
+
+def test_kinds_at_one_goal_are_augmented_as_the_paper_does(lwr4):
+    """The paper's four demonstrations (two kinds, each at one goal): the augmentation `--motion-types auto`
+    sets (kinds_augmentation) gives the paper's samples bit for bit."""
+    from atp.learn.augmentation import kinds_augmentation
+
+    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
+    kind = np.array([0, 0, 1, 1])
+    paper = augment(lwr4, demos, AugmentationConfig(num_samples=300, seed=7))
+    auto = augment(lwr4, demos, AugmentationConfig(num_samples=300, seed=7, **kinds_augmentation()), kind=kind)
+    for a, b in zip(paper, auto):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_kind_blend_refuses_what_it_cannot_do():
     for bad, match in [(dict(kind_blend=0), "kind_blend"), (dict(kind_blend=1.5), "kind_blend"),
+                       (dict(kind_blend_weights="idw"), "kind_blend_weights"),
                        (dict(kind_blend=2, goal_perturbation="hand_path"), "ramp goal perturbation")]:
         with pytest.raises(InvalidArgumentError, match=match):
             AugmentationConfig(**bad)

@@ -15,7 +15,7 @@ from atp.learn.augmentation import AugmentationConfig
 from atp.learn.demos import load_demonstrations
 from atp.learn.kinds import demo_distances, find_kinds
 from atp.learn.pipeline import evaluate, fit
-from atp.learn.training import KIND_WEIGHT, TrainConfig, motion_types_overrides
+from atp.learn.training import KIND_WEIGHT, KINDS_CAPACITY_CONTINUOUS_NATS, TrainConfig, motion_types_overrides
 from atp.plan.planner import Planner
 from atp.store import load_model
 
@@ -99,7 +99,7 @@ def test_the_kind_term_lines_the_codes_up_with_the_kinds(lwr4):
     demos = load_demonstrations(PAPER_DEMOS, lwr4)
     kinds = find_kinds(lwr4, demos.positions)
     cfg = TrainConfig(seed=3, epochs=12, **motion_types_overrides(kinds.count, kinds_found=True))
-    assert cfg.kind_weight == KIND_WEIGHT
+    assert cfg.kind_weight == KIND_WEIGHT and cfg.capacity_continuous_max_nats == KINDS_CAPACITY_CONTINUOUS_NATS
     result = fit(lwr4, demos, AugmentationConfig(num_samples=1000, seed=3), cfg, kinds=kinds)
     report = evaluate(result, lwr4, demos)
     codes = report["demo_codes"]
@@ -119,6 +119,8 @@ def test_atp_train_motion_types_auto(tmp_path):
     assert summary["kinds_found"] == {"count": 2, "kind_of_demo": [0, 0, 1, 1]}
     report = json.loads((store / "auto" / "v1" / "report.json").read_text())
     assert report["kinds_found"]["rule"].startswith("single linkage")
+    manifest = json.loads((store / "auto" / "v1" / "manifest.json").read_text())
+    assert manifest["training"]["capacity_continuous_max_nats"] == KINDS_CAPACITY_CONTINUOUS_NATS
     Planner(load_model(store, "auto"))                              # the stored model loads and plans
     bad = subprocess.run([*cmd[:-4], "--motion-types", "some"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "neither auto nor a number" in bad.stderr
@@ -127,7 +129,8 @@ def test_atp_train_motion_types_auto(tmp_path):
 def test_atp_train_auto_augments_a_kind_between_its_goals(tmp_path):
     """`atp-train --motion-types auto` on a kind shown at several goals (a bottle grasp copied onto two more
     goals, and a bag grasp): the manifest records the kinds' augmentation (atp.learn.augmentation's
-    kinds_augmentation), and `--set augmentation.kind_blend=null` turns the blend off."""
+    kinds_augmentation) and z's capacity, and `--set
+    augmentation.kind_blend=null` turns the blend off."""
     import json
     import subprocess
     import sys
@@ -155,3 +158,4 @@ def test_atp_train_auto_augments_a_kind_between_its_goals(tmp_path):
         assert out.returncode == 0, out.stderr
         manifest = json.loads((store / "k" / "v1" / "manifest.json").read_text())
         assert {k: manifest["augmentation"][k] for k in expected} == expected
+        assert manifest["training"]["capacity_continuous_max_nats"] == KINDS_CAPACITY_CONTINUOUS_NATS

@@ -42,6 +42,8 @@ from atp.metric import metric
 
 MAX_REDRAW_ROUNDS = 50
 GOAL_PERTURBATIONS = ("ramp", "hand_path")
+KIND_BLEND_WEIGHTS = ("dirichlet", "goal")
+BLEND_MIN_GOAL_DISTANCE_M = 1e-3     # "goal" blend weights: a goal nearer a demonstrated one counts as this far
 # A waypoint where the hand's speed has a local minimum below this fraction of its peak is a stop (a
 # key pose of the teacher: minimum-jerk segments stop there).
 STOP_SPEED_FRACTION = 0.1
@@ -76,6 +78,12 @@ class AugmentationConfig:
     # samples fill the space between a kind's demonstrated goals with motions between theirs (a kind shown
     # at fewer goals blends what it has; alone, none). Needs the kinds (--motion-types auto). None: off.
     kind_blend: int | None = None
+    # How the blend's weights are drawn (with kind_blend): "dirichlet" (Dirichlet(1), the sample's goal is
+    # wherever the blend and its goal perturbation end), or "goal": the sample's goal is drawn first (its
+    # demonstration's goal moved by the goal perturbation), the weights are the inverse squared distances of
+    # the blended demonstrations' goals to it (BLEND_MIN_GOAL_DISTANCE_M at least), and the blend is moved onto
+    # it (moved_onto): at every goal one motion, the teacher's rule between the goals it showed.
+    kind_blend_weights: str = "dirichlet"
 
     def __post_init__(self):
         if self.num_samples < 1:
@@ -86,6 +94,9 @@ class AugmentationConfig:
             raise InvalidArgumentError("neighbour_fraction must be in (0, 2]", field="neighbour_fraction")
         if self.kind_blend is not None and not (isinstance(self.kind_blend, int) and self.kind_blend >= 1):
             raise InvalidArgumentError("kind_blend must be a whole number >= 1", field="kind_blend")
+        if self.kind_blend_weights not in KIND_BLEND_WEIGHTS:
+            raise InvalidArgumentError(f"kind_blend_weights must be one of {KIND_BLEND_WEIGHTS}, got "
+                                       f"{self.kind_blend_weights!r}", field="kind_blend_weights")
         if self.kind_blend is not None and self.goal_perturbation == "hand_path":
             raise InvalidArgumentError("kind_blend works with the ramp goal perturbation only", field="kind_blend")
         if self.goal_perturbation not in GOAL_PERTURBATIONS:
@@ -200,7 +211,7 @@ def hand_path_perturbations(robot: Robot, demos: np.ndarray, which: np.ndarray, 
 
 
 AUTO_NEIGHBOUR_FRACTION = 0.5
-AUTO_KIND_BLEND = 2
+AUTO_KIND_BLEND = 4
 SAME_GOAL_M = 0.01     # demonstrations whose goals are closer than this (m) are at one goal (neighbour_fraction,
                         # kind_blend)
 
@@ -226,12 +237,13 @@ def neighbour_goal_scales(robot: Robot, demos: np.ndarray, kind: np.ndarray, goa
 def kinds_augmentation(goal_perturbation: str = "ramp") -> dict:
     """The AugmentationConfig fields `--motion-types auto` sets: with the ramp goal perturbation, a kind
     shown at several goals spreads each demonstration's goals AUTO_NEIGHBOUR_FRACTION of the way to its
-    nearest and blends AUTO_KIND_BLEND neighbours; a kind shown at one goal is augmented as the paper does,
-    bit for bit. None with hand_path (kind_blend is the ramp's only). Measured on bench/bench_family.py
-    (docs/results.md, docs/decisions.md)."""
+    nearest and blends AUTO_KIND_BLEND neighbours weighted by the sample's goal ("goal"); a kind shown at one
+    goal is augmented as the paper does, bit for bit. None with hand_path (kind_blend is the ramp's only).
+    Measured on bench/bench_family.py (docs/results.md, docs/decisions.md)."""
     if goal_perturbation != "ramp":
         return {}
-    return {"neighbour_fraction": AUTO_NEIGHBOUR_FRACTION, "kind_blend": AUTO_KIND_BLEND}
+    return {"neighbour_fraction": AUTO_NEIGHBOUR_FRACTION, "kind_blend": AUTO_KIND_BLEND,
+            "kind_blend_weights": "goal"}
 
 
 def kind_neighbours(robot: Robot, demos: np.ndarray, kind: np.ndarray, count: int) -> list[np.ndarray]:
@@ -266,6 +278,36 @@ def blended_bases(rng: np.random.Generator, demos: np.ndarray, which: np.ndarray
     return out
 
 
+def moved_onto(robot: Robot, demos: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each demonstration (B, T, D) rad moved so that its hand ends at goals (B, 3) m: the last waypoint
+    by IK seeded (and held in the null space) at its own, the change dq_T spread as (M^+ e_T) dq_T, the
+    start kept. -> (moved (B, T, D) rad, the IK's position error (B,) m)."""
+    last = demos[:, -1]
+    q_goal, err, _ = solve_ik_batch(robot, goals, None, last)
+    ramp = metric(demos.shape[1]).goal_ramp()
+    ramp = ramp / ramp[-1]
+    return demos + ramp[None, :, None] * (q_goal - last)[:, None, :], err
+
+
+def goal_blends(robot: Robot, demos: np.ndarray, which: np.ndarray, neighbours: list[np.ndarray],
+                goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample (S,) of demonstration which[s] with its goal goals[s] (S, 3) m: the blend of it and its
+    neighbours weighted by the inverse squared distance of their goals to the sample's goal (at least
+    BLEND_MIN_GOAL_DISTANCE_M), moved onto that goal (moved_onto). demos (N, T, D) ->
+    (bases (S, T, D) rad, reached (S,): the IK met HAND_PATH_POSITION_TOL_M). A demonstration without
+    neighbours is moved onto its goal alone."""
+    demo_goals = robot.fk(demos[:, -1])
+    out = np.empty((len(which), *demos.shape[1:]))
+    for s, i in enumerate(which):
+        members = np.concatenate([[i], neighbours[i]]).astype(int)
+        dist = np.maximum(np.linalg.norm(demo_goals[members] - goals[s], axis=1), BLEND_MIN_GOAL_DISTANCE_M)
+        w = dist**-2 / np.sum(dist**-2)
+        out[s] = np.tensordot(w, demos[members], axes=1)
+        out[s, 0] = demos[i, 0]
+    moved, err = moved_onto(robot, out, goals)
+    return moved, err < HAND_PATH_POSITION_TOL_M
+
+
 def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
             kind: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sample the augmented dataset around demos (N, T, D); kind (N,): the demonstrations' kinds (with
@@ -292,8 +334,13 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
     # only its noise, so the mixture weights stay uniform.
     which = rng.integers(0, n, size=config.num_samples)
     bases = demos[which]
+    neighbours = None
     if config.kind_blend is not None and kind is not None:
-        bases = blended_bases(rng, demos, which, kind_neighbours(robot, demos, np.asarray(kind), config.kind_blend))
+        neighbours = kind_neighbours(robot, demos, np.asarray(kind), config.kind_blend)
+    by_goal = neighbours is not None and config.kind_blend_weights == "goal"
+    if neighbours is not None and not by_goal:
+        bases = blended_bases(rng, demos, which, neighbours)
+    blended = np.array([neighbours is not None and len(neighbours[i]) > 0 for i in which], dtype=bool)
     todo = np.arange(config.num_samples)
     noise = pinned_smooth_noise if config.pinned_noise else smooth_noise
     hand_path = config.goal_perturbation == "hand_path"
@@ -312,6 +359,12 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
         else:
             pert = goal_perturbations(rng, k, t, goal_std) * scale[which[todo], None, None]
             reached = np.ones(k, dtype=bool)
+        if by_goal and blended[todo].any():
+            # The goal first, then the blend that the demonstrations around it make there, moved onto it.
+            b = np.flatnonzero(blended[todo])
+            goals_b = robot.fk(demos[which[todo[b]], -1] + pert[b, -1])
+            moved, reached[b] = goal_blends(robot, demos, which[todo[b]], neighbours, goals_b)
+            pert[b] = moved - bases[todo[b]]
         cand = bases[todo] + eps + pert
         ok = np.all(robot.within_limits(cand), axis=1) & reached
         out[todo[ok]] = cand[ok]

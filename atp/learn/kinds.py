@@ -30,8 +30,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
 from atp.errors import InvalidArgumentError
-from atp.metric import metric
-from atp.robot.ik import solve_ik_batch
+from atp.learn.augmentation import moved_onto
 from atp.robot.kinematics import Robot
 
 MIN_KINDS = 2                 # the model has at least two codes
@@ -66,17 +65,6 @@ class Kinds:
                         f"({APPROACH_TURN_M_PER_RAD} m per rad), the count of the largest mean silhouette"}
 
 
-def moved_onto(robot: Robot, demos: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """Each demonstration (B, T, D) rad moved so that its hand ends at goals (B, 3) m: the last waypoint
-    by IK seeded (and held in the null space) at its own, the change dq_T spread as (M^+ e_T) dq_T, the
-    start kept. -> (B, T, D) rad."""
-    last = demos[:, -1]
-    q_goal, _, _ = solve_ik_batch(robot, goals, None, last)
-    ramp = metric(demos.shape[1]).goal_ramp()
-    ramp = ramp / ramp[-1]
-    return demos + ramp[None, :, None] * (q_goal - last)[:, None, :]
-
-
 def approach_axis(robot: Robot, demos: np.ndarray) -> np.ndarray:
     """The hand-frame axis (3,) (a unit vector along x, y or z) most aligned with the hand's motion over the
     demonstrations' (N, T, D) last APPROACH_WAYPOINTS waypoints, by the mean of |component|; z when no
@@ -105,7 +93,7 @@ def demo_distances(robot: Robot, demos: np.ndarray, axis: np.ndarray | None = No
     goals = pose[:, -1, :3, 3]
     ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     ii, jj = ii.ravel(), jj.ravel()
-    moved = robot.fk_pose(moved_onto(robot, demos[jj], goals[ii]))      # (N N, T, 4, 4)
+    moved = robot.fk_pose(moved_onto(robot, demos[jj], goals[ii])[0])      # (N N, T, 4, 4)
     shift2 = np.sum((moved[..., :3, 3] - pose[ii][..., :3, 3]) ** 2, axis=-1)           # (N N, T) m^2
     cos = np.sum((moved[..., :3, :3] @ axis) * (pose[ii][..., :3, :3] @ axis), axis=-1)
     turn = np.arccos(np.clip(cos, -1.0, 1.0))                                            # (N N, T) rad

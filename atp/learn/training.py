@@ -97,12 +97,18 @@ class TrainConfig:
 MOTION_TYPES_DISCRETE_RAMP_FRACTION = 0.1
 MOTION_TYPES_CONTINUOUS_DELAY_FRACTION = 0.3
 KIND_WEIGHT = 30.0          # the kind term's weight: as the capacities' gamma (measured: docs/decisions.md)
+# With the kinds found, c carries the kind and z only what differs within a kind at a goal: z's capacity is
+# this instead of capacity_continuous_max_nats' 5. Forced to carry 5 nats, z fills up with the goal, and a
+# demonstration's z decoded at another goal pulls the plan back towards the demonstration
+# (bench/bench_family.py, bench/generalization.py; docs/decisions.md).
+KINDS_CAPACITY_CONTINUOUS_NATS = 1.0
 
 
 def motion_types_overrides(motion_types: int, kinds_found: bool = False) -> dict:
     """TrainConfig fields for a known number of motion types: a capacity of ln(motion_types) on the
     mutual information I(xi; c), with the schedule above; kinds_found (--motion-types auto: the kinds found
-    from the demonstrations, atp.learn.kinds): the kind term too."""
+    from the demonstrations, atp.learn.kinds): the kind term too, and z's capacity
+    KINDS_CAPACITY_CONTINUOUS_NATS."""
     if motion_types < 2:
         raise InvalidArgumentError("motion_types must be at least 2", field="motion_types")
     out = {"capacity_discrete_mi_max_nats": math.log(motion_types),
@@ -110,6 +116,7 @@ def motion_types_overrides(motion_types: int, kinds_found: bool = False) -> dict
            "capacity_continuous_delay_fraction": MOTION_TYPES_CONTINUOUS_DELAY_FRACTION}
     if kinds_found:
         out["kind_weight"] = KIND_WEIGHT
+        out["capacity_continuous_max_nats"] = KINDS_CAPACITY_CONTINUOUS_NATS
     return out
 
 
