@@ -24,6 +24,15 @@ drift with it; a teacher who shows the grasp at another goal moves the hand's pa
 
 A sample whose waypoints the IK cannot reach (the hand's pose out of reach, the arm jumping branch)
 is redrawn like one outside the limits, so goals the teacher could not show are not taught either.
+
+Options for a kind taught at several goals (not in the paper; `--motion-types auto` sets them,
+kinds_augmentation): `neighbour_fraction` narrows each demonstration's goal spread to a fraction of the
+way to its kind's nearest goal, and `kind_blend` blends each sample's demonstration with its kind's
+nearest; with `kind_blend_weights="goal"` the sample's goal is drawn first and the blend is weighted by
+its demonstrations' goal distances to it and moved onto it (goal_blends):
+
+    g = FK(q_T + dq_T),  w_j ~ 1 / |x_j - g|^2 over the demonstration and its neighbours,
+    xi = moved_onto(sum_j w_j xi_j, g) + eps
 """
 
 from __future__ import annotations
@@ -73,7 +82,7 @@ class AugmentationConfig:
     # demonstrated goal of its kind (never up; a kind shown at one goal keeps Sigma_g): between
     # demonstrations the decoder is taught by both neighbours, not by one warped over the other. None: off.
     neighbour_fraction: float | None = None
-    # Not in the paper: each sample's base trajectory is a convex combination (weights ~ Dirichlet(1)) of
+    # Not in the paper: each sample's base trajectory is a convex combination (weights: kind_blend_weights) of
     # its demonstration and the `kind_blend` demonstrations of its kind nearest to it by goal, so that the
     # samples fill the space between a kind's demonstrated goals with motions between theirs (a kind shown
     # at fewer goals blends what it has; alone, none). Needs the kinds (--motion-types auto). None: off.
