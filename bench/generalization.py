@@ -12,7 +12,7 @@ cached).
 Every method gets the Cartesian goal and the style's training demonstration (ProMP: its type's two):
   atp:<variant>   c and z by encoding the demonstration, planned at the goal by the planner (projection
                   on), with the bundled model and with models trained here by `atp-train` with the
-                  README's options (seed 0, into a temporary store unless --store is given)
+                  README's options (--seed, default 0, into a temporary store unless --store is given)
   dmp             movement_primitives.dmp.DMP fit to the demonstration in joint space (resampled to
                   100 Hz by a cubic spline: fit on the 50 waypoints alone it misses its own demo by
                   0.028 rad), goal configuration by position IK of the goal from the demo's last
@@ -28,7 +28,7 @@ largest joint step between waypoints, within the joint limits, time per plan (an
 projection's, measured in the same run); medians and 90th percentiles, and the joint RMS median over
 the pairs every method planned (the verdict: ATP's best against the best of the issue's baselines).
 
-    python -m bench.generalization [--variants bundled,paper,...] [--store DIR] [--out FILE.json]
+    python -m bench.generalization [--variants bundled,paper,...] [--store DIR] [--seed N] [--out FILE.json]
         [--figure FILE.png]
 """
 
@@ -74,7 +74,7 @@ PROMP_WEIGHTS_PER_DIM = 20
 IK_GOAL_TOL_M = 1e-5
 # The demonstrations' types (the paper's order: two bottles, two bags) for ProMP's two demonstrations.
 TYPE_OF_STYLE = (0, 0, 1, 1)
-# ATP variants: the README's training options (atp-train flags; seed 0). "bundled" is the store's model.
+# ATP variants: the README's training options (atp-train flags; --seed, default 0). "bundled" is the store's model.
 VARIANTS = {
     "paper": [],
     "motion_types_2": ["--motion-types", "2"],
@@ -240,13 +240,13 @@ class AtpMethod:
 
 
 # --- models ----------------------------------------------------------------------------------------
-def train_variant(name: str, store: Path, demos_path: Path, log=sys.stderr):
-    """The model of one README training option: `atp-train DEMOS --store STORE --name NAME --seed 0
+def train_variant(name: str, store: Path, demos_path: Path, log=sys.stderr, seed: int = 0):
+    """The model of one README training option: `atp-train DEMOS --store STORE --name NAME --seed SEED
     FLAGS` (reused if STORE already holds it)."""
     from atp.cli.train import main as atp_train
 
     if not list_versions(store, name):
-        argv = [str(demos_path), "--store", str(store), "--name", name, "--seed", "0", "--quiet", "--no-pictures",
+        argv = [str(demos_path), "--store", str(store), "--name", name, "--seed", str(seed), "--quiet", "--no-pictures",
                 *VARIANTS[name]]
         print(f"training {name}: atp-train {' '.join(argv)}", file=log, flush=True)
         t0 = time.perf_counter()
@@ -349,7 +349,7 @@ def figure(path: Path, goals: np.ndarray, per_method: dict[str, list[dict]], per
 
 # --- the benchmark -------------------------------------------------------------------------------
 def run(variants, store: Path | None, per_axis: int = GRID_PER_AXIS, cache: Path | None = GT_CACHE,
-        figure_path: Path | None = None) -> dict:
+        figure_path: Path | None = None, seed: int = 0) -> dict:
     bundled = load_model(STORE, BUNDLED)
     robot = bundled.robot
     demos = load_demonstrations(DEMOS, robot).positions
@@ -370,7 +370,7 @@ def run(variants, store: Path | None, per_axis: int = GRID_PER_AXIS, cache: Path
         store = Path(tmp.name)
     try:
         for v in variants:
-            loaded = bundled if v == "bundled" else train_variant(v, store, DEMOS)
+            loaded = bundled if v == "bundled" else train_variant(v, store, DEMOS, seed=seed)
             methods[f"atp:{v}"] = AtpMethod(loaded, demos)
     finally:
         if tmp is not None:
@@ -431,6 +431,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=GT_CACHE, help="ground-truth cache (.npz)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--figure", type=Path)
+    ap.add_argument("--seed", type=int, default=0, help="atp-train --seed for the trained variants")
     args = ap.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     unknown = [v for v in variants if v != "bundled" and v not in VARIANTS]
@@ -440,7 +441,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     result = {"command": "python -m bench.generalization " + " ".join(sys.argv[1:] if argv is None else argv),
-              **run(variants, args.store, args.per_axis, args.cache, args.figure)}
+              **run(variants, args.store, args.per_axis, args.cache, args.figure, seed=args.seed)}
     rows = result.pop("rows")
     emit(result, None)
     if args.out:
