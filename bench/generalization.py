@@ -412,7 +412,7 @@ def run(variants, store: Path | None, per_axis: int = GRID_PER_AXIS, cache: Path
         "goals": len(goals), "goals_m": np.round(goals, 5).tolist(), "styles": gt["labels"], "taught_per_style": taught, "skipped_per_style": skipped,
         "pairs": int(np.sum(status == STATUS_OK)),
         "ground_truth_seconds": round(gt["seconds"], 1),
-        "bundled_model": bundled.ident,
+        "bundled_model": bundled.ident, "training_seed": seed,
         "variants": {v: (["(bundled)"] if v == "bundled" else VARIANTS[v]) for v in variants},
         "fit_ms": fit_ms,
         "summary": summary,

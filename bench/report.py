@@ -378,7 +378,7 @@ def generalization_labels(g: Node) -> tuple[tuple[str, str], ...]:
 BASELINES = ("dmp", "promp", "projected_demo")
 
 
-def generalization(g: Node) -> str:
+def generalization(g: Node, *other_seeds: Node) -> str:
     summary, rows, failures = g["summary"], [], []
     common = None
     for key, label in generalization_labels(g):
@@ -416,7 +416,34 @@ def generalization(g: Node) -> str:
         f"Target: the best ATP model's joint RMS on the common pairs at least {fixed(100 * target, 0)} % below the best of "
         f"DMP, ProMP and the projected demonstration — {verdict(gain >= target)}: {labels[best_atp]} "
         f"{fixed(atp[best_atp], 3)} rad against {labels[best_other]} {fixed(others[best_other], 3)} rad, "
-        f"**{fixed(100 * gain, 0)} % below**.", *auto_against_rules(summary, others, labels)])
+        f"**{fixed(100 * gain, 0)} % below**.", *auto_against_rules(summary, others, labels),
+        *auto_other_seeds(g, other_seeds)])
+
+
+def auto_seed_ratios(g: Node) -> tuple[float, float]:
+    """A generalization run's (auto over the best of the issue's baselines, auto_hand_path over the hand-path
+    rule), medians over that run's common pairs."""
+    summary = g["summary"]
+    med = {k: summary[k]["joint_rms_rad_common_pairs"]["median"] for k in summary.keys()}
+    best = min(med[k] for k in ("dmp", "promp", "projected_demo"))
+    return med["atp:auto"] / best, med["atp:auto_hand_path"] / med["hand_path_warp"]
+
+
+def auto_other_seeds(g: Node, other_seeds: tuple[Node, ...]) -> list[str]:
+    """The two auto recipes' ratios on other training seeds (`--variants auto,auto_hand_path --seed N`; their
+    common pairs are those of that run), and the median with this run's (seed 0)."""
+    if not other_seeds:
+        return []
+    runs = [g, *other_seeds]
+    ratios = [auto_seed_ratios(r) for r in runs]
+    def seed(run: Node) -> str:
+        words = str(run["command"]).split()
+        return words[words.index("--seed") + 1]
+    seeds = ", ".join(f"seed {seed(r)}: {fixed(a, 3)}x and {fixed(h, 2)}x" for r, (a, h) in zip(other_seeds, ratios[1:]))
+    return [f"Other training seeds of these two (only they trained, so over that run's common pairs): {seeds}. "
+            f"Median of seeds 0-{len(runs) - 1}: `auto` {fixed(statistics.median(a for a, _ in ratios), 3)}x "
+            f"(target 1.1x), hand path {fixed(statistics.median(h for _, h in ratios), 2)}x (target 1.5x; "
+            f"{sum(h > 1.5 for _, h in ratios)} of {len(runs)} seeds over it)."]
 
 
 def auto_against_rules(summary: Node, others: dict, labels: dict) -> list[str]:
@@ -898,7 +925,9 @@ SECTIONS = (  # (title, render function, files it reads, experiment?)
     ("Grouping of the demonstrations", grouping, tuple(f for _, f in GROUPING_ROWS), False),
     ("Grouping over ten seeds", grouping_ten_seeds, tuple(f for row in TEN_SEED_ROWS for f in row[1:]), False),
     ("Kinds of motion, found", kinds_found, ("grouping_auto.json",), False),
-    ("Generalization to new goals", generalization, ("generalization.json",), False),
+    ("Generalization to new goals", generalization, ("generalization.json",
+                                                     "experiments/generalization_auto_seed1.json",
+                                                     "experiments/generalization_auto_seed2.json"), False),
     ("A family taught at several goals", family, ("family.json",), False),
     ("Training time", training, ("training.json", "experiments/training_goal_fk.json"), False),
     ("Arms the project does not ship", own_arms, ("own_arms.json",), False),
