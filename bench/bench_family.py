@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from atp.learn.augmentation import AUTO_KIND_BLEND
+from atp.learn.augmentation import AUTO_KIND_BLEND, inverse_square_weights
 from atp.plan.planner import PlanRequest
 from atp.plan.projection import project
 from atp.robot.kinematics import Robot, get_robot
@@ -85,13 +85,6 @@ class KindPromp(PrompMethod):
         return cond.mean_trajectory(self.phase)
 
 
-def inverse_square_weights(goals: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Weights (N,) summing to 1 of goals (N, 3) m by the inverse squared distance to goal (3,) m (a goal on
-    one of them counts as MIN_GOAL_DISTANCE_M away)."""
-    w = 1.0 / np.maximum(np.linalg.norm(goals - goal, axis=1), MIN_GOAL_DISTANCE_M) ** 2
-    return w / w.sum()
-
-
 class BlendRule:
     """The kind_blend augmentation's rule with no model, given the labels: the BLEND_NEIGHBOURS
     demonstrations of demo i's kind nearest the goal blended with inverse-distance-squared weights of
@@ -105,7 +98,8 @@ class BlendRule:
         same = np.flatnonzero(self.kind_of == self.kind_of[i])
         dist = np.linalg.norm(self.goals[same] - goal, axis=1)
         near = same[np.argsort(dist)[:BLEND_NEIGHBOURS]]
-        blend = np.tensordot(inverse_square_weights(self.goals[near], goal), self.demos[near], axes=1)
+        weights = inverse_square_weights(self.goals[near], goal, MIN_GOAL_DISTANCE_M)
+        blend = np.tensordot(weights, self.demos[near], axes=1)
         res = project(self.robot, blend[None], goal[None])[0]
         if res.error is not None:
             raise RuntimeError(res.error.message)
@@ -158,7 +152,7 @@ def z_between(codes: list[dict], demo_goals: np.ndarray, demo: int, goal: np.nda
     the inverse squared distance of their goals (demo_goals (N, 3) m) to the goal (3,) m."""
     c = codes[demo]["c"]
     same = [i for i, code in enumerate(codes) if code["c"] == c]
-    w = inverse_square_weights(demo_goals[same], goal)
+    w = inverse_square_weights(demo_goals[same], goal, MIN_GOAL_DISTANCE_M)
     z = np.array([codes[i]["z"] for i in same])
     return tuple(float(v) for v in w @ z)
 

@@ -225,20 +225,26 @@ def test_neighbour_fraction_out_of_range_is_refused():
     assert e.value.field == "neighbour_fraction"
 
 
-def test_kind_blend_samples_lie_between_a_kinds_demonstrations(lwr4):
-    """Three copies of a bottle grasp at goals 4 cm apart (one kind) and a bag grasp (another): each
-    sample's base is a convex combination of its demonstration and its two nearest of its kind, so without
-    noise or goal spread the samples start at home and end between their kind's goals; the bag grasp,
-    alone in its kind, is reproduced as it is."""
-    from atp.learn.augmentation import blended_bases, kind_neighbours
+def one_kind_at_three_goals(lwr4):
+    """The paper's first bottle grasp projected onto its goal and 4 and 8 cm along x (kind 0), and a bag
+    grasp (kind 1) -> (demos (4, T, D) rad, kind (4,), the first goal (3,) m)."""
     from atp.plan.projection import project
 
     demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
     start = lwr4.fk(demos[0, -1])
     copies = [project(lwr4, demos[:1], (start + np.array([dx, 0.0, 0.0]))[None])[0].positions
               for dx in (0.0, 0.04, 0.08)]
-    several = np.stack([*copies, demos[2]])
-    kind = np.array([0, 0, 0, 1])
+    return np.stack([*copies, demos[2]]), np.array([0, 0, 0, 1]), start
+
+
+def test_kind_blend_samples_lie_between_a_kinds_demonstrations(lwr4):
+    """Three copies of a bottle grasp at goals 4 cm apart (one kind) and a bag grasp (another): each
+    sample's base is a convex combination of its demonstration and its two nearest of its kind, so without
+    noise or goal spread the samples start at home and end between their kind's goals; the bag grasp,
+    alone in its kind, is reproduced as it is."""
+    from atp.learn.augmentation import blended_bases, kind_neighbours
+
+    several, kind, start = one_kind_at_three_goals(lwr4)
     near = kind_neighbours(lwr4, several, kind, 2)
     assert near[0].tolist() == [1, 2] and sorted(near[1].tolist()) == [0, 2] and near[3].tolist() == []
     rng = np.random.default_rng(0)
@@ -260,14 +266,8 @@ def test_goal_weighted_blend_makes_one_motion_per_goal(lwr4):
     samples whose goals are within 5 mm of each other are the same motion to 0.01 rad (the weights follow
     the goal), where Dirichlet weights give different motions at one goal."""
     from atp.learn.augmentation import HAND_PATH_POSITION_TOL_M, goal_blends, kind_neighbours
-    from atp.plan.projection import project
 
-    demos = load_demonstrations(PAPER_DEMOS, lwr4).positions
-    start = lwr4.fk(demos[0, -1])
-    copies = [project(lwr4, demos[:1], (start + np.array([dx, 0.0, 0.0]))[None])[0].positions
-              for dx in (0.0, 0.04, 0.08)]
-    several = np.stack([*copies, demos[2]])
-    kind = np.array([0, 0, 0, 1])
+    several, kind, start = one_kind_at_three_goals(lwr4)
     goals = start + np.array([[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]])
     moved, reached = goal_blends(lwr4, several, np.array([0, 1]), kind_neighbours(lwr4, several, kind, 2), goals)
     assert reached.all()

@@ -270,21 +270,34 @@ def kind_neighbours(robot: Robot, demos: np.ndarray, kind: np.ndarray, count: in
     return out
 
 
-def blended_bases(rng: np.random.Generator, demos: np.ndarray, which: np.ndarray,
-                  neighbours: list[np.ndarray]) -> np.ndarray:
-    """Per sample (S,) of demonstration which[s]: the convex combination of it and its neighbours
-    (Dirichlet(1) weights), demos (N, T, D) -> (S, T, D). All demonstrations start at home, so the
-    combinations do too (their first waypoint is demonstration which[s]'s own)."""
+def inverse_square_weights(goals: np.ndarray, goal: np.ndarray,
+                           min_distance_m: float = BLEND_MIN_GOAL_DISTANCE_M) -> np.ndarray:
+    """Weights (M,) summing to 1 of goals (M, 3) m by the inverse squared distance to goal (3,) m, a goal
+    nearer than min_distance_m counting as that far."""
+    dist = np.maximum(np.linalg.norm(goals - goal, axis=1), min_distance_m)
+    return dist**-2 / np.sum(dist**-2)
+
+
+def convex_blends(demos: np.ndarray, which: np.ndarray, neighbours: list[np.ndarray], weights) -> np.ndarray:
+    """Per sample s (S,) of demonstration i = which[s]: the convex combination of it and its neighbours
+    with weights(s, members) (M,) over members = [i, *neighbours[i]], demos (N, T, D) -> (S, T, D); a
+    demonstration without neighbours as it is. All demonstrations start at home, so the combinations do
+    too (their first waypoint is demonstration i's own)."""
     out = np.empty((len(which), *demos.shape[1:]))
     for s, i in enumerate(which):
         if not len(neighbours[i]):
             out[s] = demos[i]
             continue
-        members = np.concatenate([[i], neighbours[i]])
-        w = rng.dirichlet(np.ones(len(members)))
-        out[s] = np.tensordot(w, demos[members], axes=1)
+        members = np.concatenate([[i], neighbours[i]]).astype(int)
+        out[s] = np.tensordot(weights(s, members), demos[members], axes=1)
         out[s, 0] = demos[i, 0]                 # equal up to rounding: kept bit for bit
     return out
+
+
+def blended_bases(rng: np.random.Generator, demos: np.ndarray, which: np.ndarray,
+                  neighbours: list[np.ndarray]) -> np.ndarray:
+    """convex_blends with Dirichlet(1) weights: demos (N, T, D) -> (S, T, D)."""
+    return convex_blends(demos, which, neighbours, lambda s, members: rng.dirichlet(np.ones(len(members))))
 
 
 def moved_onto(robot: Robot, demos: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -306,14 +319,9 @@ def goal_blends(robot: Robot, demos: np.ndarray, which: np.ndarray, neighbours: 
     (bases (S, T, D) rad, reached (S,): the IK met HAND_PATH_POSITION_TOL_M). A demonstration without
     neighbours is moved onto its goal alone."""
     demo_goals = robot.fk(demos[:, -1])
-    out = np.empty((len(which), *demos.shape[1:]))
-    for s, i in enumerate(which):
-        members = np.concatenate([[i], neighbours[i]]).astype(int)
-        dist = np.maximum(np.linalg.norm(demo_goals[members] - goals[s], axis=1), BLEND_MIN_GOAL_DISTANCE_M)
-        w = dist**-2 / np.sum(dist**-2)
-        out[s] = np.tensordot(w, demos[members], axes=1)
-        out[s, 0] = demos[i, 0]
-    moved, err = moved_onto(robot, out, goals)
+    blends = convex_blends(demos, which, neighbours,
+                           lambda s, members: inverse_square_weights(demo_goals[members], goals[s]))
+    moved, err = moved_onto(robot, blends, goals)
     return moved, err < HAND_PATH_POSITION_TOL_M
 
 
@@ -347,9 +355,10 @@ def augment(robot: Robot, demos: np.ndarray, config: AugmentationConfig,
     if config.kind_blend is not None and kind is not None:
         neighbours = kind_neighbours(robot, demos, np.asarray(kind), config.kind_blend)
     by_goal = neighbours is not None and config.kind_blend_weights == "goal"
-    if neighbours is not None and not by_goal:
+    if by_goal:
+        blended = np.array([len(neighbours[i]) > 0 for i in which], dtype=bool)
+    elif neighbours is not None:
         bases = blended_bases(rng, demos, which, neighbours)
-    blended = np.array([neighbours is not None and len(neighbours[i]) > 0 for i in which], dtype=bool)
     todo = np.arange(config.num_samples)
     noise = pinned_smooth_noise if config.pinned_noise else smooth_noise
     hand_path = config.goal_perturbation == "hand_path"
